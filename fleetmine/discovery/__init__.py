@@ -1,0 +1,1 @@
+"""fleetmine.discovery stage."""

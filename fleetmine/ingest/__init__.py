@@ -1,0 +1,1 @@
+"""fleetmine.ingest stage."""

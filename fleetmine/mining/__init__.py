@@ -1,0 +1,1 @@
+"""fleetmine.mining stage."""
