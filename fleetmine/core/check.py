@@ -1,0 +1,195 @@
+"""Validation of MCAP files against the unified contract, and an ``mcap info``-like summary.
+
+``validate(path)`` returns a list of ``Problem`` (empty when the file holds to the contract):
+readable summary and footer, exact schema names per topic, schemas that decode, per-channel log
+time order, calibration for every camera with matching image size, the ``fleetmine.recording``
+metadata on recordings, statistics that match the messages, and chunk CRCs.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import defaultdict
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fleetmine.core import contract as c
+from fleetmine.core.errors import ContractError
+from fleetmine.core.mcapio import McapMessage, RecordingReader, decode_image
+
+__all__ = ["ChannelInfo", "McapInfo", "Problem", "info", "validate"]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Problem:
+    """One way a file departs from the contract."""
+
+    severity: str  # "error" or "warning"
+    topic: str     # "" for file-level problems
+    message: str
+
+    def __str__(self) -> str:
+        where = f" [{self.topic}]" if self.topic else ""
+        return f"{self.severity}{where}: {self.message}"
+
+
+def _scan(path: Path) -> Iterator[McapMessage]:
+    """All messages in file order with CRC validation (raises on a corrupt or truncated file)."""
+    from mcap.reader import NonSeekingReader
+
+    with open(path, "rb") as fh:
+        reader = NonSeekingReader(fh, validate_crcs=True)
+        for schema, channel, message in reader.iter_messages():
+            yield McapMessage(topic=channel.topic, schema_name=schema.name if schema else "",
+                              log_time_ns=message.log_time, publish_time_ns=message.publish_time, data=message.data)
+
+
+@dataclass
+class _ChannelState:
+    schema: str
+    count: int = 0
+    last_time: int | None = None
+    unordered: int = 0
+    first: McapMessage | None = None
+    decode_error: str | None = None
+
+
+def _scan_problems(path: Path) -> tuple[list[Problem], dict[str, _ChannelState]]:
+    problems: list[Problem] = []
+    channels: dict[str, _ChannelState] = {}
+    try:
+        for message in _scan(path):
+            state = channels.setdefault(message.topic, _ChannelState(schema=message.schema_name))
+            state.count += 1
+            if state.last_time is not None and message.log_time_ns < state.last_time:
+                state.unordered += 1
+            state.last_time = message.log_time_ns
+            if state.first is None:
+                state.first = message
+    except Exception as err:  # the mcap reader raises many kinds on corrupt data
+        problems.append(Problem(severity="error", topic="",
+                                message=f"the file is truncated or corrupt: {type(err).__name__}: {err}"))
+    return problems, channels
+
+
+def _channel_problems(topic: str, state: _ChannelState) -> list[Problem]:
+    problems: list[Problem] = []
+    allowed = c.allowed_schemas(topic)
+    if allowed is None:
+        problems.append(Problem(severity="warning", topic=topic, message="topic is not part of the contract"))
+    elif state.schema not in allowed:
+        problems.append(Problem(severity="error", topic=topic, message=(
+            f"schema {state.schema!r} is not allowed here; expected one of {sorted(allowed)}")))
+    if state.unordered:
+        problems.append(Problem(severity="error", topic=topic,
+                                message=f"{state.unordered} message(s) have a log time earlier than the one before"))
+    if state.first is not None and (allowed is None or state.schema in allowed):
+        try:
+            state.first.decode()
+        except ContractError as err:
+            problems.append(Problem(severity="error", topic=topic, message=str(err)))
+    return problems
+
+
+def _camera_problems(reader: RecordingReader, channels: dict[str, _ChannelState]) -> list[Problem]:
+    problems: list[Problem] = []
+    for camera in reader.cameras():
+        calib_topic = c.calibration_topic(camera)
+        if calib_topic not in channels:
+            problems.append(Problem(severity="error", topic=c.image_topic(camera),
+                                    message=f"camera {camera!r} has no {calib_topic!r} messages"))
+            continue
+        try:
+            calib = reader.calibration(camera)
+            first = channels[c.image_topic(camera)].first
+            if first is not None:
+                image = decode_image(first)
+                height, width = image.to_array().shape[:2]
+                if (width, height) != (calib.width, calib.height):
+                    problems.append(Problem(severity="error", topic=c.image_topic(camera), message=(
+                        f"image is {width}x{height} but {calib_topic!r} says {calib.width}x{calib.height}")))
+        except ContractError as err:
+            problems.append(Problem(severity="error", topic=c.image_topic(camera), message=str(err)))
+    return problems
+
+
+def validate(path: str | os.PathLike[str]) -> list[Problem]:
+    """Check ``path`` against the unified MCAP contract; an empty list means it holds."""
+    path = Path(path)
+    problems, channels = _scan_problems(path)
+    try:
+        reader = RecordingReader(path)
+    except ContractError as err:
+        return [*problems, Problem(severity="error", topic="", message=str(err))]
+    with reader:
+        if reader.summary is None:
+            problems.append(Problem(severity="error", topic="", message="the file has no summary section"))
+            return problems
+        for topic, state in sorted(channels.items()):
+            problems.extend(_channel_problems(topic, state))
+        problems.extend(_camera_problems(reader, channels))
+        if reader.cameras() and c.RECORDING_METADATA not in reader.metadata():
+            problems.append(Problem(severity="error", topic="",
+                                    message=f"the recording has no {c.RECORDING_METADATA!r} metadata record"))
+        counts = reader.message_counts()
+        for topic, state in channels.items():
+            if counts.get(topic, state.count) != state.count:
+                problems.append(Problem(severity="error", topic=topic, message=(
+                    f"statistics say {counts[topic]} messages, the file holds {state.count}")))
+    return problems
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ChannelInfo:
+    topic: str
+    schema: str
+    message_encoding: str
+    count: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class McapInfo:
+    """What ``fleetmine info`` prints."""
+
+    path: Path
+    size_bytes: int
+    library: str
+    profile: str
+    start_ns: int
+    end_ns: int
+    message_count: int
+    channels: list[ChannelInfo]
+    chunks: dict[str, tuple[int, int, int]] = field(default_factory=dict)  # compression -> (n, compressed, raw)
+    attachments: list[str] = field(default_factory=list)
+    metadata: list[str] = field(default_factory=list)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9
+
+
+def info(path: str | os.PathLike[str]) -> McapInfo:
+    """Summary of an MCAP file from its summary section (no message scan)."""
+    path = Path(path)
+    with RecordingReader(path) as reader:
+        summary = reader.summary
+        if summary is None or summary.statistics is None:
+            raise ContractError(f"{str(path)!r} has no summary/statistics; run `fleetmine check` on it")
+        header = reader._reader.get_header()
+        stats = summary.statistics
+        chunks: dict[str, list[int]] = defaultdict(lambda: [0, 0, 0])
+        for index in summary.chunk_indexes:
+            entry = chunks[index.compression or "none"]
+            entry[0] += 1
+            entry[1] += index.compressed_size
+            entry[2] += index.uncompressed_size
+        channels = [ChannelInfo(topic=ch.topic, schema=summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "",
+                                message_encoding=ch.message_encoding, count=stats.channel_message_counts.get(cid, 0))
+                    for cid, ch in sorted(summary.channels.items())]
+        return McapInfo(path=path, size_bytes=path.stat().st_size, library=header.library, profile=header.profile,
+                        start_ns=stats.message_start_time, end_ns=stats.message_end_time,
+                        message_count=stats.message_count, channels=channels,
+                        chunks={k: (v[0], v[1], v[2]) for k, v in chunks.items()},
+                        attachments=[a.name for a in summary.attachment_indexes],
+                        metadata=[m.name for m in summary.metadata_indexes])

@@ -1,0 +1,63 @@
+"""``fleetmine check`` and ``fleetmine info``: contract validation and file summary."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from fleetmine.core.check import info as mcap_info
+from fleetmine.core.check import validate
+from fleetmine.core.errors import FleetmineError
+from fleetmine.core.time import format_iso_ns
+
+
+def check(files: list[Path] = typer.Argument(..., exists=True, dir_okay=False, help="MCAP files to validate.")) -> None:
+    """Validate MCAP files against the unified fleetmine contract.
+
+    Checks schema names per topic, that messages decode, per-channel time order, calibration for
+    every camera (and matching image size), the fleetmine.recording metadata, statistics, CRCs
+    and that the file is complete. Prints every problem; exits 1 if any file has an error.
+    """
+    console = Console()
+    failed = False
+    for path in files:
+        problems = validate(path)
+        errors = [p for p in problems if p.severity == "error"]
+        failed |= bool(errors)
+        status = "[red]FAIL[/red]" if errors else "[green]OK[/green]"
+        console.print(f"{status} {path} ({len(errors)} error(s), {len(problems) - len(errors)} warning(s))")
+        for problem in problems:
+            console.print(f"  {problem}", markup=False)
+    if failed:
+        raise typer.Exit(1)
+
+
+def info(file: Path = typer.Argument(..., exists=True, dir_okay=False, help="An MCAP file.")) -> None:
+    """Topics, message counts, duration, size and compression of an MCAP file (like `mcap info`)."""
+    console = Console()
+    try:
+        summary = mcap_info(file)
+    except FleetmineError as err:
+        console.print(f"[red]error:[/red] {err}")
+        raise typer.Exit(1) from err
+    duration = max(summary.duration_s, 1e-9)
+    console.print(f"[bold]{summary.path}[/bold]  {summary.size_bytes / 1e6:.2f} MB  library: {summary.library}")
+    console.print(f"start {format_iso_ns(summary.start_ns)}  end {format_iso_ns(summary.end_ns)}  "
+                  f"duration {summary.duration_s:.3f} s  messages {summary.message_count}")
+    table = Table("topic", "schema", "encoding", "messages", "Hz")
+    for ch in summary.channels:
+        table.add_row(ch.topic, ch.schema, ch.message_encoding, str(ch.count), f"{ch.count / duration:.2f}")
+    console.print(table)
+    chunks = Table("compression", "chunks", "compressed MB", "uncompressed MB")
+    for name, (n, comp, raw) in sorted(summary.chunks.items()):
+        chunks.add_row(name, str(n), f"{comp / 1e6:.2f}", f"{raw / 1e6:.2f}")
+    console.print(chunks)
+    console.print(f"attachments: {', '.join(summary.attachments) or '-'}   metadata: {', '.join(summary.metadata) or '-'}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("check")(check)
+    app.command("info")(info)
