@@ -40,7 +40,7 @@ def _scan(path: Path) -> Iterator[McapMessage]:
 
     with open(path, "rb") as fh:
         reader = NonSeekingReader(fh, validate_crcs=True)
-        for schema, channel, message in reader.iter_messages():
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
             yield McapMessage(topic=channel.topic, schema_name=schema.name if schema else "",
                               log_time_ns=message.log_time, publish_time_ns=message.publish_time, data=message.data)
 

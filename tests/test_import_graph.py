@@ -1,0 +1,70 @@
+"""The import DAG of DESIGN.md 1: core imports no stage (and no torch/zenoh/rosbags); a stage
+imports only core, samples and *earlier* stages; samples imports only core."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "fleetmine"
+ORDER = ["core", "samples", "ingest", "mining", "discovery", "adaptation", "fleet"]
+HEAVY = {"torch", "torchvision", "zenoh", "rosbags"}
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def _allowed(stage: str) -> set[str]:
+    if stage == "core":
+        return {"core"}
+    if stage == "samples":
+        return {"core", "samples"}
+    return set(ORDER[: ORDER.index(stage) + 1])
+
+
+def _violations(stage_dir: Path, stage: str) -> list[str]:
+    found = []
+    for path in stage_dir.rglob("*.py"):
+        for name in _imports(path):
+            parts = name.split(".")
+            if parts[0] == "fleetmine" and len(parts) > 1 and parts[1] in ORDER and parts[1] not in _allowed(stage):
+                found.append(f"{path} imports {name}")
+            if stage == "core" and parts[0] in HEAVY:
+                found.append(f"{path} imports {name}")
+    return found
+
+
+@pytest.mark.parametrize("stage", ORDER)
+def test_stage_imports_only_earlier_stages(stage: str) -> None:
+    stage_dir = PACKAGE / stage
+    if not stage_dir.is_dir():
+        pytest.skip(f"stage {stage} not present")
+    assert _violations(stage_dir, stage) == []
+
+
+def test_checker_catches_a_violation(tmp_path: Path) -> None:
+    bad = tmp_path / "core"
+    bad.mkdir()
+    (bad / "x.py").write_text("import torch\nfrom fleetmine.mining import pipeline\n")
+    found = _violations(bad, "core")
+    assert len(found) == 2
+
+
+def test_core_import_loads_no_heavy_module() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, fleetmine.core, fleetmine.core.check, fleetmine.core.collection;"
+            "print(','.join(sorted(m for m in %r if m in sys.modules)))" % sorted(HEAVY))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
