@@ -1,0 +1,85 @@
+"""``fleetmine demo``: one seeded synthetic drive pushed through every stage, outputs printed.
+
+samples (KITTI Raw tree + ground truth) -> ingest (unified MCAP) -> check -> mine (sidecar MCAP,
+Parquet collection, Table-1 statistics) -> evaluate against the ground truth.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from fleetmine.core.check import validate
+
+
+def _step(console: Console, title: str) -> float:
+    console.rule(f"[bold]{title}")
+    return time.perf_counter()
+
+
+def demo(
+    out: Path = typer.Option(Path("fleetmine-demo"), "-o", "--out", help="Directory for every output (created)."),
+    frames: int = typer.Option(30, help="Frames in the synthetic drive."),
+    seed: int = typer.Option(0, help="Seed of the synthetic world."),
+    size: str = typer.Option("small", help="Image size: small (fast) or full (KITTI 1242x375)."),
+) -> None:
+    """Generate a seeded synthetic KITTI-like drive and run ingest, check and mining on it."""
+    from fleetmine.ingest import ingest_path
+    from fleetmine.samples import generate, write_ground_truth, write_kitti_raw
+
+    console = Console()
+    out.mkdir(parents=True, exist_ok=True)
+    outputs: list[tuple[str, Path]] = []
+
+    t0 = _step(console, f"1. synthetic world: {frames} {size} frames, seed {seed}")
+    drive = generate(kind="kitti", frames=frames, seed=seed, size=size)
+    drive_dir = write_kitti_raw(drive, out / "kitti_raw")
+    gt_dir = write_ground_truth(drive, out / "ground_truth")
+    outputs += [("KITTI Raw drive", drive_dir), ("ground truth", gt_dir)]
+    console.print(f"rendered and written in {time.perf_counter() - t0:.1f} s")
+
+    t0 = _step(console, "2. ingest KITTI Raw -> unified MCAP")
+    mcap_path = out / "drive.mcap"
+    mcap_path.unlink(missing_ok=True)
+    summary = ingest_path(drive_dir, mcap_path, vehicle="demo-car")
+    outputs.append(("unified MCAP", mcap_path))
+    console.print(f"{sum(summary.frames.values())} messages in {time.perf_counter() - t0:.1f} s")
+
+    _step(console, "3. fleetmine check")
+    problems = [p for p in validate(mcap_path) if p.severity == "error"]
+    console.print("[green]contract holds[/green]" if not problems else "\n".join(map(str, problems)))
+
+    _run_mining(console, mcap_path, out, gt_dir, outputs)
+
+    table = Table("output", "path")
+    for name, path in outputs:
+        table.add_row(name, str(path))
+    console.rule("[bold]outputs")
+    console.print(table)
+    console.print("Open the MCAP and its .tracks.mcap sidecar together in Foxglove to see the tracks.")
+
+
+def _run_mining(console: Console, mcap_path: Path, out: Path, gt_dir: Path, outputs: list[tuple[str, Path]]) -> None:
+    try:
+        from fleetmine.mining import mine_recording
+    except ImportError:
+        console.print("[yellow]mining stage not installed; stopping after ingest[/yellow]")
+        return
+    t0 = _step(console, "4. mine category-agnostic tracks")
+    result = mine_recording(mcap_path, out / "mined")
+    console.print(f"mined in {time.perf_counter() - t0:.1f} s: {result.statistics}")
+    outputs += [("tracks sidecar MCAP", Path(result.sidecar)), ("track collection", Path(result.collection))]
+    try:
+        from fleetmine.mining import evaluate_tracking
+    except ImportError:
+        return
+    _step(console, "5. evaluate against the synthetic ground truth")
+    console.print(evaluate_tracking(Path(result.sidecar), gt_dir))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("demo")(demo)
