@@ -1,0 +1,156 @@
+"""Known / unknown classification of observations: a ``Classifier`` registry (``CLASSIFIERS``).
+
+* ``crop_cnn`` (default): a small CNN on 64x64 crops, trained by the project on labelled crops of
+  the synthetic world (``python -m fleetmine.mining.train_classifier``); its weights ship with
+  the package (``fleetmine/mining/weights/crop_cnn.pt``).
+* ``fasterrcnn``: a torchvision Faster R-CNN checkpoint with COCO categories (local file), whose
+  detections are matched to observation boxes (``fleetmine.mining.classify_detector``).
+* ``uniform``: no evidence; every posterior is uniform (weight-free fallback).
+
+Posteriors have ``len(KNOWN_CLASSES) + 1`` entries, the last being background / unknown.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from fleetmine.core.errors import MiningError
+from fleetmine.mining.types import Classifier, FrameData, Observation
+
+__all__ = ["CLASSIFIERS", "CROP_SIZE", "DEFAULT_WEIGHTS", "KNOWN_CLASSES", "CropCNNClassifier",
+           "UniformClassifier", "build_crop_cnn", "crop_batch", "load_checkpoint", "make_classifier"]
+
+log = logging.getLogger(__name__)
+KNOWN_CLASSES: tuple[str, ...] = ("car", "van", "truck", "bus", "person", "cyclist")
+CROP_SIZE = 64
+DEFAULT_WEIGHTS = Path(__file__).with_name("weights") / "crop_cnn.pt"
+
+
+def crop_batch(image: npt.NDArray[np.uint8], boxes: Sequence[tuple[float, float, float, float]], *,
+               size: int = CROP_SIZE, pad: float = 0.1) -> npt.NDArray[np.uint8]:
+    """(N, size, size, 3) uint8 crops of (x0, y0, x1, y1) boxes, padded by ``pad`` of their size,
+    squared to the longer side and clamped to the image (the border is replicated)."""
+    h, w = image.shape[:2]
+    out = np.zeros((len(boxes), size, size, 3), np.uint8)
+    for i, (x0, y0, x1, y1) in enumerate(boxes):
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        half = max(x1 - x0, y1 - y0, 4.0) * (1 + pad) / 2
+        a0, a1 = int(np.floor(cx - half)), int(np.ceil(cx + half))
+        b0, b1 = int(np.floor(cy - half)), int(np.ceil(cy + half))
+        crop = image[max(b0, 0):min(b1, h), max(a0, 0):min(a1, w)]
+        if crop.size == 0:
+            continue
+        crop = cv2.copyMakeBorder(crop, max(-b0, 0), max(b1 - h, 0), max(-a0, 0), max(a1 - w, 0),
+                                  cv2.BORDER_REPLICATE)
+        out[i] = cv2.resize(crop, (size, size), interpolation=cv2.INTER_AREA)
+    return out
+
+
+def build_crop_cnn(num_outputs: int = len(KNOWN_CLASSES) + 1):
+    """The crop CNN: 4 conv blocks (16-32-64-96 channels) + global pooling + linear, ~0.1 M params."""
+    from torch import nn
+
+    def block(cin: int, cout: int) -> list[nn.Module]:
+        return [nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+                nn.MaxPool2d(2)]
+
+    return nn.Sequential(*block(3, 16), *block(16, 32), *block(32, 64), *block(64, 96),
+                         nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Dropout(0.2), nn.Linear(96, num_outputs))
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A torch checkpoint as a dict; MiningError when missing or unreadable."""
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise MiningError(f"the checkpoint file {str(p)!r} does not exist.")
+    try:
+        data = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many types for corrupt files
+        raise MiningError(f"the checkpoint file {str(p)!r} could not be read as a torch checkpoint: {err}") from err
+    if not isinstance(data, dict):
+        raise MiningError(f"the checkpoint file {str(p)!r} holds a {type(data).__name__}, not a state dict.")
+    return data
+
+
+class UniformClassifier:
+    """No evidence: uniform posteriors."""
+
+    name = "uniform"
+    classes: Sequence[str] = KNOWN_CLASSES
+
+    def classify(self, frame: FrameData, observations: Sequence[Observation]) -> npt.NDArray[np.float64]:
+        k = len(self.classes) + 1
+        return np.full((len(observations), k), 1.0 / k)
+
+
+class CropCNNClassifier:
+    """The project's own crop classifier (see ``fleetmine.mining.train_classifier``)."""
+
+    name = "crop_cnn"
+
+    def __init__(self, weights: str | Path | None = None, *, batch_size: int = 128, threads: int | None = None) -> None:
+        import torch
+
+        path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+        data = load_checkpoint(path)
+        classes = tuple(data.get("classes", ()))
+        if "state_dict" not in data or not classes:
+            raise MiningError(f"{str(path)!r} is not a crop_cnn checkpoint (needs 'state_dict' and 'classes').")
+        self.classes = classes[:-1]  # the last output is background / unknown
+        self.model = build_crop_cnn(len(classes))
+        try:
+            self.model.load_state_dict(data["state_dict"])
+        except RuntimeError as err:
+            raise MiningError(f"the checkpoint {str(path)!r} does not match the crop_cnn architecture: {err}") from err
+        self.model.eval()
+        self.mean = torch.tensor(data.get("mean", [0.5, 0.5, 0.5]), dtype=torch.float32).view(1, 3, 1, 1)
+        self.std = torch.tensor(data.get("std", [0.25, 0.25, 0.25]), dtype=torch.float32).view(1, 3, 1, 1)
+        self.batch_size = batch_size
+        self.accuracy = data.get("accuracy")
+
+    def predict_crops(self, crops: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64]:
+        """(N, C) softmax posteriors of (N, 64, 64, 3) uint8 RGB crops."""
+        import torch
+
+        if len(crops) == 0:
+            return np.zeros((0, len(self.classes) + 1))
+        outs = []
+        with torch.inference_mode():
+            for i in range(0, len(crops), self.batch_size):
+                x = torch.from_numpy(crops[i:i + self.batch_size]).permute(0, 3, 1, 2).float().div_(255.0)
+                outs.append(torch.softmax(self.model((x - self.mean) / self.std), dim=1).numpy())
+        return np.concatenate(outs).astype(np.float64)
+
+    def classify(self, frame: FrameData, observations: Sequence[Observation]) -> npt.NDArray[np.float64]:
+        return self.predict_crops(crop_batch(frame.image, [o.box for o in observations]))
+
+
+def _make_fasterrcnn(weights: str | Path | None = None, **options: Any) -> Classifier:
+    from fleetmine.mining.classify_detector import FasterRCNNClassifier
+
+    if weights is None:
+        raise MiningError("the fasterrcnn classifier needs a local checkpoint file (weights=PATH).")
+    return FasterRCNNClassifier(weights, **options)
+
+
+CLASSIFIERS: dict[str, Callable[..., Classifier]] = {
+    "crop_cnn": lambda weights=None, **options: CropCNNClassifier(weights, **options),
+    "fasterrcnn": _make_fasterrcnn,
+    "uniform": lambda weights=None, **options: UniformClassifier(),
+}
+
+
+def make_classifier(name: str = "crop_cnn", weights: str | Path | None = None, **options: Any) -> Classifier:
+    """A classifier from the registry; ``weights`` is a local checkpoint file (crop_cnn: packaged default)."""
+    if name not in CLASSIFIERS:
+        raise MiningError(f"classifier {name!r} is unknown; available: {sorted(CLASSIFIERS)}.")
+    return CLASSIFIERS[name](weights, **options)

@@ -1,0 +1,150 @@
+"""Depth for mining: OpenCV StereoSGBM on a rectified pair, sensor depth, organised point clouds.
+
+Parameters follow research/tracking.md 4.2 (the KITTI-standard SGBM table) and CAMOT's point
+cloud limits (2.1 step 2: NaN where Z <= 0.1 m or Z >= 60 m). Depth arrays are float32 metres,
+(H, W), NaN where invalid; point clouds are (H, W, 3) float32 in the camera frame (x right,
+y down, z forward).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from fleetmine.core.camera import CameraCalibration
+from fleetmine.core.errors import ContractError, MiningError
+from fleetmine.core.frames import RGBDFrame, StereoFrame
+
+__all__ = ["DepthConfig", "StereoDepth", "depth_from_rgbd", "point_cloud", "to_grey"]
+
+FloatImage = npt.NDArray[np.float32]
+
+
+@dataclass(frozen=True, kw_only=True)
+class DepthConfig:
+    """StereoSGBM settings (tracking.md 4.2) and the valid depth range.
+
+    ``num_disparities`` is for the full-resolution image; with ``half_resolution`` the pair is
+    matched at half size with half the disparities and the disparity is scaled back up, which
+    is ~6x faster at the price of disparity precision (measured in benchmarks/mining_frontend.py).
+    """
+
+    num_disparities: int = 128
+    block_size: int = 5
+    p1_factor: int = 8
+    p2_factor: int = 32
+    disp12_max_diff: int = 1
+    uniqueness_ratio: int = 10
+    speckle_window_size: int = 100
+    speckle_range: int = 2
+    pre_filter_cap: int = 63
+    mode: str = "3way"
+    half_resolution: bool = False
+    min_depth_m: float = 0.1
+    max_depth_m: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.num_disparities <= 0 or self.num_disparities % 16:
+            raise MiningError(f"num_disparities must be a positive multiple of 16, got {self.num_disparities}.")
+        if self.half_resolution and self.num_disparities % 32:
+            raise MiningError(
+                f"half_resolution needs num_disparities to be a multiple of 32, got {self.num_disparities}.")
+        if self.block_size < 1 or self.block_size % 2 == 0:
+            raise MiningError(f"block_size must be a positive odd number, got {self.block_size}.")
+        if self.mode not in _MODES:
+            raise MiningError(f"SGBM mode {self.mode!r} is unknown; use one of {sorted(_MODES)}.")
+        if not 0 < self.min_depth_m < self.max_depth_m:
+            raise MiningError(f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty.")
+
+
+_MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+          "hh": cv2.STEREO_SGBM_MODE_HH, "hh4": cv2.STEREO_SGBM_MODE_HH4}
+
+
+def to_grey(pixels: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    """(H, W) uint8 grey from RGB (H, W, 3) or grey input."""
+    if pixels.ndim == 2:
+        return pixels
+    return cv2.cvtColor(np.ascontiguousarray(pixels), cv2.COLOR_RGB2GRAY)
+
+
+class StereoDepth:
+    """Dense depth from a rectified stereo pair with OpenCV StereoSGBM (grey images, C = 1)."""
+
+    def __init__(self, config: DepthConfig | None = None) -> None:
+        self.config = config or DepthConfig()
+        c = self.config
+        disparities = c.num_disparities // 2 if c.half_resolution else c.num_disparities
+        area = c.block_size * c.block_size
+        self._matcher = cv2.StereoSGBM.create(
+            minDisparity=0, numDisparities=disparities, blockSize=c.block_size,
+            P1=c.p1_factor * area, P2=c.p2_factor * area, disp12MaxDiff=c.disp12_max_diff,
+            uniquenessRatio=c.uniqueness_ratio, speckleWindowSize=c.speckle_window_size,
+            speckleRange=c.speckle_range, preFilterCap=c.pre_filter_cap, mode=_MODES[c.mode])
+
+    def disparity(self, left: npt.NDArray[np.uint8], right: npt.NDArray[np.uint8]) -> FloatImage:
+        """(H, W) float32 disparity in full-resolution pixels, NaN where unmatched."""
+        grey_l, grey_r = to_grey(left), to_grey(right)
+        if grey_l.shape != grey_r.shape:
+            raise MiningError(f"stereo images differ in size: {grey_l.shape} vs {grey_r.shape}.")
+        h, w = grey_l.shape
+        if self.config.half_resolution:
+            size = (w // 2, h // 2)
+            grey_l = cv2.resize(grey_l, size, interpolation=cv2.INTER_AREA)
+            grey_r = cv2.resize(grey_r, size, interpolation=cv2.INTER_AREA)
+        raw = self._matcher.compute(grey_l, grey_r)
+        disp = raw.astype(np.float32) * (1.0 / 16.0)
+        disp[raw <= 0] = np.nan
+        if self.config.half_resolution:
+            disp = cv2.resize(disp, (w, h), interpolation=cv2.INTER_NEAREST) * 2.0
+        return disp
+
+    def compute(self, frame: StereoFrame) -> tuple[FloatImage, FloatImage]:
+        """(depth_m, disparity) of a stereo frame, both float32 (H, W), NaN invalid."""
+        try:
+            left, right = frame.left.to_array(), frame.right.to_array()
+        except ContractError as err:
+            raise MiningError(f"the stereo frame at {frame.log_time_ns} ns does not decode: {err}") from err
+        disp = self.disparity(left, right)
+        return self.depth_from_disparity(disp, frame.rig.focal_baseline), disp
+
+    def depth_from_disparity(self, disparity: FloatImage, focal_baseline: float) -> FloatImage:
+        """Z = f b / d, NaN outside [min_depth_m, max_depth_m]."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth = (np.float32(focal_baseline) / disparity).astype(np.float32)
+        return clip_depth(depth, self.config.min_depth_m, self.config.max_depth_m)
+
+
+def clip_depth(depth: FloatImage, min_m: float, max_m: float) -> FloatImage:
+    """NaN where depth is not finite or outside (min_m, max_m); returns ``depth`` (modified)."""
+    with np.errstate(invalid="ignore"):
+        depth[~((depth > min_m) & (depth < max_m))] = np.nan
+    return depth
+
+
+def depth_from_rgbd(frame: RGBDFrame, *, min_depth_m: float = 0.1, max_depth_m: float = 60.0) -> FloatImage:
+    """Sensor depth of an RGB-D frame in metres, NaN where invalid or out of range."""
+    try:
+        depth = frame.depth_m()
+    except ContractError as err:
+        raise MiningError(f"the depth image at {frame.log_time_ns} ns does not decode: {err}") from err
+    expected = (frame.calibration.height, frame.calibration.width)
+    if depth.shape != expected:
+        raise MiningError(f"depth image at {frame.log_time_ns} ns is {depth.shape[1]}x{depth.shape[0]} "
+                          f"but the calibration says {expected[1]}x{expected[0]}.")
+    return clip_depth(np.array(depth, dtype=np.float32), min_depth_m, max_depth_m)
+
+
+def point_cloud(depth_m: FloatImage, calibration: CameraCalibration) -> npt.NDArray[np.float32]:
+    """(H, W, 3) float32 organised cloud: X = (u - cx) Z / fx, Y = (v - cy) Z / fy; NaN where Z is."""
+    h, w = depth_m.shape
+    u = (np.arange(w, dtype=np.float32) - np.float32(calibration.cx)) / np.float32(calibration.fx)
+    v = (np.arange(h, dtype=np.float32) - np.float32(calibration.cy)) / np.float32(calibration.fy)
+    cloud = np.empty((h, w, 3), np.float32)
+    cloud[..., 0] = depth_m * u[None, :]
+    cloud[..., 1] = depth_m * v[:, None]
+    cloud[..., 2] = depth_m
+    return cloud

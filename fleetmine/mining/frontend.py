@@ -1,0 +1,206 @@
+"""The mining front end: one call per frame from image(s) to ``FrameData`` + classified observations.
+
+depth (SGBM or sensor) -> organised cloud -> ground plane -> ego-motion -> proposals (registry)
+-> observations (3D, covariance, geometric checks) -> class posterior (registry). The back end
+(``fleetmine.mining.pipeline``) calls ``FrontEnd.process`` once per frame, in order.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleetmine.core.camera import CameraCalibration, StereoRig
+from fleetmine.core.errors import ContractError, MiningError
+from fleetmine.core.frames import RGBDFrame, StereoFrame
+from fleetmine.mining.classify import DEFAULT_WEIGHTS, UniformClassifier, make_classifier
+from fleetmine.mining.depth import DepthConfig, StereoDepth, depth_from_rgbd, point_cloud, to_grey
+from fleetmine.mining.egomotion import OdometryConfig, PoseSource, VisualOdometry
+from fleetmine.mining.ground import GroundConfig, GroundEstimator
+from fleetmine.mining.observations import GeometryFilter
+from fleetmine.mining.proposals import ProposalConfig, make_proposal_generator, options_into
+from fleetmine.mining.types import Classifier, FrameData, Observation, ProposalGenerator
+
+__all__ = ["EGOMOTION_SOURCES", "FrontEnd", "FrontEndConfig"]
+
+log = logging.getLogger(__name__)
+EGOMOTION_SOURCES = ("auto", "tf", "vo", "none")
+STEPS = ("decode", "depth", "ground", "egomotion", "proposals", "classify")
+
+
+@dataclass(frozen=True, kw_only=True)
+class FrontEndConfig:
+    """Front-end settings with CAMOT defaults.
+
+    ``proposal_generator`` names a ``PROPOSAL_GENERATORS`` entry; ``proposal_options`` are its
+    options when it is not ``ground_grid`` (e.g. ``(("weights", "maskrcnn.pt"),)``).
+    ``egomotion``: ``auto`` (the given pose source, else visual odometry), ``tf`` (a pose source
+    is required), ``vo`` or ``none`` (identity poses).
+    """
+
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    ground: GroundConfig = field(default_factory=GroundConfig)
+    proposals: ProposalConfig = field(default_factory=ProposalConfig)
+    geometry: GeometryFilter = field(default_factory=GeometryFilter)
+    proposal_generator: str = "ground_grid"
+    proposal_options: tuple[tuple[str, Any], ...] = ()
+    classifier: str = "crop_cnn"
+    classifier_weights: str | None = None
+    egomotion: str = "auto"
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    disparity_sigma_px: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.egomotion not in EGOMOTION_SOURCES:
+            raise MiningError(f"egomotion source {self.egomotion!r} is unknown; use one of {EGOMOTION_SOURCES}.")
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> FrontEndConfig:
+        """From a TOML-shaped mapping::
+
+            [depth]       half_resolution = true         # DepthConfig fields
+            [ground]      camera_height_m = 1.2          # GroundConfig fields
+            [proposals]   generator = "ground_grid"      # + ProposalConfig fields (or the generator's options)
+            [geometry]    max_depth_m = 40.0             # GeometryFilter fields
+            [classifier]  name = "crop_cnn"   weights = "my.pt"
+            [egomotion]   source = "auto"                # + OdometryConfig fields
+        """
+        known = {"depth", "ground", "proposals", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise MiningError(f"the front-end configuration has unknown section(s) {unknown}; known: {sorted(known)}.")
+        props = dict(data.get("proposals", {}))
+        generator = str(props.pop("generator", "ground_grid"))
+        ego = dict(data.get("egomotion", {}))
+        classifier = dict(data.get("classifier", {}))
+        extra = sorted(set(classifier) - {"name", "weights"})
+        if extra:
+            raise MiningError(f"the [classifier] section has unknown key(s) {extra}; use 'name' and 'weights'.")
+        return cls(
+            depth=options_into(DepthConfig, data.get("depth", {}), "[depth]"),
+            ground=options_into(GroundConfig, data.get("ground", {}), "[ground]"),
+            proposals=options_into(ProposalConfig, props, "[proposals]") if generator == "ground_grid" else ProposalConfig(),
+            proposal_options=() if generator == "ground_grid" else tuple(sorted(props.items())),
+            geometry=options_into(GeometryFilter, data.get("geometry", {}), "[geometry]"),
+            proposal_generator=generator,
+            classifier=str(classifier.get("name", "crop_cnn")),
+            classifier_weights=classifier.get("weights"),
+            egomotion=str(ego.pop("source", "auto")),
+            odometry=options_into(OdometryConfig, ego, "[egomotion]"),
+            disparity_sigma_px=float(data.get("disparity_sigma_px", 0.5)),
+            seed=int(data.get("seed", 0)),
+        )
+
+
+def _make_generator(config: FrontEndConfig) -> ProposalGenerator:
+    if config.proposal_generator == "ground_grid":
+        from fleetmine.mining.proposals import GroundGridProposals
+
+        return GroundGridProposals(config.proposals, geometry=config.geometry, seed=config.seed)
+    return make_proposal_generator(config.proposal_generator, **dict(config.proposal_options))
+
+
+def _make_classifier(config: FrontEndConfig) -> Classifier:
+    if config.classifier == "crop_cnn" and config.classifier_weights is None and not DEFAULT_WEIGHTS.is_file():
+        log.warning("the packaged crop_cnn weights %s are missing; using uniform posteriors", DEFAULT_WEIGHTS)
+        return UniformClassifier()
+    return make_classifier(config.classifier, config.classifier_weights)
+
+
+class FrontEnd:
+    """Per-frame front end. ``timings`` sums seconds per step over all processed frames."""
+
+    def __init__(self, config: FrontEndConfig | None = None, *, calibration: CameraCalibration | None = None,
+                 rig: StereoRig | None = None, pose_source: PoseSource | None = None) -> None:
+        self.config = config or FrontEndConfig()
+        if self.config.egomotion == "tf" and pose_source is None:
+            raise MiningError("egomotion source 'tf' needs a pose source (the recording has no usable /tf?).")
+        self.calibration = calibration if calibration is not None else (rig.left if rig is not None else None)
+        self.rig = rig
+        self.pose_source = pose_source if self.config.egomotion in ("auto", "tf") else None
+        self.stereo = StereoDepth(self.config.depth)
+        self.ground = GroundEstimator(self.config.ground)
+        self.generator = _make_generator(self.config)
+        self.classifier = _make_classifier(self.config)
+        self._vo: VisualOdometry | None = None
+        self.timings: dict[str, float] = dict.fromkeys(STEPS, 0.0)
+        self.frames = 0
+
+    @contextmanager
+    def _timed(self, step: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[step] = self.timings.get(step, 0.0) + time.perf_counter() - start
+
+    def _depth(self, frame: StereoFrame | RGBDFrame):
+        """(image, depth, calibration, camera, baseline) of a frame."""
+        if isinstance(frame, StereoFrame):
+            rig = self.rig or frame.rig
+            with self._timed("decode"):
+                try:
+                    left, right = frame.left.to_array(), frame.right.to_array()
+                except ContractError as err:
+                    raise MiningError(f"the stereo frame at {frame.log_time_ns} ns does not decode: {err}") from err
+            with self._timed("depth"):
+                disparity = self.stereo.disparity(left, right)
+                depth = self.stereo.depth_from_disparity(disparity, rig.focal_baseline)
+            return left, depth, rig.left, frame.left.camera, rig.baseline
+        if isinstance(frame, RGBDFrame):
+            with self._timed("decode"):
+                try:
+                    image = frame.color.to_array()
+                except ContractError as err:
+                    raise MiningError(f"the colour image at {frame.log_time_ns} ns does not decode: {err}") from err
+            with self._timed("depth"):
+                c = self.config.depth
+                depth = depth_from_rgbd(frame, min_depth_m=c.min_depth_m, max_depth_m=c.max_depth_m)
+            calibration = self.calibration or frame.calibration
+            return image, depth, calibration, frame.color.camera, 0.0
+        raise MiningError(f"the front end takes StereoFrame or RGBDFrame, not {type(frame).__name__}.")
+
+    def _pose(self, timestamp_ns: int, image: np.ndarray, depth: np.ndarray, calibration: CameraCalibration) -> np.ndarray:
+        if self.pose_source is not None:
+            return np.asarray(self.pose_source.pose(timestamp_ns), dtype=np.float64)
+        if self.config.egomotion == "none":
+            return np.eye(4)
+        if self._vo is None:
+            self._vo = VisualOdometry(calibration, self.config.odometry)
+        return self._vo.update(to_grey(image), depth)
+
+    def process(self, frame: StereoFrame | RGBDFrame, index: int) -> tuple[FrameData, list[Observation]]:
+        """Front end of one frame: its ``FrameData`` and classified observations (<= max proposals)."""
+        image, depth, calibration, camera, baseline = self._depth(frame)
+        with self._timed("ground"):
+            points = point_cloud(depth, calibration)
+            plane = self.ground.update(points)
+        with self._timed("egomotion"):
+            pose = self._pose(frame.log_time_ns, image, depth, calibration)
+        data = FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,
+                         image=image, depth=depth, points=points, ground=plane, pose=pose,
+                         disparity_sigma_px=self.config.disparity_sigma_px if baseline > 0 else 0.0,
+                         baseline=baseline)
+        with self._timed("proposals"):
+            observations = self.generator.propose(data) if plane is not None else []
+        with self._timed("classify"):
+            if observations:
+                posteriors = self.classifier.classify(data, observations)
+                observations = [replace(o, class_posterior=p) for o, p in zip(observations, posteriors)]
+        self.frames += 1
+        return data, observations
+
+    def ms_per_frame(self) -> dict[str, float]:
+        """Mean milliseconds per frame of each step (and ``total``)."""
+        n = max(self.frames, 1)
+        out = {k: 1000.0 * v / n for k, v in self.timings.items()}
+        out["total"] = sum(out.values())
+        return out

@@ -1,0 +1,161 @@
+"""Ground plane per frame: RANSAC with an up-axis prior, SVD refit, temporal smoothing, fallback.
+
+CAMOT (tracking.md 2.1 step 4 / 4.3): candidates below the camera (KITTI: y > 1.0 m for a camera
+1.65 m above the road) and |x| < 15 m, >= 1000 of them; planes within 20 deg of the up axis
+(0, -1, 0); inliers within 0.1 m; least-squares refit of the inliers; normal flipped so that
+n[1] < 0. Here the "below the camera" threshold is a fraction of the configured camera height, so
+the same code serves indoor RGB-D cameras (~1 m high). If a frame has too few candidates or its
+plane jumps more than ``max_jump_deg`` from the smoothed one, the previous plane is kept.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from fleetmine.core.errors import MiningError
+from fleetmine.mining.types import GroundPlane
+
+__all__ = ["GroundConfig", "GroundEstimator", "fit_plane_ransac", "plane_angle_deg", "vdisparity_pitch_height"]
+
+log = logging.getLogger(__name__)
+FloatArray = npt.NDArray[np.float64]
+UP = np.array([0.0, -1.0, 0.0])
+
+
+@dataclass(frozen=True, kw_only=True)
+class GroundConfig:
+    """RANSAC ground-plane settings; lengths in metres, angles in degrees."""
+
+    camera_height_m: float = 1.65
+    candidate_below_fraction: float = 0.6  # candidates: y > fraction * camera height (1.0 m at 1.65 m)
+    max_lateral_m: float = 15.0
+    max_depth_m: float = 40.0
+    min_candidates: int = 1000
+    max_samples: int = 20000
+    iterations: int = 300
+    inlier_threshold_m: float = 0.1
+    max_tilt_deg: float = 20.0
+    max_jump_deg: float = 5.0
+    smoothing: float = 0.5  # weight of the new plane in the running plane (1 = no smoothing)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.camera_height_m <= 0:
+            raise MiningError(f"camera_height_m must be positive, got {self.camera_height_m}.")
+        if not 0 < self.smoothing <= 1:
+            raise MiningError(f"ground smoothing must be in (0, 1], got {self.smoothing}.")
+        if self.iterations < 1 or self.min_candidates < 3:
+            raise MiningError("ground RANSAC needs >= 1 iteration and >= 3 candidate points.")
+
+
+def plane_angle_deg(a: FloatArray, b: FloatArray) -> float:
+    """Angle between two unit normals in degrees."""
+    return float(np.degrees(np.arccos(np.clip(abs(float(a @ b)), -1.0, 1.0))))
+
+
+def _refit(points: FloatArray) -> tuple[FloatArray, float]:
+    """Least-squares plane (unit normal with n[1] < 0, offset) through points by SVD."""
+    centre = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
+    normal = vt[2]
+    if normal[1] > 0:
+        normal = -normal
+    return normal, float(-normal @ centre)
+
+
+def fit_plane_ransac(points: FloatArray, config: GroundConfig, rng: np.random.Generator) -> GroundPlane | None:
+    """One vectorised RANSAC fit of (N, 3) candidate points; None if no hypothesis is upright."""
+    n = len(points)
+    triples = rng.integers(0, n, size=(config.iterations, 3))
+    a, b, c = points[triples[:, 0]], points[triples[:, 1]], points[triples[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-9
+    normals = normals[ok] / norms[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+    upright = np.abs(normals @ UP) >= np.cos(np.radians(config.max_tilt_deg))
+    if not upright.any():
+        return None
+    normals, offsets = normals[upright], offsets[upright]
+    score_pts = points[rng.integers(0, n, size=min(n, 3000))]
+    counts = (np.abs(score_pts @ normals.T + offsets) < config.inlier_threshold_m).sum(axis=0)
+    best = int(np.argmax(counts))
+    inliers = points[np.abs(points @ normals[best] + offsets[best]) < config.inlier_threshold_m]
+    if len(inliers) < 3:
+        return None
+    normal, offset = _refit(inliers)
+    return GroundPlane(normal=normal, offset=offset)
+
+
+class GroundEstimator:
+    """Per-frame ground plane with temporal smoothing; ``update`` once per frame, in order."""
+
+    def __init__(self, config: GroundConfig | None = None) -> None:
+        self.config = config or GroundConfig()
+        self._rng = np.random.default_rng(self.config.seed)
+        self.plane: GroundPlane | None = None
+
+    def candidates(self, points: npt.NDArray[np.float32]) -> FloatArray:
+        """(N, 3) float64 candidate points (below the camera, within the lateral/depth range)."""
+        c = self.config
+        flat = points.reshape(-1, 3)
+        with np.errstate(invalid="ignore"):
+            keep = ((flat[:, 1] > c.candidate_below_fraction * c.camera_height_m)
+                    & (np.abs(flat[:, 0]) < c.max_lateral_m) & (flat[:, 2] < c.max_depth_m))
+        cand = flat[keep]
+        if len(cand) > c.max_samples:
+            cand = cand[self._rng.integers(0, len(cand), size=c.max_samples)]
+        return cand.astype(np.float64)
+
+    def update(self, points: npt.NDArray[np.float32]) -> GroundPlane | None:
+        """Fit the plane of one frame's (H, W, 3) cloud; returns the smoothed plane (or the previous)."""
+        cand = self.candidates(points)
+        if len(cand) < self.config.min_candidates:
+            log.debug("ground: %d candidates < %d, keeping the previous plane", len(cand), self.config.min_candidates)
+            return self.plane
+        fitted = fit_plane_ransac(cand, self.config, self._rng)
+        if fitted is None:
+            return self.plane
+        if self.plane is not None and plane_angle_deg(fitted.normal, self.plane.normal) > self.config.max_jump_deg:
+            log.debug("ground: normal jumped %.1f deg, keeping the previous plane",
+                      plane_angle_deg(fitted.normal, self.plane.normal))
+            return self.plane
+        self.plane = fitted if self.plane is None else self._blend(self.plane, fitted)
+        return self.plane
+
+    def _blend(self, old: GroundPlane, new: GroundPlane) -> GroundPlane:
+        w = self.config.smoothing
+        normal = w * new.normal + (1 - w) * old.normal
+        scale = np.linalg.norm(normal)
+        return GroundPlane(normal=normal / scale, offset=(w * new.offset + (1 - w) * old.offset) / scale)
+
+
+def vdisparity_pitch_height(disparity: npt.NDArray[np.float32], *, fy: float, cy: float, baseline: float,
+                            max_disparity: int = 128) -> tuple[float, float] | None:
+    """Camera pitch (rad) and height (m) from the v-disparity road line (Labayrade et al. 2002).
+
+    For a flat road seen by a camera of height h, d(v) = (b / h) (v - v0) with v0 the horizon row
+    (fx = fy), so the dominant line of the row-wise disparity histogram gives h = b / slope and
+    pitch = atan((cy - v0) / fy). Used to sanity-check the RANSAC plane; None without a road line.
+    """
+    h, _ = disparity.shape
+    valid = np.isfinite(disparity) & (disparity > 1) & (disparity < max_disparity)
+    rows = np.nonzero(valid)[0]
+    bins = disparity[valid].astype(np.int32)
+    hist = np.bincount(rows * max_disparity + bins, minlength=h * max_disparity).reshape(h, max_disparity)
+    peak_d = hist.argmax(axis=1).astype(np.float64)
+    strength = hist.max(axis=1)
+    lower = np.arange(h) > h // 2  # the road fills the lower half of a forward-looking camera
+    use = lower & (strength > max(5, 0.2 * strength[lower].max(initial=0)))
+    if use.sum() < 10:
+        return None
+    v = np.arange(h, dtype=np.float64)[use]
+    slope, intercept = np.polyfit(v, peak_d[use], 1)
+    if slope <= 0:
+        return None
+    v0 = -intercept / slope
+    return float(np.arctan2(cy - v0, fy)), float(baseline / slope)

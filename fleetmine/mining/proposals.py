@@ -1,0 +1,371 @@
+"""Category-agnostic proposals: the weight-free multi-scale ground-grid clustering (default) and
+a registry of pluggable generators (``PROPOSAL_GENERATORS``).
+
+Ground-grid clustering, after Osep et al. ICRA 2016 (tracking.md section 3 and 4.4):
+
+1. keep cloud points whose height above ground is in ``height_band``;
+2. project them onto the ground plane; BEV grid of ``cell_m`` cells; each point adds
+   ``max(1, z log2 z)`` (z = camera depth, compensates stereo sparsity), scaled to the camera's
+   focal length; divide by ``density_norm``, clip to 1, zero cells below ``noise_threshold``;
+3. for three anisotropic kernel families (r, r), (r/2, r), (r, r/2) at scales k r: Gaussian blur,
+   support = blurred > ``support_threshold``, 8-connected components (>= ``min_component_cells``),
+   quick-shift modes inside each component (each cell links to its 3x3 maximum);
+4. every component and mode is a cluster: its points -> 2D box, kept if it has enough points and
+   points / box area > ``min_box_density``;
+5. clusters of all passes are merged when both ground-box and image-box IoU exceed ``merge_iou``;
+   the number of passes a proposal survives (scale persistence) is its objectness;
+6. mask = the cluster's pixels (organised cloud), closed morphologically; geometric checks;
+   at most ``max_proposals`` by objectness.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from fleetmine.core.errors import MiningError
+from fleetmine.mining.observations import GeometryFilter, ObservationBuilder, mask_from_pixels
+from fleetmine.mining.types import FrameData, GroundPlane, Observation, ProposalGenerator
+
+__all__ = ["PROPOSAL_GENERATORS", "GroundGridProposals", "ProposalConfig", "make_proposal_generator",
+           "options_into"]
+
+log = logging.getLogger(__name__)
+IntArray = npt.NDArray[np.int64]
+F_REF = 721.5377  # KITTI focal length the density constants were tuned for
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProposalConfig:
+    """Ground-grid proposal parameters (ciwt defaults unless noted; lengths in metres)."""
+
+    height_band: tuple[float, float] = (0.1, 3.0)
+    lateral_range_m: float = 40.0
+    depth_range_m: float = 60.0
+    cell_m: float = 0.1
+    density_norm: float = 1500.0
+    noise_threshold: float = 0.2
+    kernel_radius_cells: float = 2.0
+    scales: tuple[float, ...] = (1.0, 2.0, 4.0)  # ciwt: 1..10
+    support_threshold: float = 0.02
+    min_component_cells: int = 10
+    quickshift: bool = True
+    min_points: int = 100  # at KITTI focal length; scaled by (fx / 721.5)^2, floor 15
+    min_box_density: float = 0.2
+    merge_iou: float = 0.8
+    max_proposals: int = 300
+    mask_closing_px: int = 2
+    stride: int = 1  # use every stride-th pixel row/column of the cloud
+
+    def __post_init__(self) -> None:
+        lo, hi = self.height_band
+        if not 0 <= lo < hi:
+            raise MiningError(f"height_band {self.height_band} must be increasing and non-negative.")
+        if self.cell_m <= 0 or self.lateral_range_m <= 0 or self.depth_range_m <= 0:
+            raise MiningError("the ground grid needs positive cell size and ranges.")
+        if not self.scales or min(self.scales) <= 0:
+            raise MiningError(f"scales {self.scales} must be a non-empty list of positive factors.")
+        if self.max_proposals < 1 or self.stride < 1:
+            raise MiningError("max_proposals and stride must be at least 1.")
+
+
+def options_into(cls: type, options: Mapping[str, Any], what: str) -> Any:
+    """``cls(**options)`` for a frozen config dataclass, with a clear error on unknown keys."""
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise MiningError(f"{what} has no option(s) {unknown}; known options: {sorted(known)}.")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
+    return cls(**values)
+
+
+def ground_axes(ground: GroundPlane) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Unit lateral and forward axes in the ground plane (close to camera x and z)."""
+    n = ground.normal
+    fwd = np.array([0.0, 0.0, 1.0]) - n[2] * n
+    fwd /= np.linalg.norm(fwd)
+    return np.cross(fwd, n), fwd
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Grid:
+    """Points of one frame binned into BEV cells; pixels sorted by cell."""
+
+    shape: tuple[int, int]          # (rows = depth, cols = lateral)
+    density: npt.NDArray[np.float32]
+    cell_of_sorted: IntArray        # cell index per sorted point
+    pixels_sorted: IntArray         # flat pixel index per sorted point
+    cell_start: IntArray            # (n_cells + 1,) offsets into the sorted arrays
+    cell_rmin: IntArray             # per cell: pixel row/col extremes (for 2D boxes)
+    cell_rmax: IntArray
+    cell_cmin: IntArray
+    cell_cmax: IntArray
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Clusters:
+    """Candidate clusters of one pass: cell members and boxes."""
+
+    cells: list[IntArray]
+    bev: npt.NDArray[np.float64]    # (n, 4) row0, col0, row1, col1 (inclusive-exclusive)
+    img: npt.NDArray[np.float64]    # (n, 4) x0, y0, x1, y1 pixels
+    npts: IntArray
+
+
+class GroundGridProposals:
+    """The weight-free default ``ProposalGenerator`` (name ``ground_grid``)."""
+
+    name = "ground_grid"
+
+    def __init__(self, config: ProposalConfig | None = None, *, geometry: GeometryFilter | None = None,
+                 seed: int = 0) -> None:
+        self.config = config or ProposalConfig()
+        self.builder = ObservationBuilder(geometry, seed=seed)
+
+    # -- grid ------------------------------------------------------------------------------
+    def grid(self, frame: FrameData) -> _Grid | None:
+        c, ground = self.config, frame.ground
+        if ground is None:
+            return None
+        h, w = frame.depth.shape
+        pts = frame.points[::c.stride, ::c.stride].reshape(-1, 3)
+        rows_px, cols_px = np.mgrid[0:h:c.stride, 0:w:c.stride]
+        flat_px = (rows_px * w + cols_px).reshape(-1)
+        with np.errstate(invalid="ignore"):
+            height = pts @ ground.normal.astype(np.float32) + np.float32(ground.offset)
+            keep = (height > c.height_band[0]) & (height < c.height_band[1])
+        pts, flat_px = pts[keep], flat_px[keep]
+        lateral_axis, forward_axis = ground_axes(ground)
+        lat = pts @ lateral_axis.astype(np.float32)
+        fwd = pts @ forward_axis.astype(np.float32)
+        n_rows, n_cols = int(round(c.depth_range_m / c.cell_m)), int(round(c.lateral_range_m / c.cell_m))
+        col = np.floor((lat + c.lateral_range_m / 2) / c.cell_m).astype(np.int64)
+        row = np.floor(fwd / c.cell_m).astype(np.int64)
+        inside = (col >= 0) & (col < n_cols) & (row >= 0) & (row < n_rows)
+        row, col, flat_px, z = row[inside], col[inside], flat_px[inside], pts[inside, 2]
+        if len(row):  # crop the grid to the occupied area plus the widest blur's reach
+            margin = int(np.ceil(3 * max(self.passes()[i][j] for i in range(len(self.passes())) for j in (0, 1)))) + 2
+            r0, c0 = max(int(row.min()) - margin, 0), max(int(col.min()) - margin, 0)
+            n_rows, n_cols = min(int(row.max()) + margin + 1, n_rows) - r0, min(int(col.max()) + margin + 1, n_cols) - c0
+            row, col = row - r0, col - c0
+        cell = row * n_cols + col
+        zc = np.maximum(z, 1.0)
+        weight = np.maximum(1.0, zc * np.log2(zc)) * ((F_REF / frame.calibration.fx) ** 2 * c.stride**2)
+        n_cells = n_rows * n_cols
+        density = np.bincount(cell, weights=weight, minlength=n_cells) / c.density_norm
+        density = np.clip(density, 0.0, 1.0).astype(np.float32)
+        density[density < c.noise_threshold] = 0.0
+        order = np.argsort(cell, kind="stable")
+        cell_sorted, px_sorted = cell[order], flat_px[order]
+        start = np.searchsorted(cell_sorted, np.arange(n_cells + 1))
+        prow, pcol = np.divmod(px_sorted, w)
+        return _Grid(shape=(n_rows, n_cols), density=density.reshape(n_rows, n_cols),
+                     cell_of_sorted=cell_sorted, pixels_sorted=px_sorted, cell_start=start,
+                     **_cell_extremes(cell_sorted, prow, pcol, start, n_cells))
+
+    # -- clustering ------------------------------------------------------------------------
+    def passes(self) -> list[tuple[float, float]]:
+        """(sigma_lateral, sigma_depth) in cells of every blur pass, scale by scale."""
+        r = self.config.kernel_radius_cells
+        return [(k * sx, k * sz) for k in self.config.scales for sx, sz in ((r, r), (r / 2, r), (r, r / 2))]
+
+    # -- merge and build -------------------------------------------------------------------
+    def propose(self, frame: FrameData) -> list[Observation]:
+        grid = self.grid(frame)
+        if grid is None:
+            return []
+        scale = (frame.calibration.fx / F_REF) ** 2 / self.config.stride**2
+        min_pts = max(15, int(self.config.min_points * scale))
+        merged: list[list[IntArray]] = []
+        persistence: list[int] = []
+        acc_bev: list[npt.NDArray[np.float64]] = []
+        acc_img: list[npt.NDArray[np.float64]] = []
+        passes = self.passes()
+        for sigma in passes:
+            clusters = self.cluster_pass(grid, sigma, min_pts)
+            for i in range(len(clusters.cells)):
+                j = _match(acc_bev, acc_img, clusters.bev[i], clusters.img[i], self.config.merge_iou)
+                if j is None:
+                    merged.append([clusters.cells[i]])
+                    persistence.append(1)
+                    acc_bev.append(clusters.bev[i])
+                    acc_img.append(clusters.img[i])
+                else:
+                    merged[j].append(clusters.cells[i])
+                    persistence[j] += 1
+        return self._observations(frame, grid, merged, persistence, len(passes))
+
+    def cluster_pass(self, grid: _Grid, sigma: tuple[float, float], min_pts: int) -> _Clusters:
+        """Candidate clusters of one blur pass (components and their quick-shift modes)."""
+        c = self.config
+        blurred = cv2.GaussianBlur(grid.density, (0, 0), sigmaX=sigma[0], sigmaY=sigma[1],
+                                   borderType=cv2.BORDER_CONSTANT)
+        support = blurred > c.support_threshold
+        _, comp, stats, _ = cv2.connectedComponentsWithStats(support.astype(np.uint8), connectivity=8)
+        big = stats[:, cv2.CC_STAT_AREA] >= c.min_component_cells
+        big[0] = False
+        labels = np.where(big[comp], comp, 0).reshape(-1)
+        groups = [labels]
+        if c.quickshift:
+            groups.append(_quickshift_modes(blurred, (labels > 0).reshape(blurred.shape)))
+        return _clusters_from_labels(grid, groups, min_pts, c.min_box_density * c.stride**-2)
+
+    def _observations(self, frame: FrameData, grid: _Grid, merged: list[list[IntArray]],
+                      persistence: list[int], n_passes: int) -> list[Observation]:
+        order = np.argsort(-np.asarray(persistence), kind="stable")
+        out: list[Observation] = []
+        for j in order:
+            if len(out) >= self.config.max_proposals:
+                break
+            cells = np.unique(np.concatenate(merged[j])) if len(merged[j]) > 1 else merged[j][0]
+            pixels = _gather(grid, cells)
+            mask = mask_from_pixels(pixels, frame.depth.shape, close=self.config.mask_closing_px * self.config.stride)
+            obs = self.builder.build(frame, pixels, persistence[j] / n_passes, mask=mask)
+            if obs is not None:
+                out.append(obs)
+        return out
+
+
+def _cell_extremes(cell: IntArray, prow: IntArray, pcol: IntArray, start: IntArray, n_cells: int) -> dict[str, IntArray]:
+    """Per-cell min/max pixel row and column (empty cells: min = large, max = -1)."""
+    out = {}
+    occupied = np.flatnonzero(start[1:] > start[:-1])
+    for name, values, fn, fill in (("cell_rmin", prow, np.minimum, 1 << 30), ("cell_rmax", prow, np.maximum, -1),
+                                   ("cell_cmin", pcol, np.minimum, 1 << 30), ("cell_cmax", pcol, np.maximum, -1)):
+        arr = np.full(n_cells, fill, np.int64)
+        if len(values):
+            arr[occupied] = fn.reduceat(values, start[occupied])
+        out[name] = arr
+    return out
+
+
+def _quickshift_modes(blurred: npt.NDArray[np.float32], support: npt.NDArray[np.bool_]) -> IntArray:
+    """(rows*cols,) label per cell = 1 + flat index of its quick-shift mode (0 outside support)."""
+    rows, cols = blurred.shape
+    padded = np.full((rows + 2, cols + 2), -np.inf, np.float32)
+    padded[1:-1, 1:-1] = np.where(support, blurred, -np.inf)
+    pflat = padded.reshape(-1)
+    idx = np.flatnonzero(support.reshape(-1))
+    r, cc = np.divmod(idx, cols)
+    pidx = (r + 1) * (cols + 2) + cc + 1
+    offs = np.array([dr * (cols + 2) + dc for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
+    best = pidx + offs[np.argmax(pflat[pidx[:, None] + offs[None, :]], axis=1)]
+    parent = np.arange(len(pflat))
+    parent[pidx] = best
+    for _ in range(64):
+        nxt = parent[parent[pidx]]
+        if np.array_equal(nxt, parent[pidx]):
+            break
+        parent[pidx] = nxt
+    mode = parent[pidx]
+    mr, mc = np.divmod(mode, cols + 2)
+    labels = np.zeros(rows * cols, np.int64)
+    labels[idx] = (mr - 1) * cols + (mc - 1) + 1
+    return labels
+
+
+def _clusters_from_labels(grid: _Grid, groups: list[IntArray], min_pts: int, min_density: float) -> _Clusters:
+    """Clusters of occupied cells for each labelling in ``groups`` (0 = none); duplicates dropped."""
+    counts_all = np.diff(grid.cell_start)
+    occupied = np.flatnonzero(counts_all)
+    cols = grid.shape[1]
+    cells_out: list[IntArray] = []
+    bev_out, img_out, npts_out = [], [], []
+    seen: set[tuple[int, int]] = set()
+    for labels in groups:
+        lab = labels[occupied]
+        cells = occupied[lab > 0]
+        lab = lab[lab > 0]
+        if len(cells) == 0:
+            continue
+        order = np.argsort(lab, kind="stable")
+        cells, lab = cells[order], lab[order]
+        starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
+        npts = np.add.reduceat(counts_all[cells], starts)
+        r, c = np.divmod(cells, cols)
+        box = np.stack([np.minimum.reduceat(grid.cell_cmin[cells], starts), np.minimum.reduceat(grid.cell_rmin[cells], starts),
+                        np.maximum.reduceat(grid.cell_cmax[cells], starts) + 1,
+                        np.maximum.reduceat(grid.cell_rmax[cells], starts) + 1], axis=1).astype(np.float64)
+        bev = np.stack([np.minimum.reduceat(r, starts), np.minimum.reduceat(c, starts),
+                        np.maximum.reduceat(r, starts) + 1, np.maximum.reduceat(c, starts) + 1], axis=1).astype(np.float64)
+        area = (box[:, 2] - box[:, 0]) * (box[:, 3] - box[:, 1])
+        good = (npts >= min_pts) & (npts / np.maximum(area, 1.0) > min_density)
+        ends = np.r_[starts[1:], len(cells)]
+        for k in np.flatnonzero(good):
+            key = (int(cells[starts[k]]), int(ends[k] - starts[k]))
+            if key in seen:  # a component with a single mode appears in both labellings
+                continue
+            seen.add(key)
+            cells_out.append(cells[starts[k]:ends[k]])
+            bev_out.append(bev[k])
+            img_out.append(box[k])
+            npts_out.append(npts[k])
+    empty = np.zeros((0, 4))
+    return _Clusters(cells=cells_out, bev=np.array(bev_out) if bev_out else empty,
+                     img=np.array(img_out) if img_out else empty, npts=np.array(npts_out, np.int64))
+
+
+def box_iou(box: npt.NDArray[np.float64], boxes: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """IoU of one (4,) box against (n, 4) boxes, all (x0, y0, x1, y1) with exclusive ends."""
+    ix = np.clip(np.minimum(box[2], boxes[:, 2]) - np.maximum(box[0], boxes[:, 0]), 0, None)
+    iy = np.clip(np.minimum(box[3], boxes[:, 3]) - np.maximum(box[1], boxes[:, 1]), 0, None)
+    inter = ix * iy
+    area = (box[2] - box[0]) * (box[3] - box[1])
+    areas = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    return inter / np.maximum(area + areas - inter, 1e-9)
+
+
+def _match(acc_bev: list, acc_img: list, bev: npt.NDArray[np.float64], img: npt.NDArray[np.float64],
+           threshold: float) -> int | None:
+    if not acc_bev:
+        return None
+    both = np.minimum(box_iou(bev, np.asarray(acc_bev)), box_iou(img, np.asarray(acc_img)))
+    j = int(np.argmax(both))
+    return j if both[j] > threshold else None
+
+
+def _gather(grid: _Grid, cells: IntArray) -> IntArray:
+    """Flat pixel indices of all points in ``cells``."""
+    starts, ends = grid.cell_start[cells], grid.cell_start[cells + 1]
+    lengths = ends - starts
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    offsets = np.repeat(starts - np.r_[0, np.cumsum(lengths)[:-1]], lengths)
+    return grid.pixels_sorted[np.arange(total) + offsets]
+
+
+# -- registry -------------------------------------------------------------------------------
+
+def _make_ground_grid(**options: Any) -> ProposalGenerator:
+    seed = int(options.pop("seed", 0))
+    geometry = options.pop("geometry", None)
+    if isinstance(geometry, Mapping):
+        geometry = options_into(GeometryFilter, geometry, "the geometric filter")
+    return GroundGridProposals(options_into(ProposalConfig, options, "the ground_grid proposal generator"),
+                               geometry=geometry, seed=seed)
+
+
+def _make_maskrcnn(**options: Any) -> ProposalGenerator:
+    from fleetmine.mining.proposals_maskrcnn import MaskRCNNProposals
+
+    return MaskRCNNProposals.from_options(**options)
+
+
+PROPOSAL_GENERATORS: dict[str, Callable[..., ProposalGenerator]] = {
+    "ground_grid": _make_ground_grid,
+    "maskrcnn": _make_maskrcnn,
+}
+
+
+def make_proposal_generator(name: str = "ground_grid", **options: Any) -> ProposalGenerator:
+    """A proposal generator from the registry; ``options`` go to its config."""
+    if name not in PROPOSAL_GENERATORS:
+        raise MiningError(f"proposal generator {name!r} is unknown; available: {sorted(PROPOSAL_GENERATORS)}.")
+    return PROPOSAL_GENERATORS[name](**options)
