@@ -1,0 +1,59 @@
+"""Cheap structural checks of PNG bytes, so passthrough never copies a broken file into MCAP.
+
+``png_info`` walks the chunk list (no decompression, no CRC): it catches truncation, garbage and
+files that are not PNG at all, and returns the size and colour type from IHDR. Decoding is left
+to whoever needs pixels.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+__all__ = ["PngError", "PngInfo", "png_info"]
+
+_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_CHUNK_HEADER = struct.Struct(">I4s")
+_IHDR = struct.Struct(">IIBBBBB")
+# colour type -> channels
+_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
+
+
+class PngError(ValueError):
+    """The bytes are not a complete PNG file (the reason is the message)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PngInfo:
+    width: int
+    height: int
+    bit_depth: int
+    channels: int
+
+
+def png_info(data: bytes | memoryview) -> PngInfo:
+    """Size and pixel layout of a PNG; raises PngError if it is truncated or malformed."""
+    view = memoryview(data)
+    if len(view) < 8 + 25 + 12 or bytes(view[:8]) != _SIGNATURE:
+        raise PngError("it does not start with the PNG signature" if len(view) >= 8 else "it is too short to be a PNG")
+    length, kind = _CHUNK_HEADER.unpack_from(view, 8)
+    if kind != b"IHDR" or length != 13:
+        raise PngError("its first chunk is not a 13-byte IHDR")
+    width, height, depth, colour, _, _, _ = _IHDR.unpack_from(view, 16)
+    if width == 0 or height == 0 or colour not in _CHANNELS:
+        raise PngError(f"its IHDR is invalid ({width}x{height}, colour type {colour})")
+    offset, end, seen_data = 8, len(view), False
+    while True:
+        if offset + 12 > end:
+            raise PngError(f"it is truncated at byte {end} (no IEND chunk)")
+        length, kind = _CHUNK_HEADER.unpack_from(view, offset)
+        offset += 12 + length
+        if offset > end:
+            raise PngError(f"chunk {kind!r} runs past the end of the file (truncated at byte {end})")
+        if kind == b"IDAT":
+            seen_data = True
+        elif kind == b"IEND":
+            break
+    if not seen_data:
+        raise PngError("it has no image data (IDAT chunk)")
+    return PngInfo(width=width, height=height, bit_depth=depth, channels=_CHANNELS[colour])

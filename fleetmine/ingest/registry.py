@@ -1,0 +1,15 @@
+"""The registry of source formats (as rosbags' ``STORAGE_PLUGINS``): name -> ``Source``.
+
+Detection tries the sources in this order; a new format registers itself by adding an entry.
+"""
+
+from __future__ import annotations
+
+from fleetmine.ingest.base import Source
+from fleetmine.ingest.kitti import KittiSource
+
+__all__ = ["SOURCES"]
+
+SOURCES: dict[str, Source] = {
+    "kitti": KittiSource(),
+}
