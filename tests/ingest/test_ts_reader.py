@@ -1,0 +1,40 @@
+"""A second, independent MCAP implementation reads our output: TypeScript @mcap/core + protobufjs."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import pytest
+from helpers_ts import decode_with_ts, node_available, summary_with_ts
+from ingest_builders import write_kitti
+
+from fleetmine.ingest import ingest_path
+
+pytestmark = pytest.mark.skipif(not node_available(), reason="node/npm not installed")
+
+
+def test_typescript_reader_decodes_images_calibration_and_metadata(tmp_path: Path) -> None:
+    tree = write_kitti(tmp_path / "raw", frames=3)
+    out = tmp_path / "d.mcap"
+    summary = ingest_path(tree.drive, out, vehicle="car-7")
+    ts = summary_with_ts(out)
+    assert {c["topic"]: c["schema"] for c in ts["channels"]}["/cam_left/image"] == "foxglove.CompressedImage"
+    assert {k: int(v) for k, v in ts["counts"].items()} == dict(summary.frames)
+    assert ts["metadata"]["fleetmine.recording"]["vehicle"] == "car-7"
+    assert "calib_cam_to_cam.txt" in {a["name"] for a in ts["attachments"]}
+
+    rows = decode_with_ts(out, ["/cam_left/image", "/cam_right/calibration", "/gps"])
+    images = [r for r in rows if r["topic"] == "/cam_left/image"]
+    assert [int(r["logTime"]) for r in images] == tree.times["image_02"]
+    for row, png in zip(images, tree.images["image_02"], strict=True):
+        data = row["message"]["data"]
+        assert data["$bytes"] == len(png) and data["sha256"] == hashlib.sha256(png).hexdigest()
+        assert row["message"]["format"] == "png"
+        stamp = row["message"]["timestamp"]
+        assert int(stamp["seconds"]) * 10**9 + stamp["nanos"] == int(row["logTime"])
+    calib = next(r for r in rows if r["topic"] == "/cam_right/calibration")["message"]
+    assert calib["P"][3] == pytest.approx(-339.5242) and calib["K"][0] == pytest.approx(721.5377)
+    assert (calib["width"], calib["height"]) == (48, 16) and calib["frame_id"] == "cam_right"
+    fix = next(r for r in rows if r["topic"] == "/gps")["message"]
+    assert fix["latitude"] == pytest.approx(49.015003823272)
