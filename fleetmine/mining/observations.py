@@ -9,6 +9,7 @@ depth-noise model along the ray); both plus CAMOT's prior +0.5 m^2 on var(x) and
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,7 @@ __all__ = ["GeometryFilter", "ObservationBuilder", "rgbd_covariance", "stereo_co
 
 FloatArray = npt.NDArray[np.float64]
 MAX_POINTS = 2000
+STAT_POINTS = 256
 
 
 def stereo_covariance(position: FloatArray, calibration: CameraCalibration, baseline: float, *,
@@ -67,56 +69,89 @@ class GeometryFilter:
     max_bottom_m: float = 2.0   # the lowest point must be this close to the ground
     min_points: int = 10
 
-    def accepts(self, obs: Observation, ground: GroundPlane, heights: FloatArray) -> bool:
-        h = float(ground.distance(obs.position))
-        foot = obs.footpoint
-        return (self.min_height_m < h < self.max_height_m and abs(foot[0]) < self.max_lateral_m
-                and 0.0 < foot[2] < self.max_depth_m and len(heights) >= self.min_points
-                and float(heights.max()) >= self.min_top_m and float(heights.min()) <= self.max_bottom_m)
-
 
 class ObservationBuilder:
-    """Builds observations from pixel sets of one frame; seeded point subsampling."""
+    """Builds observations from pixel sets of one frame, vectorised over the sets.
+
+    Statistics (median position, quantile extents, geometric checks) use an evenly strided sample
+    of ``STAT_POINTS`` points per set; ``Observation.points`` holds up to ``MAX_POINTS``.
+    """
 
     def __init__(self, geometry: GeometryFilter | None = None, *, seed: int = 0) -> None:
         self.geometry = geometry or GeometryFilter()
-        self._rng = np.random.default_rng(seed)
+        self.seed = seed
 
-    def covariance(self, frame: FrameData, position: FloatArray) -> FloatArray:
+    def covariances(self, frame: FrameData, positions: FloatArray) -> FloatArray:
+        """(P, 3, 3) covariances of (P, 3) positions."""
         if frame.baseline > 0:
-            return stereo_covariance(position, frame.calibration, frame.baseline,
-                                     pixel_variance=max(frame.disparity_sigma_px, 1e-3))
-        return rgbd_covariance(position, frame.calibration)
+            return stereo_covariances(positions, frame.calibration, frame.baseline,
+                                      pixel_variance=max(frame.disparity_sigma_px, 1e-3))
+        return np.stack([rgbd_covariance(p, frame.calibration) for p in positions]) if len(positions) else np.zeros((0, 3, 3))
 
     def build(self, frame: FrameData, pixels: npt.NDArray[np.intp], score: float, *,
               mask: Mask | None = None) -> Observation | None:
-        """Observation of the flat pixel indices ``pixels`` (valid-depth pixels of the proposal).
+        """Observation of the flat pixel indices ``pixels`` (valid-depth pixels of the proposal),
+        or None when the geometric checks fail; ``mask`` defaults to the pixel set itself."""
+        out = self.build_many(frame, [pixels], [score], masks=None if mask is None else [mask], limit=1)
+        return out[0] if out else None
 
-        ``mask`` defaults to the pixel set itself; returns None when the geometric checks fail.
-        """
-        if frame.ground is None or len(pixels) < self.geometry.min_points:
-            return None
-        pts = frame.points.reshape(-1, 3)[pixels]
-        pts = pts[np.isfinite(pts[:, 2])]
-        if len(pts) < self.geometry.min_points:
-            return None
-        heights = frame.ground.distance(pts)
-        stacked = np.column_stack([pts, heights])
-        lo, mid, hi = np.quantile(stacked, [0.02, 0.5, 0.98], axis=0)
-        position = mid[:3].astype(np.float64)
-        if not self.geometry.min_height_m < float(frame.ground.distance(position)) < self.geometry.max_height_m:
-            return None
-        footpoint = frame.ground.project(position)
-        extent = np.array([hi[0] - lo[0], max(float(hi[3]), 0.0), hi[2] - lo[2]])
-        if mask is None:
-            mask = mask_from_pixels(pixels, frame.depth.shape)
-        if len(pts) > MAX_POINTS:
-            pts = pts[np.sort(self._rng.choice(len(pts), MAX_POINTS, replace=False))]
-        obs = Observation(frame_index=frame.index, timestamp_ns=frame.timestamp_ns, mask=mask,
-                          points=np.ascontiguousarray(pts, dtype=np.float32), position=position,
-                          footpoint=footpoint, covariance=self.covariance(frame, position), extent=extent,
-                          score=float(np.clip(score, 0.0, 1.0)))
-        return obs if self.geometry.accepts(obs, frame.ground, heights) else None
+    def build_many(self, frame: FrameData, pixel_sets: Sequence[npt.NDArray[np.intp]], scores: Sequence[float], *,
+                   masks: Sequence[Mask] | None = None, limit: int | None = None,
+                   close_px: int = 0) -> list[Observation]:
+        """Observations of several pixel sets (in the given order) that pass the geometric checks,
+        at most ``limit``; masks are built from the pixels (closed by ``close_px``) when not given."""
+        g = self.geometry
+        ground = frame.ground
+        sizes = np.array([len(p) for p in pixel_sets], np.int64)
+        keep = np.flatnonzero(sizes >= g.min_points)
+        if ground is None or len(keep) == 0:
+            return []
+        flat_points = frame.points.reshape(-1, 3)
+        concat = np.concatenate([pixel_sets[i] for i in keep])
+        n = sizes[keep]
+        offsets = np.r_[0, np.cumsum(n)[:-1]]
+        frac = np.linspace(0.0, 1.0, STAT_POINTS)
+        sample = concat[offsets[:, None] + np.round(frac[None, :] * (n[:, None] - 1)).astype(np.int64)]
+        pts = flat_points[sample].astype(np.float64)                       # (P, K, 3)
+        heights = pts @ ground.normal + ground.offset                        # (P, K)
+        stacked = np.concatenate([pts, heights[..., None]], axis=2)
+        lo, mid, hi = np.quantile(stacked, [0.02, 0.5, 0.98], axis=1)      # (P, 4) each
+        positions = mid[:, :3]
+        feet = ground.project(positions)
+        centre_h = ground.distance(positions)
+        ok = ((centre_h > g.min_height_m) & (centre_h < g.max_height_m) & (np.abs(feet[:, 0]) < g.max_lateral_m)
+              & (feet[:, 2] > 0) & (feet[:, 2] < g.max_depth_m) & (hi[:, 3] >= g.min_top_m) & (lo[:, 3] <= g.max_bottom_m)
+              & np.isfinite(positions).all(axis=1))
+        chosen = np.flatnonzero(ok)[:limit] if limit is not None else np.flatnonzero(ok)
+        covs = self.covariances(frame, positions[chosen])
+        out: list[Observation] = []
+        for c, j in enumerate(chosen):
+            i = keep[j]
+            pixels = pixel_sets[i]
+            sub = pixels if len(pixels) <= MAX_POINTS else pixels[np.linspace(0, len(pixels) - 1, MAX_POINTS).astype(np.intp)]
+            mask = masks[i] if masks is not None else mask_from_pixels(pixels, frame.depth.shape, close=close_px)
+            extent = np.array([hi[j, 0] - lo[j, 0], max(float(hi[j, 3]), 0.0), hi[j, 2] - lo[j, 2]])
+            out.append(Observation(
+                frame_index=frame.index, timestamp_ns=frame.timestamp_ns, mask=mask,
+                points=np.ascontiguousarray(flat_points[sub], dtype=np.float32), position=positions[j].copy(),
+                footpoint=feet[j].copy(), covariance=covs[c], extent=extent,
+                score=float(np.clip(scores[i], 0.0, 1.0))))
+        return out
+
+
+def stereo_covariances(positions: FloatArray, calibration: CameraCalibration, baseline: float, *,
+                       pixel_variance: float = 0.5, prior: tuple[float, float, float] = (0.5, 0.0, 0.18)) -> FloatArray:
+    """Vectorised ``stereo_covariance`` of (P, 3) positions -> (P, 3, 3)."""
+    p = np.asarray(positions, np.float64).reshape(-1, 3)
+    z = np.maximum(p[:, 2], 1e-3)
+    fx, fy = calibration.fx, calibration.fy
+    info = np.zeros((len(p), 3, 3))
+    for xc in (p[:, 0], p[:, 0] - baseline):
+        jac = np.zeros((len(p), 2, 3))
+        jac[:, 0, 0], jac[:, 0, 2] = fx / z, -fx * xc / z**2
+        jac[:, 1, 1], jac[:, 1, 2] = fy / z, -fy * p[:, 1] / z**2
+        info += np.einsum("pki,pkj->pij", jac, jac) / pixel_variance
+    return np.linalg.inv(info + 1e-12 * np.eye(3)) + np.diag(prior)
 
 
 def mask_from_pixels(pixels: npt.NDArray[np.intp], image_size: tuple[int, int], *, close: int = 0) -> Mask:

@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
-from fleetmine.mining.observations import GeometryFilter, ObservationBuilder, mask_from_pixels
+from fleetmine.mining.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, GroundPlane, Observation, ProposalGenerator
 
 __all__ = ["PROPOSAL_GENERATORS", "GroundGridProposals", "ProposalConfig", "make_proposal_generator",
@@ -184,21 +184,28 @@ class GroundGridProposals:
         min_pts = max(15, int(self.config.min_points * scale))
         merged: list[list[IntArray]] = []
         persistence: list[int] = []
-        acc_bev: list[npt.NDArray[np.float64]] = []
-        acc_img: list[npt.NDArray[np.float64]] = []
+        acc_bev = np.zeros((0, 4))
+        acc_img = np.zeros((0, 4))
         passes = self.passes()
         for sigma in passes:
             clusters = self.cluster_pass(grid, sigma, min_pts)
-            for i in range(len(clusters.cells)):
-                j = _match(acc_bev, acc_img, clusters.bev[i], clusters.img[i], self.config.merge_iou)
-                if j is None:
-                    merged.append([clusters.cells[i]])
-                    persistence.append(1)
-                    acc_bev.append(clusters.bev[i])
-                    acc_img.append(clusters.img[i])
-                else:
-                    merged[j].append(clusters.cells[i])
-                    persistence[j] += 1
+            target = _merge_targets(acc_bev, acc_img, clusters, self.config.merge_iou)
+            new_bev, new_img = [], []
+            for i, j in enumerate(target):
+                if j <= -2:  # same proposal as an earlier cluster of this pass
+                    j = target[-j - 2]
+                    target[i] = j
+                elif j < 0:
+                    target[i] = j = len(merged)
+                    merged.append([])
+                    persistence.append(0)
+                    new_bev.append(clusters.bev[i])
+                    new_img.append(clusters.img[i])
+                merged[j].append(clusters.cells[i])
+                persistence[j] += 1
+            if new_bev:
+                acc_bev = np.vstack([acc_bev, new_bev])
+                acc_img = np.vstack([acc_img, new_img])
         return self._observations(frame, grid, merged, persistence, len(passes))
 
     def cluster_pass(self, grid: _Grid, sigma: tuple[float, float], min_pts: int) -> _Clusters:
@@ -218,18 +225,12 @@ class GroundGridProposals:
 
     def _observations(self, frame: FrameData, grid: _Grid, merged: list[list[IntArray]],
                       persistence: list[int], n_passes: int) -> list[Observation]:
-        order = np.argsort(-np.asarray(persistence), kind="stable")
-        out: list[Observation] = []
-        for j in order:
-            if len(out) >= self.config.max_proposals:
-                break
-            cells = np.unique(np.concatenate(merged[j])) if len(merged[j]) > 1 else merged[j][0]
-            pixels = _gather(grid, cells)
-            mask = mask_from_pixels(pixels, frame.depth.shape, close=self.config.mask_closing_px * self.config.stride)
-            obs = self.builder.build(frame, pixels, persistence[j] / n_passes, mask=mask)
-            if obs is not None:
-                out.append(obs)
-        return out
+        order = np.argsort(-np.asarray(persistence), kind="stable")[:2 * self.config.max_proposals]
+        pixel_sets = [_gather(grid, np.unique(np.concatenate(merged[j])) if len(merged[j]) > 1 else merged[j][0])
+                      for j in order]
+        scores = [persistence[j] / n_passes for j in order]
+        return self.builder.build_many(frame, pixel_sets, scores, limit=self.config.max_proposals,
+                                       close_px=self.config.mask_closing_px * self.config.stride)
 
 
 def _cell_extremes(cell: IntArray, prow: IntArray, pcol: IntArray, start: IntArray, n_cells: int) -> dict[str, IntArray]:
@@ -321,13 +322,38 @@ def box_iou(box: npt.NDArray[np.float64], boxes: npt.NDArray[np.float64]) -> npt
     return inter / np.maximum(area + areas - inter, 1e-9)
 
 
-def _match(acc_bev: list, acc_img: list, bev: npt.NDArray[np.float64], img: npt.NDArray[np.float64],
-           threshold: float) -> int | None:
-    if not acc_bev:
-        return None
-    both = np.minimum(box_iou(bev, np.asarray(acc_bev)), box_iou(img, np.asarray(acc_img)))
-    j = int(np.argmax(both))
-    return j if both[j] > threshold else None
+def _iou_matrix(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = ix * iy
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
+
+
+def _merge_targets(acc_bev: npt.NDArray[np.float64], acc_img: npt.NDArray[np.float64], clusters: _Clusters,
+                   threshold: float) -> list[int]:
+    """For each cluster of a pass: the accepted proposal it merges into (both IoUs > threshold),
+    an earlier cluster of the same pass (encoded -(k + 2), resolved by the caller's order), or -1."""
+    n = len(clusters.cells)
+    if n == 0:
+        return []
+    target = np.full(n, -1, np.int64)
+    if len(acc_bev):
+        both = np.minimum(_iou_matrix(clusters.bev, acc_bev), _iou_matrix(clusters.img, acc_img))
+        best = both.argmax(axis=1)
+        hit = both[np.arange(n), best] > threshold
+        target[hit] = best[hit]
+    free = np.flatnonzero(target < 0)
+    out = target.tolist()
+    if len(free) > 1:  # components and their dominant mode often coincide within one pass
+        inner = np.minimum(_iou_matrix(clusters.bev[free], clusters.bev[free]),
+                           _iou_matrix(clusters.img[free], clusters.img[free])) > threshold
+        for a_pos in range(1, len(free)):
+            earlier = np.flatnonzero(inner[a_pos, :a_pos])
+            if len(earlier):
+                out[free[a_pos]] = -(int(free[earlier[0]]) + 2)
+    return out
 
 
 def _gather(grid: _Grid, cells: IntArray) -> IntArray:

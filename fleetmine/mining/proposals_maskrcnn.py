@@ -79,13 +79,8 @@ class MaskRCNNProposals:
     def propose(self, frame: FrameData) -> list[Observation]:
         scores, masks = self.detect(frame.image)
         valid = np.isfinite(frame.depth).reshape(-1)
-        out: list[Observation] = []
-        for i in np.argsort(-scores, kind="stable"):
-            if len(out) >= self.config.max_proposals:
-                break
-            full = masks[i]
-            pixels = np.flatnonzero(full.reshape(-1) & valid)
-            obs = self.builder.build(frame, pixels, float(scores[i]), mask=Mask.from_full(full))
-            if obs is not None:
-                out.append(obs)
-        return out
+        order = np.argsort(-scores, kind="stable")
+        pixel_sets = [np.flatnonzero(masks[i].reshape(-1) & valid) for i in order]
+        return self.builder.build_many(frame, pixel_sets, [float(scores[i]) for i in order],
+                                       masks=[Mask.from_full(masks[i]) for i in order],
+                                       limit=self.config.max_proposals)
