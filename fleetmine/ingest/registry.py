@@ -7,9 +7,11 @@ from __future__ import annotations
 
 from fleetmine.ingest.base import Source
 from fleetmine.ingest.kitti import KittiSource
+from fleetmine.ingest.robotcar import RobotCarSource
 
 __all__ = ["SOURCES"]
 
 SOURCES: dict[str, Source] = {
     "kitti": KittiSource(),
+    "robotcar": RobotCarSource(),
 }

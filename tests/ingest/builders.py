@@ -118,3 +118,56 @@ def write_kitti(base: Path, *, frames: int = 4, cams: Sequence[str] = ("image_02
     if oxts:
         (drive / "oxts" / "dataformat.txt").write_text("lat:   latitude of the oxts-unit (deg)\n")
     return KittiTree(base=base, drive=drive, times=times, images=images)
+
+
+# -- Oxford RobotCar -------------------------------------------------------------------------
+RC_T0_US = 1418381798076682
+
+
+def smooth_rgb(width: int, height: int, seed: int = 0) -> np.ndarray:
+    """A smooth colour image (demosaicing is accurate on it), (H, W, 3) uint8 RGB."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:height, 0:width].astype(np.float64)
+    channels = [127 + 100 * np.sin(x / rng.uniform(6, 12) + rng.uniform(0, 6)) * np.cos(y / rng.uniform(6, 12))
+                for _ in range(3)]
+    return np.clip(np.stack(channels, axis=-1), 0, 255).astype(np.uint8)
+
+
+def mosaic_gbrg(rgb: np.ndarray) -> np.ndarray:
+    """The GBRG Bayer mosaic of an RGB image: row 0 = G B G B ..., row 1 = R G R G ..."""
+    out = np.empty(rgb.shape[:2], np.uint8)
+    out[0::2, 0::2] = rgb[0::2, 0::2, 1]
+    out[0::2, 1::2] = rgb[0::2, 1::2, 2]
+    out[1::2, 0::2] = rgb[1::2, 0::2, 0]
+    out[1::2, 1::2] = rgb[1::2, 1::2, 1]
+    return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotCarTree:
+    session: Path
+    times_ns: list[int]
+    truth: dict[str, list[np.ndarray]]  # folder -> RGB images before mosaicing
+
+
+def write_robotcar(base: Path, *, frames: int = 3, size: tuple[int, int] = (1280, 960),
+                   folders: Sequence[str] = ("left", "centre", "right"), missing: Sequence[tuple[str, int]] = (),
+                   seed: int = 0) -> RobotCarTree:
+    """A session ``base/2014-12-09-13-21-02`` with stereo.timestamps and Bayer GBRG PNGs."""
+    session = base / "2014-12-09-13-21-02"
+    w, h = size
+    times_us = [RC_T0_US + i * 62_500 for i in range(frames)]
+    session.mkdir(parents=True)
+    (session / "stereo.timestamps").write_text("".join(f"{t} {1 + i // 2}\n" for i, t in enumerate(times_us)))
+    truth: dict[str, list[np.ndarray]] = {}
+    for k, folder in enumerate(folders):
+        (session / "stereo" / folder).mkdir(parents=True)
+        for i, t in enumerate(times_us):
+            rgb = smooth_rgb(w, h, seed + 31 * k + i)
+            truth.setdefault(folder, []).append(rgb)
+            if (folder, i) in missing:
+                continue
+            ok, buf = cv2.imencode(".png", mosaic_gbrg(rgb))
+            assert ok
+            (session / "stereo" / folder / f"{t}.png").write_bytes(buf.tobytes())
+    return RobotCarTree(session=session, times_ns=[t * 1000 for t in times_us], truth=truth)
