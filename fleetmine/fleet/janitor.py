@@ -1,0 +1,43 @@
+"""Store housekeeping driven by the ledger: finish interrupted promotions, drop stale attempts.
+
+The ledger row is the single pointer to a job's result. If a worker died between its ledger
+commit and renaming its attempt to the final key, the attempt is renamed here; attempts of done
+jobs that lost (fenced, killed, or frozen workers) are deleted.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from fleetmine.fleet.attempt import attempt_key, result_key
+from fleetmine.fleet.ledger import Ledger
+from fleetmine.fleet.model import JobState
+from fleetmine.fleet.processors import Processor
+from fleetmine.fleet.store import BlobStore
+
+__all__ = ["repair_results"]
+
+log = logging.getLogger(__name__)
+
+
+def repair_results(ledger: Ledger, store: BlobStore, *, processor: Processor, limit: int = 100) -> int:
+    """Check the ``limit`` most recently done jobs of ``processor``; the number of repairs made."""
+    repairs = 0
+    for job in ledger.jobs(JobState.DONE, limit=limit):
+        if job.processor != processor.name or job.owner is None:
+            continue
+        final = result_key(job.log_id, processor)
+        winner = attempt_key(job.log_id, processor, job.epoch, job.owner)
+        try:
+            if not store.exists(final) and store.exists(winner):
+                store.move_tree(winner, final)
+                repairs += 1
+                log.info("promoted the committed attempt %s to %s", winner, final)
+            parent = winner.rsplit("/", 1)[0]
+            if store.list(parent):
+                store.delete_tree(parent)
+                repairs += 1
+        except OSError as err:
+            log.warning("store housekeeping for %s failed: %s", job.log_id[:12], err)
+            break
+    return repairs

@@ -1,0 +1,232 @@
+"""What a job does with a log: a ``Processor`` protocol and a registry of built-in processors.
+
+A processor reads the fetched log, writes its outputs into an empty local folder, and calls
+``beat(fraction, stage)`` often (at least once per lease third): the worker renews the job's
+lease from that call, so a processor that hangs stops renewing and loses its job, and a fenced
+worker's processor is stopped by the ``Fenced`` exception ``beat`` raises.
+
+Built-ins: ``mine`` (ingest a raw upload, then mine tracks), and the cheap ``noop``,
+``checksum``, ``sleep`` and ``spin`` used by tests and the dispatch benchmark. ``module:attr``
+names a factory of your own (called with the options mapping).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from fleetmine.core.errors import ContractError, FleetError, IngestError, MiningError
+from fleetmine.fleet.model import LogKind
+from fleetmine.fleet.packing import MCAP_MAGIC, unpack_folder
+
+__all__ = ["PROCESSORS", "Beat", "Fenced", "JobInput", "PermanentJobError", "Processor",
+           "TransientJobError", "is_permanent", "make_processor"]
+
+Beat = Callable[[float, str], None]
+
+
+class Fenced(FleetError):
+    """The worker lost its claim (another worker holds a newer epoch); the attempt must stop."""
+
+
+class PermanentJobError(FleetError):
+    """The log itself is bad: retrying cannot help, the job fails for good."""
+
+
+class TransientJobError(FleetError):
+    """The attempt failed for a reason that may pass; the job is retried with backoff."""
+
+
+def is_permanent(err: BaseException) -> bool:
+    """Bad input (ingest, contract, mining errors and ``PermanentJobError``) is not retried."""
+    return isinstance(err, PermanentJobError | IngestError | ContractError | MiningError)
+
+
+@dataclass(frozen=True, kw_only=True)
+class JobInput:
+    """A fetched log: ``path`` is a local MCAP file or, for ``kind == raw``, a packed tar."""
+
+    log_id: str
+    vehicle: str
+    kind: LogKind
+    path: Path
+    epoch: int
+
+
+class Processor(Protocol):
+    """Turns one log into the files of its result; ``version`` goes into the result's key."""
+
+    name: str
+    version: str
+
+    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None: ...
+
+
+def _write_json(path: Path, data: Mapping[str, Any]) -> None:
+    path.write_text(json.dumps(dict(data), sort_keys=True, indent=1))
+
+
+@dataclass(frozen=True, kw_only=True)
+class NoopProcessor:
+    """Writes a one-line result: measures pure dispatch."""
+
+    name: str = "noop"
+    version: str = "1"
+
+    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None:
+        beat(1.0, "noop")
+        _write_json(out_dir / "result.json", {"log_id": job.log_id, "processor": self.name})
+
+
+def check_mcap(path: Path) -> None:
+    """Refuse a file that is not a complete MCAP (both magics and a readable summary)."""
+    from mcap.reader import make_reader
+
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(len(MCAP_MAGIC))
+        fh.seek(max(0, size - len(MCAP_MAGIC)))
+        tail = fh.read()
+        if head != MCAP_MAGIC:
+            raise PermanentJobError(f"The log {str(path)!r} is not an MCAP file (bad magic bytes).")
+        if tail != MCAP_MAGIC:
+            raise PermanentJobError(f"The MCAP log {str(path)!r} is truncated (no closing magic in {size} bytes).")
+        fh.seek(0)
+        try:
+            summary = make_reader(fh).get_summary()
+        except Exception as err:  # noqa: BLE001 - mcap raises many kinds for corrupt files
+            raise PermanentJobError(f"The MCAP log {str(path)!r} is corrupt: {err}.") from err
+    if summary is None:
+        raise PermanentJobError(f"The MCAP log {str(path)!r} has no summary section.")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ChecksumProcessor:
+    """Hashes the log and checks that an MCAP is complete (bad logs fail permanently)."""
+
+    name: str = "checksum"
+    version: str = "1"
+
+    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None:
+        if job.kind is LogKind.MCAP:
+            check_mcap(job.path)
+        digest = hashlib.sha256(job.path.read_bytes()).hexdigest()
+        beat(1.0, "checksum")
+        _write_json(out_dir / "checksum.json", {"log_id": job.log_id, "sha256": digest})
+
+
+@dataclass(frozen=True, kw_only=True)
+class SleepProcessor:
+    """Sleeps ``seconds`` in ``steps`` beats: a stand-in for a long job."""
+
+    seconds: float = 1.0
+    steps: int = 10
+    name: str = "sleep"
+    version: str = "1"
+
+    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None:
+        if job.kind is LogKind.MCAP:
+            check_mcap(job.path)
+        for step in range(self.steps):
+            time.sleep(self.seconds / self.steps)
+            beat((step + 1) / self.steps, "sleep")
+        _write_json(out_dir / "result.json", {"log_id": job.log_id, "slept_s": self.seconds})
+
+
+@dataclass(frozen=True, kw_only=True)
+class SpinProcessor:
+    """CPU-bound pure-Python work of a fixed size (``rounds`` x 100k iterations)."""
+
+    rounds: int = 10
+    name: str = "spin"
+    version: str = "1"
+
+    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None:
+        acc = 0
+        for r in range(self.rounds):
+            for i in range(100_000):
+                acc = (acc * 31 + i) & 0xFFFFFFFF
+            beat((r + 1) / self.rounds, "spin")
+        _write_json(out_dir / "result.json", {"log_id": job.log_id, "acc": acc})
+
+
+def _stage_progress(beat: Beat, stage: str, lo: float, hi: float) -> Callable[..., None]:
+    """Adapt a stage's progress callback (``(done, total)`` or ``(fraction)``) to ``beat``."""
+    def progress(*args: Any, **_kw: Any) -> None:
+        numbers = [a for a in args if isinstance(a, int | float)]
+        frac = numbers[0] / numbers[1] if len(numbers) >= 2 and numbers[1] else (numbers[0] if numbers else 0.0)
+        beat(lo + (hi - lo) * min(max(float(frac), 0.0), 1.0), stage)
+    return progress
+
+
+@dataclass(frozen=True, kw_only=True)
+class MineProcessor:
+    """Ingest (raw uploads) then mine tracks with ``fleetmine.ingest`` / ``fleetmine.mining``."""
+
+    name: str = "mine"
+    version: str = "1"
+
+    def __post_init__(self) -> None:
+        for module in ("fleetmine.ingest", "fleetmine.mining"):
+            try:
+                importlib.import_module(module)
+            except ImportError as err:
+                raise FleetError(f"The 'mine' processor needs {module}, which cannot be imported: {err}.") from err
+
+    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None:
+        from fleetmine.ingest import ingest_path
+        from fleetmine.mining import mine_recording
+
+        recording = job.path
+        if job.kind is LogKind.RAW:
+            source = unpack_folder(job.path, job.path.parent / "raw")
+            recording = out_dir / "recording.mcap"
+            beat(0.0, "ingest")
+            ingest_path(source, recording, vehicle=job.vehicle, progress=_stage_progress(beat, "ingest", 0.0, 0.3))
+        else:
+            check_mcap(job.path)
+        beat(0.3, "mine")
+        mine_recording(recording, out_dir, progress=_stage_progress(beat, "mine", 0.3, 1.0))
+        beat(1.0, "mined")
+
+
+ProcessorFactory = Callable[[Mapping[str, str]], Processor]
+
+
+def _floats(options: Mapping[str, str], **names: type) -> dict[str, Any]:
+    try:
+        return {k: t(options[k]) for k, t in names.items() if k in options}
+    except ValueError as err:
+        raise FleetError(f"A processor option is not a number: {err}.") from err
+
+
+PROCESSORS: Mapping[str, ProcessorFactory] = {
+    "noop": lambda o: NoopProcessor(),
+    "checksum": lambda o: ChecksumProcessor(),
+    "sleep": lambda o: SleepProcessor(**_floats(o, seconds=float, steps=int)),
+    "spin": lambda o: SpinProcessor(**_floats(o, rounds=int)),
+    "mine": lambda o: MineProcessor(),
+}
+
+
+def make_processor(name: str, options: Mapping[str, str] | None = None,
+                   registry: Mapping[str, ProcessorFactory] = PROCESSORS) -> Processor:
+    """The processor ``name`` (a registry name or ``module:attr``) built with ``options``."""
+    options = options or {}
+    if ":" in name:
+        module, _, attr = name.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as err:
+            raise FleetError(f"The processor {name!r} cannot be loaded: {err}.") from err
+        return factory(options)  # type: ignore[no-any-return]
+    if name not in registry:
+        raise FleetError(f"The processor {name!r} is unknown; known ones are {sorted(registry)} "
+                         "or module:attr.")
+    return registry[name](options)

@@ -1,0 +1,73 @@
+"""Fixtures of the fleet tests: a parametrised ledger (SQLite and a throwaway PostgreSQL), a
+store folder, a Python zenoh router with usrpwd authentication on 127.0.0.1:<free port>."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+
+
+def _register(name: str, path: Path) -> None:
+    if name in sys.modules:
+        return
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+
+
+_register("fleet_helpers", HERE / "fleet_helpers.py")
+
+import fleet_helpers as fh  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def pg_cluster() -> Iterator[fh.PostgresCluster]:
+    if fh.PG_BIN is None:
+        pytest.skip("PostgreSQL server binaries are not installed")
+    cluster = fh.PostgresCluster()
+    yield cluster
+    cluster.destroy()
+
+
+@pytest.fixture(params=["sqlite", "postgres"])
+def backend(request: pytest.FixtureRequest, tmp_path: Path) -> fh.LedgerBackend:
+    if request.param == "sqlite":
+        return fh.LedgerBackend("sqlite", f"sqlite://{tmp_path / 'ledger.db'}", {}, None)
+    cluster = request.getfixturevalue("pg_cluster")
+    return fh.LedgerBackend("postgres", cluster.create_db(), cluster.env(), cluster)
+
+
+@pytest.fixture
+def pg_env(backend: fh.LedgerBackend, monkeypatch: pytest.MonkeyPatch) -> fh.LedgerBackend:
+    """The backend with its credentials in this process's environment (as a deployment would)."""
+    for key, value in backend.env.items():
+        monkeypatch.setenv(key, value)
+    return backend
+
+
+@pytest.fixture
+def zenoh_net(tmp_path: Path) -> Iterator[dict[str, object]]:
+    """A router (in this process) with authentication; settings files for each role."""
+    from fleetmine.fleet.transport import load_settings, open_router, router_locators
+
+    folder = tmp_path / "zenoh"
+    folder.mkdir()
+    endpoint = f"tcp/127.0.0.1:{fh.free_port()}"
+    files = fh.zenoh_files(folder, endpoint)
+    router_settings = load_settings(files["router"])
+    session = open_router(router_settings)
+    assert router_locators(session) == [endpoint]
+    net: dict[str, object] = {"endpoint": endpoint, "files": files, "router": session,
+                              "router_settings": router_settings}
+    yield net
+    current = net["router"]
+    if current is not None:
+        current.close()  # type: ignore[attr-defined]

@@ -1,0 +1,217 @@
+"""Helpers of the fleet tests (registered as module ``fleet_helpers`` by conftest.py): a throwaway
+PostgreSQL cluster, small MCAP logs built in code, zenoh settings files, worker subprocesses."""
+
+from __future__ import annotations
+
+import os
+import pwd
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+PG_BIN = next((p for p in sorted(Path("/usr/lib/postgresql").glob("*/bin"), reverse=True)
+               if (p / "initdb").exists()), None) if Path("/usr/lib/postgresql").is_dir() else None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_until(cond: Callable[[], bool], timeout_s: float, what: str, interval_s: float = 0.1) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(interval_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def write_mcap(path: Path, seed: int, messages: int = 3) -> Path:
+    """A tiny valid MCAP whose bytes depend on ``seed``."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="fleet-tests")
+        sid = w.register_schema("test.Blob", "jsonschema", b"{}")
+        cid = w.register_channel("/blob", "json", sid)
+        for i in range(messages):
+            w.add_message(cid, log_time=i + 1, publish_time=i + 1, data=f'{{"seed": {seed}, "i": {i}}}'.encode())
+        w.finish()
+    return path
+
+
+def write_truncated(path: Path, seed: int) -> Path:
+    write_mcap(path, seed)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+class PostgresCluster:
+    """``initdb`` + ``pg_ctl`` in a temp dir on 127.0.0.1:<free port>, password auth. As root the
+    server runs as the ``postgres`` user (postgres refuses root)."""
+
+    def __init__(self) -> None:
+        if PG_BIN is None:
+            raise RuntimeError("PostgreSQL server binaries are not installed")
+        self.root = Path(tempfile.mkdtemp(prefix="fleet-pg-"))
+        os.chmod(self.root, 0o755)
+        self.data = self.root / "data"
+        self.port = free_port()
+        self.password = secrets.token_hex(8)
+        self.user = "fleet"
+        self._as = None
+        if os.geteuid() == 0:
+            pw = pwd.getpwnam("postgres")
+            os.chown(self.root, pw.pw_uid, pw.pw_gid)
+            self._as = "postgres"
+        pwfile = self.root / "pwfile"
+        pwfile.write_text(self.password + "\n")
+        self._chown(pwfile)
+        self._run("initdb", "-D", str(self.data), "-U", self.user, "-A", "scram-sha-256", "--pwfile", str(pwfile),
+                  "--no-sync", "-E", "UTF8")
+        self.start()
+
+    def _chown(self, path: Path) -> None:
+        if self._as:
+            pw = pwd.getpwnam(self._as)
+            os.chown(path, pw.pw_uid, pw.pw_gid)
+
+    def _run(self, tool: str, *args: str) -> None:
+        cmd = [str(PG_BIN / tool), *args]
+        if self._as:
+            cmd = ["runuser", "-u", self._as, "--", *cmd]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=60)
+
+    def start(self) -> None:
+        opts = (f"-c listen_addresses=127.0.0.1 -p {self.port} -c unix_socket_directories={self.root} "
+                "-c fsync=off -c synchronous_commit=off -c max_connections=300")
+        self._run("pg_ctl", "-D", str(self.data), "-o", opts, "-l", str(self.root / "log"), "-w", "start")
+
+    def stop(self) -> None:
+        self._run("pg_ctl", "-D", str(self.data), "-m", "immediate", "-w", "stop")
+
+    def env(self) -> dict[str, str]:
+        return {"PGPASSWORD": self.password}
+
+    def url(self, db: str = "postgres") -> str:
+        return f"postgresql://{self.user}@127.0.0.1:{self.port}/{db}"
+
+    def create_db(self) -> str:
+        import psycopg
+
+        name = f"t_{secrets.token_hex(6)}"
+        with psycopg.connect(self.url(), password=self.password, autocommit=True) as conn:
+            conn.execute(f"CREATE DATABASE {name}")
+        return self.url(name)
+
+    def destroy(self) -> None:
+        try:
+            self.stop()
+        except subprocess.SubprocessError:
+            pass
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+class LedgerBackend:
+    """What a parametrised test needs of a ledger: its URL, the env for subprocesses, an outage."""
+
+    def __init__(self, kind: str, url: str, env: dict[str, str], pg: PostgresCluster | None) -> None:
+        self.kind, self.url, self.env, self.pg = kind, url, env, pg
+
+    def outage(self, seconds: float) -> threading.Thread:
+        """Make the ledger unavailable for ``seconds`` (in a background thread); returns the thread."""
+        def run() -> None:
+            if self.pg is not None:
+                self.pg.stop()
+                time.sleep(seconds)
+                self.pg.start()
+            else:
+                import sqlite3
+
+                conn = sqlite3.connect(self.url.split("://", 1)[1], isolation_level=None)
+                conn.execute("BEGIN EXCLUSIVE")
+                time.sleep(seconds)
+                conn.execute("ROLLBACK")
+                conn.close()
+        thread = threading.Thread(target=run, daemon=True)
+        thread.start()
+        return thread
+
+
+def zenoh_files(folder: Path, endpoint: str, *, lease_ms: int = 1000, prefix: str = "fleet") -> dict[str, Path]:
+    """Settings TOMLs: ``router`` (dictionary + listen), ``worker`` / ``uploader`` / ``monitor``
+    (client, with their own credentials), and ``intruder`` (no credentials)."""
+    users = {"worker": secrets.token_hex(6), "uploader": secrets.token_hex(6), "monitor": secrets.token_hex(6)}
+    dictionary = folder / "zenoh.users"
+    dictionary.write_text("".join(f"{u}:{p}\n" for u, p in users.items()))
+    files = {}
+    common = f'prefix = "{prefix}"\nlease_ms = {lease_ms}\nshared_memory = false\n'
+    files["router"] = folder / "router.toml"
+    files["router"].write_text(f'[zenoh]\n{common}mode = "router"\nlisten = ["{endpoint}"]\n'
+                               f'dictionary_file = "{dictionary}"\n')
+    for user, password in users.items():
+        (folder / f"{user}.password").write_text(password + "\n")
+        files[user] = folder / f"{user}.toml"
+        files[user].write_text(f'[zenoh]\n{common}connect = ["{endpoint}"]\nuser = "{user}"\n'
+                               f'password_file = "{folder / (user + ".password")}"\n')
+    files["intruder"] = folder / "intruder.toml"
+    files["intruder"].write_text(f'[zenoh]\n{common}connect = ["{endpoint}"]\n')
+    return files
+
+
+def fleet_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "fleetmine.fleet", "-v", *args]
+
+
+def subprocess_env(extra: dict[str, str]) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(extra)
+    env["PYTHONPATH"] = os.pathsep.join([str(HERE), str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+class Procs:
+    """Worker subprocesses started by a test, ended by pid at teardown."""
+
+    def __init__(self, folder: Path, env: dict[str, str]) -> None:
+        self.folder, self.env = folder, env
+        self.procs: list[subprocess.Popen[bytes]] = []
+
+    def start(self, *args: str, name: str = "proc") -> subprocess.Popen[bytes]:
+        log = open(self.folder / f"{name}-{len(self.procs)}.log", "wb")  # noqa: SIM115 - closed with the process
+        proc = subprocess.Popen(fleet_cmd(*args), stdout=log, stderr=subprocess.STDOUT, env=self.env,
+                                cwd=REPO, start_new_session=True)
+        self.procs.append(proc)
+        return proc
+
+    def logs(self) -> str:
+        return "\n".join(p.read_text(errors="replace")[-4000:] for p in sorted(self.folder.glob("*.log")))
+
+    def close(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                try:
+                    os.kill(proc.pid, signal.SIGCONT)
+                    proc.terminate()
+                except ProcessLookupError:
+                    pass
+        for proc in self.procs:
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)

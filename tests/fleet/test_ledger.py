@@ -1,0 +1,123 @@
+"""The ledger contract, run on SQLite and PostgreSQL alike: claims, fencing, commit, release, poison."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from fleetmine.core.errors import FleetError
+from fleetmine.fleet.ledger import LedgerUnavailable, open_ledger
+from fleetmine.fleet.model import Announcement, JobState
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def _ann(n: int, processor: str = "noop") -> Announcement:
+    sha = f"{n:064x}"
+    return Announcement(log_id=sha, uri=f"/store/logs/{sha}.mcap", sha256=sha, vehicle="veh1", size=10,
+                        processor=processor)
+
+
+@pytest.fixture
+def ledger(pg_env):  # type: ignore[no-untyped-def]
+    led = open_ledger(pg_env.url)
+    yield led
+    led.close()
+
+
+def test_add_job_is_idempotent(ledger) -> None:  # type: ignore[no-untyped-def]
+    assert ledger.add_job(_ann(1)) is True
+    assert ledger.add_job(_ann(1)) is False
+    assert ledger.counts()[JobState.PENDING] == 1
+    job = ledger.get(_ann(1).log_id)
+    assert job is not None and job.state is JobState.PENDING and job.epoch == 0 and job.vehicle == "veh1"
+
+
+def test_one_claim_wins_and_bumps_the_epoch(ledger) -> None:  # type: ignore[no-untyped-def]
+    ledger.add_job(_ann(1))
+    claim = ledger.claim(_ann(1).log_id, "w1", 30.0)
+    assert claim is not None and claim.epoch == 1 and claim.job.state is JobState.RUNNING
+    assert ledger.claim(_ann(1).log_id, "w2", 30.0) is None
+    assert ledger.claimable(10, "noop") == []
+    assert [j.owner for j in ledger.running()] == ["w1"]
+
+
+def test_expired_lease_is_taken_over_and_the_old_claim_is_fenced(ledger) -> None:  # type: ignore[no-untyped-def]
+    ledger.add_job(_ann(1))
+    old = ledger.claim(_ann(1).log_id, "w1", 0.2)
+    time.sleep(0.3)
+    assert [j.log_id for j in ledger.claimable(10, "noop")] == [_ann(1).log_id]
+    new = ledger.claim(_ann(1).log_id, "w2", 30.0)
+    assert new is not None and new.epoch == 2
+    assert ledger.renew(old, 30.0, 0.5) is None
+    assert ledger.commit(old, "stale") is False
+    assert ledger.fail(old, "stale") is False
+    assert ledger.release(old, error="x", charge=True, backoff_s=0, max_attempts=3) is None
+    assert ledger.renew(new, 30.0, 0.5) is not None
+    assert ledger.commit(new, "/store/results/x") is True
+    job = ledger.get(_ann(1).log_id)
+    assert job.state is JobState.DONE and job.result_uri == "/store/results/x" and job.epoch == 2
+    assert job.owner == "w2" and job.progress == 1.0
+    assert ledger.claim(_ann(1).log_id, "w3", 30.0) is None
+    assert ledger.finished_since(60) == 1
+
+
+def test_steal_from_a_gone_owner(ledger) -> None:  # type: ignore[no-untyped-def]
+    ledger.add_job(_ann(1))
+    ledger.claim(_ann(1).log_id, "w1", 30.0)
+    assert ledger.claim(_ann(1).log_id, "w2", 30.0, steal_from="w9") is None
+    stolen = ledger.claim(_ann(1).log_id, "w2", 30.0, steal_from="w1")
+    assert stolen is not None and stolen.epoch == 2
+
+
+def test_release_backs_off_and_poisons_after_max_attempts(ledger) -> None:  # type: ignore[no-untyped-def]
+    ledger.add_job(_ann(1))
+    log_id = _ann(1).log_id
+    claim = ledger.claim(log_id, "w1", 30.0)
+    assert ledger.release(claim, error="OSError: disk", charge=True, backoff_s=0.3, max_attempts=2) is JobState.PENDING
+    assert ledger.claim(log_id, "w1", 30.0) is None  # backing off
+    time.sleep(0.35)
+    claim = ledger.claim(log_id, "w1", 30.0)
+    assert claim is not None and claim.job.attempts == 1
+    # an uncharged release (the store was down) does not count
+    assert ledger.release(claim, error="store", charge=False, backoff_s=0, max_attempts=2) is JobState.PENDING
+    claim = ledger.claim(log_id, "w1", 30.0)
+    assert ledger.release(claim, error="OSError: disk", charge=True, backoff_s=0, max_attempts=2) is JobState.FAILED
+    job = ledger.get(log_id)
+    assert job.state is JobState.FAILED and job.attempts == 2
+    assert job.error == "Gave up after 2 attempts; the last error was: OSError: disk"
+
+
+def test_claimable_filters_by_processor(ledger) -> None:  # type: ignore[no-untyped-def]
+    ledger.add_job(_ann(1, "noop"))
+    ledger.add_job(_ann(2, "mine"))
+    assert [j.processor for j in ledger.claimable(10, "mine")] == ["mine"]
+
+
+def test_heartbeat_and_workers(ledger) -> None:  # type: ignore[no-untyped-def]
+    ledger.heartbeat("w1", "host", None, 0)
+    ledger.heartbeat("w1", "host", "abc", 3)
+    [w] = ledger.workers(60)
+    assert (w.worker, w.jobs_done, w.current) == ("w1", 3, "abc")
+
+
+def test_ledger_clock_is_unix_seconds(ledger) -> None:  # type: ignore[no-untyped-def]
+    assert abs(ledger.now() - time.time()) < 5
+
+
+def test_unknown_scheme_is_refused() -> None:
+    with pytest.raises(FleetError, match="unknown scheme 'mongodb'"):
+        open_ledger("mongodb://x/y")
+
+
+def test_sqlite_in_a_missing_folder_is_refused(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(FleetError, match="does not exist"):
+        open_ledger(f"sqlite://{tmp_path}/nope/ledger.db")
+
+
+def test_unreachable_postgres_is_unavailable() -> None:
+    import fleet_helpers as fh
+
+    with pytest.raises(LedgerUnavailable, match="is unavailable"):
+        open_ledger(f"postgresql://fleet@127.0.0.1:{fh.free_port()}/fleet")
