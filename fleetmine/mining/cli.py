@@ -1,0 +1,146 @@
+"""``fleetmine mine``, ``fleetmine merge`` and ``fleetmine eval tracking`` (thin: stage API calls)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from fleetmine.core.errors import FleetmineError
+
+__all__ = ["register", "statistics_table", "timing_table"]
+
+console = Console(stderr=False)
+
+
+def _fail(err: Exception) -> typer.Exit:
+    Console(stderr=True).print(f"[red]error:[/red] {err}")
+    return typer.Exit(code=1)
+
+
+def statistics_table(stats: Any, title: str = "mining statistics (Table 1)") -> Table:
+    """The KTC-style counts as a rich table."""
+    table = Table("frames", "proposals", "tracklets", "selected", "tracks", "known", "unknown", "proposals/track",
+                  title=title)
+    table.add_row(*(str(getattr(stats, k)) for k in ("frames", "proposals", "tracklets", "selected", "tracks",
+                                                     "known", "unknown")), f"{stats.compression:.1f}")
+    return table
+
+
+def timing_table(seconds: dict[str, float], frames: int) -> Table:
+    """Per-stage seconds, ms per frame and frames/s."""
+    table = Table("stage", "seconds", "ms / frame", "frames / s", title="time per stage")
+    for name, value in seconds.items():
+        per = 1000.0 * value / max(frames, 1)
+        fps = frames / value if value > 0 else float("inf")
+        table.add_row(name, f"{value:.2f}", f"{per:.1f}", f"{fps:.1f}")
+    return table
+
+
+def _config(config_path: Path | None, proposals: str | None, weights: Path | None):
+    from fleetmine.mining.config import MiningConfig, load_config
+
+    config = load_config(config_path)
+    if proposals is None and weights is None:
+        return config
+    mapping = config.to_mapping()
+    front = dict(mapping.get("frontend", {}))
+    section = dict(front.get("proposals", {}))
+    if proposals is not None:
+        section["generator"] = proposals
+    if weights is not None:
+        section["weights"] = str(weights)
+    front["proposals"] = section
+    mapping["frontend"] = front
+    return MiningConfig.from_mapping(mapping, source="command line")
+
+
+def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (stereo or RGB-D)."),
+         out: Path | None = typer.Option(None, "-o", "--out", help="Output directory (default: beside the recording)."),
+         config: Path | None = typer.Option(None, "--config", help="Mining config TOML (see fleetmine/mining/default.toml)."),
+         proposals: str | None = typer.Option(None, "--proposals", help="Proposal generator name (default ground_grid)."),
+         weights: Path | None = typer.Option(None, "--weights", help="Local checkpoint for the proposal generator."),
+         camera: str | None = typer.Option(None, "--camera", help="Camera to mine (default: auto-detected)."),
+         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sidecar."),
+         ) -> None:
+    """Mine category-agnostic object tracks from a recording; writes <recording>.tracks.mcap and the collection."""
+    from fleetmine.mining.pipeline import mine_recording
+
+    columns = (TextColumn("mining"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn())
+    try:
+        cfg = _config(config, proposals, weights)
+        with Progress(*columns, console=console) as bar:
+            task = bar.add_task("frames", total=None)
+            result = mine_recording(recording, out or recording.parent, config=cfg, camera=camera, overwrite=overwrite,
+                                    progress=lambda done, total: bar.update(task, completed=done, total=total or None))
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    console.print(timing_table(result.seconds, result.statistics.frames))
+    console.print(statistics_table(result.statistics))
+    console.print(f"sidecar    {result.sidecar}\ncollection {result.collection}  (recording={result.recording})\n"
+                  f"{result.frames_per_second:.2f} frames/s overall; config {result.config_digest}")
+
+
+def merge(inputs: list[Path] = typer.Argument(..., help="MCAP files to merge (recording, sidecars)."),
+          out: Path = typer.Option(..., "-o", "--out", help="The merged MCAP file (must not exist).")) -> None:
+    """Merge MCAP files by log time into one new file (e.g. a recording and its tracks sidecar)."""
+    from fleetmine.mining.writeback import merge_recordings
+
+    try:
+        path = merge_recordings(inputs, out)
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    console.print(f"wrote {path}")
+
+
+def report_tables(report: Any) -> list[Table]:
+    """The figures of a TrackingReport as rich tables."""
+    metrics = Table(*report.metrics.keys(), title="tracking metrics (class-agnostic, box IoU)")
+    metrics.add_row(*(f"{v:.3f}" if k != "IDSW" else f"{v:.0f}" for k, v in report.metrics.items()))
+    recall = Table("group", "recalled", "eligible", "recall", title="track recall (IoU >= 0.5, >= 50 % of >= 5 frames)")
+    for group, (hit, total) in report.recall.items():
+        recall.add_row(group, str(hit), str(total), f"{report.recall_of(group):.3f}")
+    tables = [metrics, recall]
+    if report.proposal_recall:
+        budgets = next(iter(report.proposal_recall.values())).keys()
+        prop = Table("group", *(f"@{b}" for b in budgets), title="proposal recall (IoU >= 0.5) vs proposals per frame")
+        for group, values in report.proposal_recall.items():
+            prop.add_row(group, *(f"{v:.3f}" for v in values.values()))
+        tables.append(prop)
+    return tables
+
+
+def eval_tracking(pred: Path = typer.Argument(..., help="Tracks sidecar MCAP or track collection directory."),
+                  gt: Path = typer.Argument(..., help="Synthetic ground-truth directory or KITTI tracking label_02 file."),
+                  recording: str | None = typer.Option(None, "--recording", help="Recording id inside a collection.")
+                  ) -> None:
+    """Evaluate mined tracks: HOTA, DetA, AssA, DetRe, OWTA, MOTA, IDF1, track recall (known/unknown, near/far)."""
+    from fleetmine.mining import evaluate_tracking
+
+    try:
+        report = evaluate_tracking(pred, gt, recording=recording)
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    console.print(f"{report.frames} frames, {report.gt_tracks} GT tracks, {report.pred_tracks} predicted tracks")
+    for table in report_tables(report):
+        console.print(table)
+
+
+def _eval_group(app: typer.Typer) -> typer.Typer:
+    for group in app.registered_groups:
+        if group.name == "eval" and group.typer_instance is not None:
+            return group.typer_instance
+    sub = typer.Typer(help="Evaluate stage outputs against ground truth.", no_args_is_help=True)
+    app.add_typer(sub, name="eval")
+    return sub
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``mine``, ``merge`` and ``eval tracking`` to the root command."""
+    app.command("mine")(mine)
+    app.command("merge")(merge)
+    _eval_group(app).command("tracking")(eval_tracking)

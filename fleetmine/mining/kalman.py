@@ -1,0 +1,92 @@
+"""Constant-velocity, constant-elevation Kalman filter on the ground plane (tracking.md 2.3).
+
+State (8,): ``[x, y, z, vx, vz, w, h, l]`` in the world frame (the first frame's camera frame,
+KITTI axes: x right, y down, z forward, metres; velocities in m/s). Only ``x`` and ``z`` move:
+``x += vx dt``, ``z += vz dt``; elevation ``y`` and the size ``(w, h, l)`` are constant.
+Measurements are the footpoint ``(x, y, z)`` with its world covariance and the size ``(w, h, l)``.
+A negative ``dt`` predicts backwards in time (used for backward initialisation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from fleetmine.mining.config import TrackletConfig
+
+__all__ = ["GroundKalman", "KalmanState"]
+
+FloatArray = npt.NDArray[np.float64]
+
+_H = np.zeros((6, 8))
+_H[0, 0] = _H[1, 1] = _H[2, 2] = 1.0
+_H[3, 5] = _H[4, 6] = _H[5, 7] = 1.0
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class KalmanState:
+    """Mean (8,) and covariance (8, 8) of the filter."""
+
+    mean: FloatArray
+    cov: FloatArray
+
+    @property
+    def ground_xz(self) -> FloatArray:
+        return self.mean[[0, 2]]
+
+    @property
+    def ground_cov(self) -> FloatArray:
+        return self.cov[np.ix_([0, 2], [0, 2])]
+
+    @property
+    def velocity(self) -> FloatArray:
+        """(vx, vz) m/s in the world frame."""
+        return self.mean[[3, 4]]
+
+
+class GroundKalman:
+    """The filter's model; states are immutable ``KalmanState`` values.
+
+    Args:
+        config: the tracklet parameters (process noise, size sigma, initial velocity variance).
+    """
+
+    def __init__(self, config: TrackletConfig) -> None:
+        self._q = np.diag(np.square(np.asarray(config.process_noise, dtype=np.float64)))
+        self._size_r = np.diag(np.square(np.asarray(config.size_sigma, dtype=np.float64)))
+        self._v0 = np.asarray(config.init_velocity_var, dtype=np.float64)
+        self._nominal_dt = config.dt
+        self._max_size = config.max_size
+
+    def initiate(self, footpoint: FloatArray, cov: FloatArray, size: FloatArray) -> KalmanState:
+        """A state at a world footpoint with its (3, 3) world covariance and size (w, h, l)."""
+        mean = np.zeros(8)
+        mean[0:3] = footpoint
+        mean[5:8] = np.clip(size, 0.0, self._max_size)
+        p = np.zeros((8, 8))
+        p[0:3, 0:3] = cov
+        p[3, 3], p[4, 4] = self._v0
+        p[5:8, 5:8] = self._size_r
+        return KalmanState(mean=mean, cov=p)
+
+    def predict(self, state: KalmanState, dt: float) -> KalmanState:
+        """Move ``dt`` seconds (negative: backwards); process noise scales with |dt| / nominal dt."""
+        f = np.eye(8)
+        f[0, 3] = f[2, 4] = dt
+        scale = abs(dt) / self._nominal_dt if self._nominal_dt > 0 else 1.0
+        return KalmanState(mean=f @ state.mean, cov=f @ state.cov @ f.T + self._q * scale)
+
+    def update(self, state: KalmanState, footpoint: FloatArray, cov: FloatArray, size: FloatArray) -> KalmanState:
+        """Fuse a footpoint measurement (world, (3, 3) covariance) and a size (w, h, l)."""
+        z = np.concatenate([footpoint, np.clip(size, 0.0, self._max_size)])
+        r = np.zeros((6, 6))
+        r[0:3, 0:3] = cov
+        r[3:6, 3:6] = self._size_r
+        s = _H @ state.cov @ _H.T + r
+        gain = np.linalg.solve(s, _H @ state.cov).T
+        mean = state.mean + gain @ (z - _H @ state.mean)
+        ikh = np.eye(8) - gain @ _H
+        cov_new = ikh @ state.cov @ ikh.T + gain @ r @ gain.T  # Joseph form: stays symmetric positive
+        return KalmanState(mean=mean, cov=cov_new)

@@ -1,0 +1,120 @@
+"""Selected tracklets -> tracks by the lambda criterion (tracking.md 2.9).
+
+For two selected tracklets A and B (each with the frames it was selected in),
+``matches`` = common frames whose masks have IoU > gamma, ``lambda = matches / min(|A|, |B|)``;
+A and B are merged when ``lambda >= lambda_min``, transitively (union-find). A track's mask in a
+frame comes from the member with the highest unary there. Track ids are 1, 2, ... ordered by
+(first frame, first tracklet id): deterministic per recording.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from fleetmine.mining.config import MergeConfig
+from fleetmine.mining.tracklets import Tracklet, TrackletFrame
+
+__all__ = ["MinedTrack", "SelectedTracklet", "merge_tracklets"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class SelectedTracklet:
+    """A tracklet and the frames it was selected in (frame -> unary with offset there)."""
+
+    tracklet: Tracklet
+    unary: dict[int, float]
+
+    @property
+    def frames(self) -> set[int]:
+        return set(self.unary)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class MinedTrack:
+    """A merged track: per-frame states, member tracklet ids, averaged class posterior."""
+
+    id: int
+    frames: dict[int, TrackletFrame]
+    members: tuple[int, ...]
+    posterior: FloatArray | None
+    score: float
+
+    @property
+    def length(self) -> int:
+        return len(self.frames)
+
+
+class _UnionFind:
+    def __init__(self, n: int) -> None:
+        self.parent = list(range(n))
+
+    def find(self, i: int) -> int:
+        while self.parent[i] != i:
+            self.parent[i] = self.parent[self.parent[i]]
+            i = self.parent[i]
+        return i
+
+    def union(self, a: int, b: int) -> None:
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.parent[max(ra, rb)] = min(ra, rb)
+
+
+def _matches(items: Sequence[SelectedTracklet], gamma: float) -> dict[tuple[int, int], int]:
+    """(i, j) -> number of common selected frames with mask IoU > gamma."""
+    by_frame: dict[int, list[int]] = defaultdict(list)
+    for i, item in enumerate(items):
+        for f in item.unary:
+            by_frame[f].append(i)
+    counts: dict[tuple[int, int], int] = defaultdict(int)
+    for f, members in by_frame.items():
+        for a_pos, a in enumerate(members):
+            mask_a = items[a].tracklet.frames[f].mask
+            for b in members[a_pos + 1:]:
+                if mask_a.iou(items[b].tracklet.frames[f].mask) > gamma:
+                    counts[(a, b)] += 1
+    return counts
+
+
+def _build(track_id: int, members: list[SelectedTracklet]) -> MinedTrack:
+    frames: dict[int, TrackletFrame] = {}
+    best: dict[int, float] = {}
+    for item in members:
+        for f, u in item.unary.items():
+            if f not in best or u > best[f]:
+                best[f], frames[f] = u, item.tracklet.frames[f]
+    posteriors = [(len(item.unary), item.tracklet.posterior) for item in members if item.tracklet.posterior is not None]
+    posterior = None
+    if posteriors:
+        weights = np.array([w for w, _ in posteriors], dtype=np.float64)
+        posterior = (weights[:, None] * np.stack([p for _, p in posteriors])).sum(0) / weights.sum()
+    score = float(np.mean([best[f] for f in frames]))
+    return MinedTrack(id=track_id, frames=dict(sorted(frames.items())),
+                      members=tuple(sorted(item.tracklet.id for item in members)), posterior=posterior, score=score)
+
+
+def merge_tracklets(items: Sequence[SelectedTracklet], config: MergeConfig) -> list[MinedTrack]:
+    """Merge selected tracklets into tracks (ids from 1); tracks shorter than
+    ``config.min_track_frames`` frames are dropped."""
+    items = sorted(items, key=lambda item: (min(item.unary), item.tracklet.id))
+    uf = _UnionFind(len(items))
+    for (a, b), matches in _matches(items, config.gamma).items():
+        if matches / min(len(items[a].unary), len(items[b].unary)) >= config.lambda_min:
+            uf.union(a, b)
+    groups: dict[int, list[SelectedTracklet]] = defaultdict(list)
+    for i, item in enumerate(items):
+        groups[uf.find(i)].append(item)
+    ordered = sorted(groups.values(), key=lambda g: (min(min(i.unary) for i in g), min(i.tracklet.id for i in g)))
+    tracks = []
+    for group in ordered:
+        track = _build(len(tracks) + 1, group)
+        if track.length >= config.min_track_frames:
+            tracks.append(track)
+    return tracks

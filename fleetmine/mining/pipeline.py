@@ -1,0 +1,218 @@
+"""``mine_recording``: unified MCAP -> front end -> back end -> sidecar MCAP + track collection.
+
+The recording's sensor set is detected: a stereo pair (``<x>left`` / ``<x>right`` image topics,
+``cam_left``/``cam_right`` preferred) uses stereo depth, a camera with ``/<cam>/depth`` uses its
+sensor depth. A recording with neither (a single camera) is refused with a MiningError: the
+CAMOT observations need metric depth. Ego-motion comes from ``/tf`` when it moves, else visual
+odometry (front end, ``egomotion = "auto"``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fleetmine.core import contract as c
+from fleetmine.core.errors import ContractError, MiningError
+from fleetmine.core.mcapio import RecordingReader
+from fleetmine.mining.collection import write_collection
+from fleetmine.mining.config import MiningConfig, load_config
+from fleetmine.mining.records import build_records
+from fleetmine.mining.session import MiningSession, SessionResult, Statistics
+from fleetmine.mining.types import FrameData, Observation
+from fleetmine.mining.writeback import write_sidecar
+
+__all__ = ["MiningResult", "ProgressCallback", "SensorSetup", "detect_sensors", "mine_frames", "mine_recording"]
+
+log = logging.getLogger(__name__)
+ProgressCallback = Callable[[int, int], None]  # (frames done, frames total; 0 when unknown)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorSetup:
+    """How a recording is mined: ``kind`` "stereo" (camera = left, right = its mate) or "rgbd"."""
+
+    kind: str
+    camera: str
+    right: str | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class MiningResult:
+    """Where the outputs are and what the run counted and cost.
+
+    ``seconds`` holds wall seconds per stage (front-end steps, tracklets, selection, merging,
+    write-back, total); ``statistics`` the counts of the paper's Table 1.
+    """
+
+    sidecar: Path
+    collection: Path
+    recording: str
+    statistics: Statistics
+    seconds: dict[str, float]
+    config_digest: str
+    classes: tuple[str, ...] = ()
+    sensors: SensorSetup | None = None
+    proposal_boxes: dict[int, list[tuple[float, float, float, float]]] = field(default_factory=dict, repr=False)
+
+    @property
+    def frames_per_second(self) -> float:
+        total = self.seconds.get("total", 0.0)
+        return self.statistics.frames / total if total > 0 else 0.0
+
+
+def detect_sensors(reader: RecordingReader, camera: str | None = None) -> SensorSetup:
+    """Stereo pair or RGB-D camera of a recording (``camera`` picks one when given)."""
+    topics = reader.topics()
+    cameras = reader.cameras()
+    with_depth = [cam for cam in cameras if c.depth_topic(cam) in topics]
+    pairs = [(cam, cam[: -len("left")] + "right") for cam in cameras
+             if cam.endswith("left") and cam[: -len("left")] + "right" in cameras]
+    pairs.sort(key=lambda p: (p[0] != "cam_left", p[0]))
+    if camera is not None:
+        if camera not in cameras:
+            raise MiningError(f"{str(reader.path)!r} has no camera {camera!r}; cameras: {cameras}.")
+        if camera in with_depth:
+            return SensorSetup(kind="rgbd", camera=camera)
+        for left, right in pairs:
+            if camera == left:
+                return SensorSetup(kind="stereo", camera=left, right=right)
+        raise MiningError(f"camera {camera!r} of {str(reader.path)!r} has neither a stereo mate nor a depth topic; "
+                          "mining needs stereo or RGB-D depth.")
+    if pairs:
+        return SensorSetup(kind="stereo", camera=pairs[0][0], right=pairs[0][1])
+    if with_depth:
+        return SensorSetup(kind="rgbd", camera=with_depth[0])
+    raise MiningError(f"{str(reader.path)!r} has cameras {cameras} but no stereo pair (<name>left/<name>right) and no "
+                      "/<camera>/depth topic; CAMOT-style mining needs metric depth, so mono recordings are not mined.")
+
+
+def _pose_source(reader: RecordingReader, frame_id: str):
+    from fleetmine.mining.egomotion import TfPoseSource
+
+    try:
+        dynamic = list(reader.transforms())
+        static = list(reader.transforms(static=True))
+        if not dynamic:
+            return None
+        source = TfPoseSource(dynamic, camera_frame=frame_id, static=static)
+    except (MiningError, ContractError) as err:
+        log.info("no usable /tf poses for %r (%s); the front end falls back to visual odometry", frame_id, err)
+        return None
+    return source if source.has_motion else None
+
+
+def _recording_id(path: Path) -> str:
+    stem = path.name[: -len(".mcap")] if path.name.endswith(".mcap") else path.stem
+    return re.sub(r"[^A-Za-z0-9_.\-]", "_", stem) or "recording"
+
+
+def _frame_stream(reader: RecordingReader, setup: SensorSetup, config: MiningConfig,
+                  timings: dict[str, float], classes_out: list[str]) -> Iterator[tuple[FrameData, list[Observation]]]:
+    from fleetmine.mining.frontend import FrontEnd, FrontEndConfig
+
+    fe_config = FrontEndConfig.from_mapping(config.frontend)
+    if setup.kind == "stereo":
+        rig = reader.stereo_rig(setup.camera, setup.right or "")
+        frontend = FrontEnd(fe_config, rig=rig, pose_source=_pose_source(reader, rig.left.frame_id))
+        frames: Iterable = reader.stereo_frames(setup.camera, setup.right or "")
+    else:
+        calibration = reader.calibration(setup.camera)
+        frontend = FrontEnd(fe_config, calibration=calibration, pose_source=_pose_source(reader, calibration.frame_id))
+        frames = reader.rgbd_frames(setup.camera)
+    classes_out.extend(getattr(frontend.classifier, "classes", ()))
+    try:
+        for index, frame in enumerate(frames):
+            yield frontend.process(frame, index)
+    finally:
+        timings.update({f"frontend.{k}": v for k, v in frontend.timings.items()})
+
+
+def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_dir: str | os.PathLike[str], *,
+                recording: str, source: str, config: MiningConfig | None = None, classes: Sequence[str] = (),
+                progress: ProgressCallback | None = None, total: int = 0, overwrite: bool = False,
+                extra_seconds: dict[str, float] | None = None, keep_proposals: bool = False) -> MiningResult:
+    """The back end and write-back over any stream of (FrameData, observations), e.g. oracle ones.
+
+    ``classes`` may be a list that the stream fills while it starts (the front end's classes);
+    ``keep_proposals`` keeps every frame's proposal boxes (by score) in the result, for proposal recall.
+    """
+    config = config or load_config()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sidecar = out / f"{recording}.tracks.mcap"
+    if sidecar.exists() and not overwrite:
+        raise FileExistsError(f"{str(sidecar)!r} exists; refusing to overwrite it")
+    start = time.perf_counter()
+    session = MiningSession(config)
+    proposal_boxes: dict[int, list[tuple[float, float, float, float]]] = {}
+    for done, (frame, observations) in enumerate(frames, start=1):
+        session.update(frame, observations)
+        if keep_proposals:
+            proposal_boxes[frame.index] = [o.box for o in sorted(observations, key=lambda o: -o.score)]
+        if progress is not None:
+            progress(done, total)
+    result = session.finish()
+    if not result.frames:
+        raise MiningError(f"recording {source!r} gave no frames to mine.")
+    return _write_outputs(result, out, sidecar, recording=recording, source=source, config=config,
+                          classes=tuple(classes), start=start, overwrite=overwrite,
+                          extra_seconds=extra_seconds if extra_seconds is not None else {},
+                          proposal_boxes=proposal_boxes)
+
+
+def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording: str, source: str,
+                   config: MiningConfig, classes: tuple[str, ...], start: float, overwrite: bool,
+                   extra_seconds: dict[str, float], proposal_boxes: dict) -> MiningResult:
+    t0 = time.perf_counter()
+    records = build_records(result, classes, config.output)
+    known = sum(1 for s in records.summaries if s.known)
+    stats = Statistics(frames=len(result.frames), proposals=sum(result.proposals_per_frame.values()),
+                       tracklets=result.tracklets, selected=result.selected, tracks=len(result.tracks),
+                       known=known, unknown=len(result.tracks) - known)
+    write_sidecar(sidecar, result, records, source=source, config=config.output, overwrite=overwrite,
+                  metadata={"config_digest": config.digest(), "recording": recording, "classes": ",".join(classes)})
+    collection = out / "collection"
+    write_collection(collection, recording, result, records, stats)
+    end = time.perf_counter()
+    seconds = {**extra_seconds, **result.seconds, "writeback": end - t0}
+    back_end = sum(v for k, v in seconds.items() if not k.startswith("frontend."))
+    seconds["total"] = end - start
+    seconds["backend"] = back_end
+    return MiningResult(sidecar=sidecar, collection=collection, recording=recording, statistics=stats,
+                        seconds=seconds, config_digest=config.digest(), classes=classes, proposal_boxes=proposal_boxes)
+
+
+def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
+                   config: MiningConfig | None = None, progress: ProgressCallback | None = None,
+                   camera: str | None = None, overwrite: bool = False, keep_proposals: bool = False) -> MiningResult:
+    """Mine one unified MCAP recording into ``out_dir``: ``<recording>.tracks.mcap`` and the
+    collection rows under ``out_dir/collection`` (partition ``recording=<file stem>``)."""
+    path = Path(mcap_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"recording {str(path)!r} does not exist")
+    config = config or load_config()
+    with RecordingReader(path) as reader:
+        setup = detect_sensors(reader, camera)
+        image_topic = c.image_topic(setup.camera)
+        total = reader.message_counts().get(image_topic, 0)
+        timings: dict[str, float] = {}
+        classes: list[str] = []
+        stream = _frame_stream(reader, setup, config, timings, classes)
+        start = time.perf_counter()
+        try:
+            result = mine_frames(stream, out_dir, recording=_recording_id(path), source=str(path), config=config,
+                                 classes=classes, progress=progress, total=total, overwrite=overwrite,
+                                 extra_seconds=timings, keep_proposals=keep_proposals)
+        finally:
+            stream.close()
+    seconds = dict(result.seconds)
+    seconds["total"] = time.perf_counter() - start
+    return MiningResult(sidecar=result.sidecar, collection=result.collection, recording=result.recording,
+                        statistics=result.statistics, seconds=seconds, config_digest=result.config_digest,
+                        classes=result.classes, sensors=setup, proposal_boxes=result.proposal_boxes)

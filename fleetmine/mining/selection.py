@@ -1,0 +1,130 @@
+"""Near-online per-frame selection of tracklets (tracking.md 2.7).
+
+For frame t the candidates are the tracklets with a state at t. The selection maximises
+``m^T Q m`` over ``m in {0, 1}^n`` with CAMOT's potentials over the window ``[t - W/2, t + W/2]``:
+
+* ``Q_ii = sum_i exp(-|t - t_i| / tau) (w1 objectness_i + w2 association_i) - e1`` over inliers;
+* ``Q_ij = -0.5 e2 sum_s maskIoU(i@s, j@s)`` over the common inlier frames s in the window.
+
+The solver is CAMOT's greedy multi-branch search: at depth k rank the remaining candidates by
+their marginal gain ``Q_jj + 2 sum_{selected s} Q_js``, recurse into the best ``b_k`` positive
+ones and keep the best energy seen. ``brute_force`` is the exact reference for small problems.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from fleetmine.core.errors import MiningError
+from fleetmine.mining.config import SelectionConfig
+from fleetmine.mining.tracklets import Tracklet, TrackletTracker
+
+__all__ = ["brute_force", "camot_branching", "energy", "multi_branch_search", "pairwise_matrix", "select_frame"]
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+def energy(q: FloatArray, m: BoolArray) -> float:
+    """``m^T Q m``."""
+    x = np.asarray(m, dtype=np.float64)
+    return float(x @ q @ x)
+
+
+def camot_branching(n: int) -> tuple[int, ...]:
+    """CAMOT's size-dependent branching factors (then 1 at every further depth)."""
+    if n < 50:
+        return (50, 50, 5, 2, 1, 1)
+    if n < 70:
+        return (70, 25, 5, 2, 1, 1)
+    if n < 100:
+        return (50, 20, 5, 2, 1, 1)
+    if n < 250:
+        return (50, 10, 5, 2, 1, 1)
+    return (50, 5, 5, 2, 1, 1)
+
+
+def multi_branch_search(q: FloatArray, branching: Sequence[int]) -> tuple[BoolArray, float]:
+    """Greedy multi-branch maximisation of ``m^T Q m`` for a symmetric Q.
+
+    Returns the best selection found and its energy (0 for the empty selection).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    n = q.shape[0]
+    if q.shape != (n, n):
+        raise MiningError(f"selection matrix must be square, not of shape {q.shape}.")
+    best: list = [np.zeros(n, bool), 0.0]
+    seen: set[frozenset[int]] = set()
+
+    def expand(chosen: list[int], gains: FloatArray, value: float, depth: int) -> None:
+        if value > best[1] + 1e-12:
+            best[0], best[1] = np.isin(np.arange(n), chosen), value
+        width = branching[depth] if depth < len(branching) else 1
+        masked = gains.copy()
+        masked[chosen] = -np.inf
+        order = np.argsort(-masked, kind="stable")[:width]
+        for j in order:
+            if masked[j] <= 0:
+                break
+            key = frozenset([*chosen, int(j)])
+            if key in seen:
+                continue
+            seen.add(key)
+            expand([*chosen, int(j)], gains + 2.0 * q[:, j], value + float(gains[j]), depth + 1)
+
+    expand([], np.diag(q).copy(), 0.0, 0)
+    return best[0], best[1]
+
+
+def brute_force(q: FloatArray) -> tuple[BoolArray, float]:
+    """Exact maximum of ``m^T Q m`` by enumeration (n <= 16)."""
+    n = q.shape[0]
+    if n > 16:
+        raise MiningError(f"brute force selection is limited to 16 candidates, not {n}.")
+    best_m, best_e = np.zeros(n, bool), 0.0
+    for bits in itertools.product((False, True), repeat=n):
+        m = np.array(bits, bool)
+        e = energy(q, m)
+        if e > best_e + 1e-12:
+            best_m, best_e = m, e
+    return best_m, best_e
+
+
+def pairwise_matrix(candidates: Sequence[Tracklet], t: int, tracker: TrackletTracker,
+                    config: SelectionConfig) -> FloatArray:
+    """(n, n) ``-0.5 e2 sum_s maskIoU`` over the common inlier frames in the window, zero diagonal."""
+    n, half = len(candidates), config.window // 2
+    q = np.zeros((n, n))
+    for s in range(t - half, t + half + 1):
+        ctx = tracker.contexts.get(s)
+        if ctx is None:
+            continue
+        idx = np.array([c.frames[s].obs if s in c.frames else -1 for c in candidates])
+        present = np.flatnonzero(idx >= 0)
+        if len(present) < 2:
+            continue
+        sub = idx[present]
+        q[np.ix_(present, present)] += ctx.iou_dense()[np.ix_(sub, sub)]
+    np.fill_diagonal(q, 0.0)
+    return -0.5 * config.e2 * q
+
+
+def select_frame(candidates: Sequence[Tracklet], t: int, tracker: TrackletTracker,
+                 config: SelectionConfig) -> tuple[list[Tracklet], FloatArray]:
+    """The tracklets selected at frame t and the unary (with offset) of every candidate."""
+    if not candidates:
+        return [], np.zeros(0)
+    unary = np.array([tracker.unary(c, t) for c in candidates]) - config.e1
+    q = pairwise_matrix(candidates, t, tracker, config)
+    q[np.diag_indices_from(q)] = unary
+    positive = np.flatnonzero(unary > 0)
+    if len(positive) == 0:
+        return [], unary
+    sub = q[np.ix_(positive, positive)]  # a negative unary never helps: pairwise terms are <= 0
+    branching = camot_branching(len(positive)) if config.full_camot_branching else config.branching
+    m, _ = multi_branch_search(sub, branching)
+    return [candidates[i] for i in positive[m]], unary

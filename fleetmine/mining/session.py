@@ -1,0 +1,126 @@
+"""The mining back end as one object: tracklets -> near-online selection -> merging.
+
+``MiningSession.update(frame, observations)`` takes the front end's output frame by frame;
+selection of frame t runs once frame ``t + W/2`` has been seen (latency W/2). ``finish()``
+flushes the last frames, merges the selected tracklets and returns a ``SessionResult``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from fleetmine.core.camera import CameraCalibration
+from fleetmine.core.errors import MiningError
+from fleetmine.mining.config import MiningConfig
+from fleetmine.mining.merging import MinedTrack, SelectedTracklet, merge_tracklets
+from fleetmine.mining.selection import select_frame
+from fleetmine.mining.tracklets import Tracklet, TrackletTracker
+from fleetmine.mining.types import FrameData, Observation
+
+__all__ = ["FrameInfo", "MiningSession", "SessionResult", "Statistics"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Statistics:
+    """The counts of the mining paper's Table 1 (plus known / unknown tracks)."""
+
+    frames: int = 0
+    proposals: int = 0
+    tracklets: int = 0
+    selected: int = 0
+    tracks: int = 0
+    known: int = 0
+    unknown: int = 0
+
+    @property
+    def compression(self) -> float:
+        """Proposals per track (how much the tracker condenses its input)."""
+        return self.proposals / self.tracks if self.tracks else 0.0
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FrameInfo:
+    """What write-back needs of a processed frame."""
+
+    index: int
+    timestamp_ns: int
+    camera: str
+    calibration: CameraCalibration
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class SessionResult:
+    """Tracks, per-frame info, counts and back-end seconds per step."""
+
+    tracks: list[MinedTrack]
+    frames: dict[int, FrameInfo]
+    proposals_per_frame: dict[int, int]
+    tracklets: int
+    selected: int
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+class MiningSession:
+    """Runs the back end over one recording's frames (in order)."""
+
+    def __init__(self, config: MiningConfig | None = None) -> None:
+        self.config = config or MiningConfig()
+        self.tracker = TrackletTracker(self.config.tracklets, self.config.selection)
+        self.frames: dict[int, FrameInfo] = {}
+        self.proposals: dict[int, int] = {}
+        self._order: list[int] = []
+        self._pool: dict[int, Tracklet] = {}
+        self._selected: dict[int, SelectedTracklet] = {}
+        self._next_select = 0
+        self._finished = False
+        self.seconds = {"tracklets": 0.0, "selection": 0.0, "merging": 0.0}
+
+    def update(self, frame: FrameData, observations: Sequence[Observation]) -> None:
+        if self._finished:
+            raise MiningError("MiningSession.update was called after finish().")
+        start = time.perf_counter()
+        self.frames[frame.index] = FrameInfo(index=frame.index, timestamp_ns=frame.timestamp_ns,
+                                             camera=frame.camera, calibration=frame.calibration)
+        self.proposals[frame.index] = len(observations)
+        self._order.append(frame.index)
+        for tracklet in self.tracker.update(frame, observations):
+            self._pool[tracklet.id] = tracklet
+        self.seconds["tracklets"] += time.perf_counter() - start
+        half = self.config.selection.window // 2
+        while self._next_select < len(self._order) - half:
+            self._select(self._order[self._next_select])
+            self._next_select += 1
+
+    def _select(self, t: int) -> None:
+        start = time.perf_counter()
+        candidates = [tr for tr in (*self.tracker.active, *self._pool.values()) if t in tr.frames]
+        chosen, unary = select_frame(candidates, t, self.tracker, self.config.selection)
+        by_id = {c.id: u for c, u in zip(candidates, unary, strict=True)}
+        for tracklet in chosen:
+            item = self._selected.get(tracklet.id)
+            if item is None:
+                item = self._selected[tracklet.id] = SelectedTracklet(tracklet=tracklet, unary={})
+            item.unary[t] = float(by_id[tracklet.id])
+        for tid in [tid for tid, tr in self._pool.items() if tr.end <= t]:
+            del self._pool[tid]
+        self.tracker.release_before(t + 1 - self.config.selection.window // 2)
+        self.seconds["selection"] += time.perf_counter() - start
+
+    def finish(self) -> SessionResult:
+        """Flush the selection of the last W/2 frames, merge, and return the result."""
+        if self._finished:
+            raise MiningError("MiningSession.finish was called twice.")
+        self._finished = True
+        for tracklet in self.tracker.finish():
+            self._pool[tracklet.id] = tracklet
+        while self._next_select < len(self._order):
+            self._select(self._order[self._next_select])
+            self._next_select += 1
+        start = time.perf_counter()
+        tracks = merge_tracklets(list(self._selected.values()), self.config.merging)
+        self.seconds["merging"] += time.perf_counter() - start
+        return SessionResult(tracks=tracks, frames=dict(self.frames), proposals_per_frame=dict(self.proposals),
+                             tracklets=self.tracker.exported, selected=len(self._selected),
+                             seconds=dict(self.seconds))

@@ -1,0 +1,95 @@
+"""Tracklets, selection and merging on hand-built scenes (tests/mining/synth.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fleetmine.core.errors import MiningError
+from fleetmine.mining.config import MiningConfig, SelectionConfig, TrackletConfig
+from fleetmine.mining.kalman import GroundKalman
+from fleetmine.mining.session import MiningSession
+from fleetmine.mining.tracklets import TrackletTracker
+
+from mining_synth import Box, scene
+
+
+def run(frames, config: MiningConfig | None = None):
+    session = MiningSession(config or MiningConfig())
+    for frame, obs in frames:
+        session.update(frame, obs)
+    return session.finish()
+
+
+def test_kalman_constant_velocity() -> None:
+    kf = GroundKalman(TrackletConfig())
+    state = kf.initiate(np.array([0.0, 1.65, 10.0]), np.eye(3) * 0.1, np.array([1.8, 1.5, 4.0]))
+    for k in range(1, 30):
+        state = kf.predict(state, 0.1)
+        state = kf.update(state, np.array([0.0, 1.65, 10.0 + 0.2 * k]), np.eye(3) * 0.1, np.array([1.8, 1.5, 4.0]))
+    assert state.velocity[1] == pytest.approx(2.0, abs=0.1)
+    back = kf.predict(state, -1.0)
+    assert back.mean[2] == pytest.approx(state.mean[2] - state.velocity[1], abs=1e-9)
+
+
+def test_static_and_moving_objects_become_one_track_each() -> None:
+    boxes = [Box(x=-3, z=12), Box(x=3, z=20, vz=3.0), Box(x=0.5, z=15, vx=-1.0, w=0.6, h=1.7)]
+    result = run(scene(boxes, 30, ego_speed=2.0))
+    assert len(result.tracks) == 3
+    assert [t.id for t in result.tracks] == [1, 2, 3]
+    # backward initialisation: the tracks start at frame 0, though seeds need 3 inliers
+    assert all(min(t.frames) == 0 and max(t.frames) == 29 for t in result.tracks)
+
+
+def test_holes_are_bridged_by_prediction() -> None:
+    drop = {(12, 0), (13, 0)}
+    result = run(scene([Box(x=-2, z=10)], 30, ego_speed=1.0, drop=drop))
+    assert len(result.tracks) == 1
+    track = result.tracks[0]
+    assert track.frames[12].obs == -1 and track.frames[13].obs == -1 and track.frames[14].obs >= 0
+
+
+def test_long_gap_ends_the_tracklet() -> None:
+    drop = {(k, 0) for k in range(10, 20)}
+    result = run(scene([Box(x=-2, z=10)], 30, drop=drop))
+    assert len(result.tracks) == 2
+    first, second = result.tracks
+    assert max(first.frames) == 9 and min(second.frames) == 20
+
+
+def test_duplicate_proposals_give_one_track() -> None:
+    result = run(scene([Box(x=-2, z=10), Box(x=2, z=14)], 25, duplicates=3))
+    assert len(result.tracks) == 2
+    assert result.tracklets <= 4
+
+
+def test_ids_are_deterministic() -> None:
+    frames = scene([Box(x=-2, z=10, vz=1.0), Box(x=2, z=14)], 20, ego_speed=1.5, duplicates=2)
+    a, b = run(frames), run(frames)
+    assert [(t.id, t.members, sorted(t.frames)) for t in a.tracks] == [(t.id, t.members, sorted(t.frames)) for t in b.tracks]
+
+
+def test_posterior_is_averaged() -> None:
+    result = run(scene([Box(x=-2, z=10, posterior=(0.9, 0.05, 0.05))], 15))
+    posterior = result.tracks[0].posterior
+    assert posterior is not None and int(np.argmax(posterior)) == 0
+    assert posterior.sum() == pytest.approx(1.0)
+
+
+def test_low_objectness_is_not_selected() -> None:
+    # unary = sum of decayed 0.8 * 0.1 + 0.2 * assoc over <= 11 inliers stays below e1 = 2
+    result = run(scene([Box(x=-2, z=15, score=0.1)], 20))
+    assert result.tracklets >= 1 and result.tracks == []
+
+
+def test_frames_must_increase() -> None:
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    frames = scene([Box(x=-2, z=10)], 2)
+    tracker.update(*frames[1])
+    with pytest.raises(MiningError, match="frames must increase"):
+        tracker.update(*frames[0])
+
+
+def test_constructor_validates() -> None:
+    with pytest.raises(MiningError):
+        TrackletTracker({"dt": 0.1}, SelectionConfig())  # type: ignore[arg-type]
