@@ -6,6 +6,7 @@ Detection tries the sources in this order; a new format registers itself by addi
 from __future__ import annotations
 
 from fleetmine.ingest.base import Source
+from fleetmine.ingest.euroc import EurocSource
 from fleetmine.ingest.kitti import KittiSource
 from fleetmine.ingest.robotcar import RobotCarSource
 
@@ -14,4 +15,5 @@ __all__ = ["SOURCES"]
 SOURCES: dict[str, Source] = {
     "kitti": KittiSource(),
     "robotcar": RobotCarSource(),
+    "euroc": EurocSource(),
 }

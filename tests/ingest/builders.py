@@ -171,3 +171,55 @@ def write_robotcar(base: Path, *, frames: int = 3, size: tuple[int, int] = (1280
             assert ok
             (session / "stereo" / folder / f"{t}.png").write_bytes(buf.tobytes())
     return RobotCarTree(session=session, times_ns=[t * 1000 for t in times_us], truth=truth)
+
+
+# -- EuRoC / ASL -----------------------------------------------------------------------------
+EUROC_T0_NS = 1403715273262142976
+SENSOR_YAML = """%YAML:1.0
+sensor_type: camera
+comment: VI-Sensor {name}
+T_BS:
+  cols: 4
+  rows: 4
+  data: [1.0, 0.0, 0.0, {tx}, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+rate_hz: 20
+resolution: [{w}, {h}]
+camera_model: pinhole
+intrinsics: [40.0, 40.0, {cx}, {cy}] #fu, fv, cu, cv
+distortion_model: radial-tangential
+distortion_coefficients: [-0.28, 0.07, 0.0002, 0.00002]
+"""
+IMU_YAML = """%YAML:1.0
+sensor_type: imu
+T_BS:
+  cols: 4
+  rows: 4
+  data: [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+rate_hz: 200
+"""
+
+
+def write_euroc(base: Path, *, frames: int = 3, size: tuple[int, int] = (40, 30), missing: Sequence[int] = (),
+                imu: bool = True, seed: int = 0) -> Path:
+    """An ASL folder ``base/mav0`` with cam0, cam1 (11 cm baseline) and optionally imu0."""
+    rng = np.random.default_rng(seed)
+    mav0 = base / "mav0"
+    w, h = size
+    for k, folder in enumerate(("cam0", "cam1")):
+        (mav0 / folder / "data").mkdir(parents=True)
+        (mav0 / folder / "sensor.yaml").write_text(
+            SENSOR_YAML.format(name=folder, tx=0.11 * k, w=w, h=h, cx=w / 2, cy=h / 2))
+        rows = ["#timestamp [ns],filename"]
+        for i in range(frames):
+            t = EUROC_T0_NS + i * 50_000_000
+            rows.append(f"{t},{t}.png")
+            if i not in missing:
+                (mav0 / folder / "data" / f"{t}.png").write_bytes(png_bytes(rng, w, h, 1))
+        (mav0 / folder / "data.csv").write_text("\r\n".join(rows) + "\r\n")
+    if imu:
+        (mav0 / "imu0").mkdir()
+        (mav0 / "imu0" / "sensor.yaml").write_text(IMU_YAML)
+        (mav0 / "imu0" / "data.csv").write_text(
+            "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y,w_RS_S_z,a_RS_S_x [m s^-2],a_RS_S_y,a_RS_S_z\n"
+            + "".join(f"{EUROC_T0_NS + i * 5_000_000},0.1,0.2,0.3,9.8,0,0\n" for i in range(frames * 10)))
+    return mav0
