@@ -6,7 +6,9 @@ Loaders (``fleetmine.mining.evaluation_io``) turn ground truth and predictions i
 Figures:
 
 * HOTA, DetA, AssA, DetRe, OWTA (``trackeval.metrics.HOTA``), MOTA (``CLEAR``), IDF1
-  (``Identity``), all class-agnostic, driven with our own IoU matrices.
+  (``Identity``), all class-agnostic, driven with our own IoU matrices, over the *visible* GT
+  boxes (synthetic: visible fraction >= 0.1 and box area >= 100 px²; KITTI: occlusion < 3 and
+  box area >= 100 px²); invisible GT boxes and DontCare rows are ignore regions.
 * **Track recall** (``track_recall``). For a group of GT frames (e.g. "known, < 30 m"), a GT track
   is *eligible* when it has at least ``min_frames`` (5) frames in the group in which it is visible;
   it is *recalled* when one predicted track has box IoU >= 0.5 with it in at least ``coverage``
@@ -75,10 +77,26 @@ class Sequence:
         return len(self.gt)
 
 
-def _drop_ignored(seq: Sequence) -> list[FrameBoxes]:
+def _visible_gt(seq: Sequence) -> tuple[list[FrameBoxes], list[FloatArray]]:
+    """GT restricted to visible boxes; the invisible ones join the ignore regions."""
+    gt_out, regions = [], []
+    for t, gt in enumerate(seq.gt):
+        ignore = seq.ignore[t] if t < len(seq.ignore) else np.zeros((0, 4))
+        if gt.visible is None:
+            gt_out.append(gt)
+            regions.append(ignore)
+            continue
+        vis = np.asarray(gt.visible, bool)
+        gt_out.append(FrameBoxes(ids=gt.ids[vis], boxes=gt.boxes[vis],
+                                 distance=None if gt.distance is None else gt.distance[vis], visible=vis[vis]))
+        regions.append(np.concatenate([ignore.reshape(-1, 4), gt.boxes[~vis]]))
+    return gt_out, regions
+
+
+def _drop_ignored(seq: Sequence, gt_frames: list[FrameBoxes], ignore: list[FloatArray]) -> list[FrameBoxes]:
     out = []
     for t, pred in enumerate(seq.pred):
-        regions = seq.ignore[t] if t < len(seq.ignore) else np.zeros((0, 4))
+        regions = ignore[t]
         if len(regions) == 0 or len(pred.ids) == 0:
             out.append(pred)
             continue
@@ -87,21 +105,26 @@ def _drop_ignored(seq: Sequence) -> list[FrameBoxes]:
         iy = np.clip(np.minimum(p[:, None, 3], regions[None, :, 3]) - np.maximum(p[:, None, 1], regions[None, :, 1]), 0, None)
         area = np.maximum((p[:, 2] - p[:, 0]) * (p[:, 3] - p[:, 1]), 1e-9)
         inside = ((ix * iy) / area[:, None]).max(axis=1) > 0.5
-        matched = box_iou_matrix(p, seq.gt[t].boxes).max(axis=1, initial=0.0) >= 0.5
+        matched = box_iou_matrix(p, gt_frames[t].boxes).max(axis=1, initial=0.0) >= 0.5
         keep = ~inside | matched
         out.append(FrameBoxes(ids=pred.ids[keep], boxes=pred.boxes[keep]))
     return out
 
 
 def _trackeval_data(seq: Sequence) -> dict:
-    """The plain dict that trackeval's metric classes take, with contiguous 0-based ids."""
-    preds = _drop_ignored(seq)
-    gt_map = {int(i): k for k, i in enumerate(sorted({int(i) for f in seq.gt for i in f.ids}))}
+    """The plain dict that trackeval's metric classes take, with contiguous 0-based ids.
+
+    Only visible GT boxes count; predictions that fall into invisible GT boxes or "don't care"
+    regions without matching a visible GT box are dropped (neither TP nor FP).
+    """
+    gt_frames, ignore = _visible_gt(seq)
+    preds = _drop_ignored(seq, gt_frames, ignore)
+    gt_map = {int(i): k for k, i in enumerate(sorted({int(i) for f in gt_frames for i in f.ids}))}
     pr_map = {int(i): k for k, i in enumerate(sorted({int(i) for f in preds for i in f.ids}))}
     data: dict = {"num_timesteps": seq.num_frames, "num_gt_ids": len(gt_map), "num_tracker_ids": len(pr_map),
-                  "num_gt_dets": sum(len(f.ids) for f in seq.gt), "num_tracker_dets": sum(len(f.ids) for f in preds),
+                  "num_gt_dets": sum(len(f.ids) for f in gt_frames), "num_tracker_dets": sum(len(f.ids) for f in preds),
                   "gt_ids": [], "tracker_ids": [], "similarity_scores": []}
-    for gt, pred in zip(seq.gt, preds, strict=True):
+    for gt, pred in zip(gt_frames, preds, strict=True):
         data["gt_ids"].append(np.array([gt_map[int(i)] for i in gt.ids], dtype=int))
         data["tracker_ids"].append(np.array([pr_map[int(i)] for i in pred.ids], dtype=int))
         data["similarity_scores"].append(box_iou_matrix(gt.boxes, pred.boxes))

@@ -184,3 +184,23 @@ def load_sequence(pred: str | os.PathLike[str], gt: str | os.PathLike[str], *, r
         truth = load_ground_truth_sequence(gt, num_frames=n)
     frames = frames + [FrameBoxes.empty() for _ in range(n - len(frames))]
     return Sequence(gt=truth.gt, pred=frames, gt_tracks=truth.gt_tracks, ignore=truth.ignore, pred_known=known)
+
+
+def ground_truth_from_frames(frames: Iterable) -> Sequence:
+    """Ground truth of ``fleetmine.samples`` frames (``objects`` with box2d, distance, visible
+    fraction); a frame's GT box counts as visible with visible fraction >= 0.1 and >= 100 px area."""
+    gt, tracks = [], {}
+    for frame in frames:
+        ids, boxes, dist, vis = [], [], [], []
+        for o in frame.objects:
+            x1, y1, x2, y2 = o.box2d
+            box = (float(x1), float(y1), float(x2) + 1.0, float(y2) + 1.0)  # inclusive -> exclusive
+            tracks.setdefault(int(o.track_id), GroundTruthTrack(track_id=int(o.track_id), cls=o.cls, known=bool(o.known)))
+            ids.append(int(o.track_id))
+            boxes.append(box)
+            dist.append(float(o.distance))
+            vis.append(o.visible_fraction >= MIN_VISIBLE_FRACTION and (box[2] - box[0]) * (box[3] - box[1]) >= MIN_BOX_AREA)
+        gt.append(FrameBoxes(ids=np.array(ids, np.int64), boxes=np.array(boxes, np.float64).reshape(-1, 4),
+                             distance=np.array(dist, np.float64), visible=np.array(vis, bool)))
+    return Sequence(gt=gt, pred=[FrameBoxes.empty() for _ in gt], gt_tracks=tracks,
+                    ignore=[np.zeros((0, 4)) for _ in gt])

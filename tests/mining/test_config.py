@@ -1,0 +1,46 @@
+"""Mining config: CAMOT defaults, overlays, refusal of unknown keys."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from fleetmine.core.errors import MiningError
+from fleetmine.mining import MiningConfig, load_config
+
+
+def test_defaults_are_camot() -> None:
+    config = load_config()
+    assert config == MiningConfig()  # default.toml and the dataclass defaults agree
+    s, t = config.selection, config.tracklets
+    assert (s.window, s.tau, s.e1, s.e2, s.w1, s.w2) == (10, 30.0, 2.0, 0.5, 0.8, 0.2)
+    assert (t.gate_mahalanobis, t.gate_mask_iou, t.gate_box_iou, t.gate_size_similarity) == (5.0, 0.5, 0.3, 0.6)
+    assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
+    assert s.branching == (10, 5, 2)
+
+
+def test_overlay_and_digest(tmp_path: Path) -> None:
+    path = tmp_path / "my.toml"
+    path.write_text("[selection]\ne1 = 3\nbranching = [4, 2]\n[frontend.depth]\nhalf_resolution = true\n")
+    config = load_config(path)
+    assert config.selection.e1 == 3.0 and config.selection.branching == (4, 2)
+    assert config.selection.tau == 30.0
+    assert config.frontend == {"depth": {"half_resolution": True}}
+    assert config.digest() != load_config().digest()
+    assert config.digest() == load_config(path).digest()
+
+
+@pytest.mark.parametrize("text, match", [
+    ("[selection]\nee1 = 3\n", "unknown key 'ee1'"),
+    ("[selektion]\ne1 = 3\n", "unknown config section"),
+    ("[selection]\ne1 = 'high'\n", "must be a float"),
+    ("[selection]\nwindow = 9\n", "must be even"),
+    ("[output]\nannotation = 'circle'\n", "annotation"),
+    ("[selection\n", "not valid TOML"),
+])
+def test_bad_configs_are_refused(tmp_path: Path, text: str, match: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(MiningError, match=match):
+        load_config(path)
