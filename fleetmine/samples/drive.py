@@ -1,0 +1,192 @@
+"""``generate`` and the ``Drive`` / ``SyntheticFrame`` types: seeded drives rendered lazily.
+
+A drive is fully determined by (kind, size, seed, domain, scene): the scene layout and the ego
+motion come from ``seed``; each frame is rendered on demand, deterministically per
+(seed, index), so iterating ``drive.frames()`` holds one frame in memory at a time.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from types import MappingProxyType
+
+import numpy as np
+import numpy.typing as npt
+
+from fleetmine.core import CameraCalibration, SamplesError, StereoRig
+from fleetmine.samples.cameras import Setup, setup
+from fleetmine.samples.domain import DOMAINS, Domain
+from fleetmine.samples.ego import EgoMotion
+from fleetmine.samples.gt import GTObject, ground_plane, objects_in_frame
+from fleetmine.samples.layout import build_airport, build_street
+from fleetmine.samples.post import develop
+from fleetmine.samples.render import render
+from fleetmine.samples.scene import World
+
+__all__ = ["EPOCH_NS", "Drive", "SyntheticFrame", "generate"]
+
+log = logging.getLogger(__name__)
+
+EPOCH_NS = int(datetime(2026, 6, 1, 12, 0, 0, tzinfo=UTC).timestamp()) * 1_000_000_000
+"""UTC time of frame 0 of every synthetic drive (2026-06-01 12:00:00)."""
+SCENES = ("street", "airport")
+_KIND_CODE = {"kitti": 1, "robotcar": 2, "rgbd": 3}
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class SyntheticFrame:
+    """One rendered frame with its ground truth (all GT in the reference camera).
+
+    Attributes:
+        index, timestamp_ns: frame number and UTC time (int ns).
+        left: (H, W, 3) uint8 RGB of the reference camera (RGB-D: the colour image).
+        right: (H, W, 3) uint8 RGB of the right camera, None for RGB-D.
+        depth_m: (H, W) float32 GT camera depth Z in metres; inf where nothing (sky).
+        disparity: (H, W) float32 GT disparity f * b / Z in pixels (0 where invalid); None for RGB-D.
+        instance_ids: (H, W) int32, 0 = background, else the track id.
+        objects: GT of the objects visible in the frame.
+        pose: (4, 4) camera->world of the reference camera.
+        ground_plane: (n (3,), d) with n . p + d = 0 in the camera frame, n[1] < 0.
+        views: further cameras by name (RobotCar: ``centre``, the narrow-baseline left camera).
+    """
+
+    index: int
+    timestamp_ns: int
+    left: npt.NDArray[np.uint8]
+    right: npt.NDArray[np.uint8] | None
+    depth_m: npt.NDArray[np.float32]
+    disparity: npt.NDArray[np.float32] | None
+    instance_ids: npt.NDArray[np.int32]
+    objects: list[GTObject]
+    pose: npt.NDArray[np.float64]
+    ground_plane: tuple[npt.NDArray[np.float64], float]
+    views: Mapping[str, npt.NDArray[np.uint8]] = field(default_factory=lambda: MappingProxyType({}))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Drive:
+    """A seeded synthetic drive; frames are rendered when iterated.
+
+    Attributes:
+        kind: ``kitti``, ``robotcar`` or ``rgbd``; size: ``small`` or ``full``.
+        seed, domain, scene: what the drive was generated from.
+        timestamps_ns: UTC ns of every frame (EPOCH_NS + i * period).
+        camera_names: unified-MCAP camera names (``cam_left``/``cam_right`` or ``rgbd_front``).
+        rig: the stereo rig (None for RGB-D); calibration: the reference camera.
+        setup, world, ego: the sensor set-up, the scene and the ego motion.
+    """
+
+    kind: str
+    size: str
+    seed: int
+    domain: Domain
+    scene: str
+    timestamps_ns: list[int]
+    camera_names: tuple[str, ...]
+    rig: StereoRig | None
+    calibration: CameraCalibration
+    setup: Setup
+    world: World
+    ego: EgoMotion
+
+    def __len__(self) -> int:
+        return len(self.timestamps_ns)
+
+    @property
+    def frame_count(self) -> int:
+        return len(self.timestamps_ns)
+
+    def time_s(self, index: int) -> float:
+        return (self.timestamps_ns[index] - EPOCH_NS) / 1e9
+
+    def pose(self, index: int) -> npt.NDArray[np.float64]:
+        """(4, 4) camera->world pose of the reference camera at frame ``index``."""
+        return self.ego.pose(self.time_s(index))
+
+    def frames(self, start: int = 0, stop: int | None = None) -> Iterator[SyntheticFrame]:
+        """Render frames [start, stop) one at a time."""
+        stop = len(self) if stop is None else min(stop, len(self))
+        for index in range(start, stop):
+            yield self.frame(index)
+
+    def _camera_pose(self, index: int, offset: float) -> npt.NDArray[np.float64]:
+        pose = self.pose(index)
+        if offset:
+            shift = np.eye(4)
+            shift[0, 3] = offset
+            pose = pose @ shift
+        return pose
+
+    def _image(self, index: int, offset: float, camera: int):
+        t = self.time_s(index)
+        layers = render(self.world, self.setup.view, self._camera_pose(index, offset), t, self.domain)
+        rng = np.random.default_rng([self.seed, index, camera, 0x5EED])
+        image = develop(layers.colour, layers.depth, layers.ray_norm, self.domain, rng, self.setup.scale)
+        return image, layers
+
+    def frame(self, index: int) -> SyntheticFrame:
+        """Render frame ``index`` (0-based) with its ground truth."""
+        if not 0 <= index < len(self):
+            raise SamplesError(f"frame index {index} is outside the drive's {len(self)} frames")
+        t = self.time_s(index)
+        left, layers = self._image(index, 0.0, 0)
+        right = disparity = None
+        views: dict[str, npt.NDArray[np.uint8]] = {}
+        if self.rig is not None:
+            right, _ = self._image(index, self.rig.baseline, 1)
+            finite = np.isfinite(layers.depth) & (layers.depth > 0)
+            disparity = np.zeros_like(layers.depth)
+            disparity[finite] = np.float32(self.rig.focal_baseline) / layers.depth[finite]
+        if self.setup.narrow_baseline:
+            views["centre"], _ = self._image(index, self.setup.narrow_baseline, 2)
+        pose = self.pose(index)
+        objects = objects_in_frame(self.world, layers, self.setup.view, pose, t, self.ego.yaw(t))
+        return SyntheticFrame(index=index, timestamp_ns=self.timestamps_ns[index], left=left, right=right,
+                              depth_m=layers.depth, disparity=disparity, instance_ids=layers.ids, objects=objects,
+                              pose=pose, ground_plane=ground_plane(pose), views=MappingProxyType(views))
+
+
+def _ego(rng: np.random.Generator, s: Setup) -> EgoMotion:
+    indoor = s.kind == "rgbd"
+    return EgoMotion(height=s.height, speed=float(rng.uniform(*s.speed)),
+                     speed_swing=0.1 if indoor else float(rng.uniform(0.2, 0.8)),
+                     weave=0.08 if indoor else 0.15, pitch_amplitude=0.002 if indoor else 0.004,
+                     phase=float(rng.uniform(0, 2 * np.pi)))
+
+
+def generate(kind: str = "kitti", frames: int = 20, seed: int = 0, size: str = "small",
+             domain: Domain | str = "default", scene: str | None = None) -> Drive:
+    """A seeded synthetic drive.
+
+    Args:
+        kind: ``kitti`` (rectified stereo, 10 Hz), ``robotcar`` (Bumblebee stereo, 16 Hz) or ``rgbd`` (15 Hz).
+        frames: number of frames (>= 1).
+        seed: scene, motion and noise seed.
+        size: ``full`` (the sensor's size) or ``small`` (a third / quarter / half, for tests).
+        domain: a ``Domain`` or the name of a preset in DOMAINS.
+        scene: ``street`` or ``airport``; None picks airport for rgbd and street otherwise.
+    """
+    if isinstance(domain, str):
+        if domain not in DOMAINS:
+            raise SamplesError(f"unknown domain {domain!r}; presets are {', '.join(DOMAINS)}")
+        domain = DOMAINS[domain]
+    if frames < 1:
+        raise SamplesError(f"a drive needs at least one frame, not {frames}")
+    s = setup(kind, size)
+    scene = scene or ("airport" if kind == "rgbd" else "street")
+    if scene not in SCENES:
+        raise SamplesError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
+    rng = np.random.default_rng([seed, _KIND_CODE[kind], SCENES.index(scene)])
+    ego = _ego(rng, s)
+    duration = frames / s.fps
+    world = (build_airport if scene == "airport" else build_street)(rng, ego=ego, duration_s=duration)
+    log.info("generated a %s %s drive (seed %d, %d frames, %d objects)", kind, size, seed, frames, len(world.objects))
+    rig = s.rig()
+    calibration = rig.left if rig is not None else s.calibration("rgbd_front")
+    names = ("cam_left", "cam_right") if rig is not None else ("rgbd_front",)
+    return Drive(kind=kind, size=size, seed=seed, domain=domain, scene=scene,
+                 timestamps_ns=[EPOCH_NS + i * s.period_ns for i in range(frames)], camera_names=names, rig=rig,
+                 calibration=calibration, setup=s, world=world, ego=ego)
