@@ -9,6 +9,7 @@ from fleetmine.ingest.base import Source
 from fleetmine.ingest.euroc import EurocSource
 from fleetmine.ingest.kitti import KittiSource
 from fleetmine.ingest.robotcar import RobotCarSource
+from fleetmine.ingest.rosbag import RosbagSource
 
 __all__ = ["SOURCES"]
 
@@ -16,4 +17,5 @@ SOURCES: dict[str, Source] = {
     "kitti": KittiSource(),
     "robotcar": RobotCarSource(),
     "euroc": EurocSource(),
+    "rosbag": RosbagSource(),
 }

@@ -1,4 +1,4 @@
-"""Fixtures of the ingest tests. ``builders.py`` (source trees built in code) and
+"""Fixtures of the ingest tests. ``builders.py`` / ``rosbuild.py`` (source trees and bags built in code) and
 ``tests/helpers_ts.py`` (the TypeScript reader) are registered as modules ``ingest_builders`` and
 ``helpers_ts``, since pytest's importlib mode puts no test folder on ``sys.path``."""
 
@@ -22,5 +22,6 @@ def _register(name: str, path: Path) -> None:
 
 
 _register("ingest_builders", HERE / "builders.py")
+_register("rosbuild", HERE / "rosbuild.py")
 if (HERE.parent / "helpers_ts.py").is_file():
     _register("helpers_ts", HERE.parent / "helpers_ts.py")
