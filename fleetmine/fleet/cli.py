@@ -213,7 +213,7 @@ def standalone() -> typer.Typer:
 
     @app.callback()
     def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log at INFO level.")) -> None:
-        logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
+        logging.basicConfig(level=(logging.DEBUG if os.environ.get("FLEETMINE_DEBUG") else logging.INFO) if verbose else logging.WARNING,
                             format=f"%(asctime)s {os.getpid()} %(levelname)s %(name)s: %(message)s")
 
     register(app)

@@ -20,11 +20,13 @@ __all__ = ["repair_results"]
 log = logging.getLogger(__name__)
 
 
-def repair_results(ledger: Ledger, store: BlobStore, *, processor: Processor, limit: int = 100) -> int:
-    """Check the ``limit`` most recently done jobs of ``processor``; the number of repairs made."""
+def repair_results(ledger: Ledger, store: BlobStore, *, processor: Processor, name: str | None = None,
+                   limit: int = 100) -> int:
+    """Check the ``limit`` most recently done jobs of ``processor`` (uploaded under ``name``, by
+    default the processor's own name); the number of repairs made."""
     repairs = 0
     for job in ledger.jobs(JobState.DONE, limit=limit):
-        if job.processor != processor.name or job.owner is None:
+        if job.processor != (name or processor.name) or job.owner is None:
             continue
         final = result_key(job.log_id, processor)
         winner = attempt_key(job.log_id, processor, job.epoch, job.owner)

@@ -184,6 +184,7 @@ class FsspecStore:
         if not self.fs.exists(dst):
             parent, _, name = dst.rpartition("/")
             tmp = f"{parent}/{_tmp_name(name)}"
+            self.fs.makedirs(parent, exist_ok=True)
             self.fs.put_file(str(src), tmp)
             self.fs.mv(tmp, dst)
         return self.uri(key)
@@ -199,8 +200,9 @@ class FsspecStore:
         if self.fs.exists(self._path(dst_prefix)):
             return False
         for key in self.list(src_prefix):
-            rest = key[len(src_prefix) + 1:]
-            self.fs.mv(self._path(key), self._path(f"{dst_prefix}/{rest}"))
+            dst = self._path(f"{dst_prefix}/{key[len(src_prefix) + 1:]}")
+            self.fs.makedirs(dst.rpartition("/")[0], exist_ok=True)
+            self.fs.mv(self._path(key), dst)
         self.delete_tree(src_prefix)
         return True
 

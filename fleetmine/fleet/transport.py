@@ -207,6 +207,7 @@ class Transport:
         self._retry_s = retry_s
         self._next_try = 0.0
         self._session: Any = None
+        self.opened_at = 0.0
         self._handles: list[Any] = []
         self._lock = threading.Lock()
 
@@ -235,6 +236,7 @@ class Transport:
 
         session = zenoh.open(zenoh_config(self.settings))
         self._session = session
+        self.opened_at = time.monotonic()
         for key, callback in self._subscriptions:
             self._handles.append(session.declare_subscriber(key, _sample_callback(callback)))
         if self._on_liveliness is not None:
@@ -243,6 +245,13 @@ class Transport:
             self._handles.append(session.liveliness().declare_subscriber(self.keys.workers, handler, history=True))
         if self._token_key is not None:
             self._handles.append(session.liveliness().declare_token(self._token_key))
+
+    def linked(self) -> bool:
+        """Open and, for a client, connected to a router right now (peers: to any peer or router)."""
+        if self._session is None:
+            return False
+        info = self._session.info
+        return bool(info.routers_zid()) or (self.settings.mode != "client" and bool(info.peers_zid()))
 
     def put(self, key: str, payload: bytes, *, block: bool = True) -> bool:
         """Publish once; False (logged) when zenoh is unreachable: the ledger sweep covers it."""

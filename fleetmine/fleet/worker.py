@@ -82,6 +82,30 @@ def preferred_owner(log_id: str, workers: set[str]) -> str:
     return max(sorted(workers), key=lambda w: _score(w, log_id))
 
 
+_SETTLE_S = 1.0  # after this long connected, an owner without a token counts as gone
+
+
+@dataclass(frozen=True)
+class _Gone:
+    """Workers that count as gone: seen leaving (``seen``: monotonic time of the DELETE), or,
+    once this worker's view has settled (``settled`` is not None), any worker without a token."""
+
+    seen: dict[str, float]
+    live: set[str]
+    settled: float | None
+
+    def __contains__(self, worker: object) -> bool:
+        if not isinstance(worker, str) or worker in self.live:
+            return False
+        return worker in self.seen or self.settled is not None
+
+    def since(self, worker: str) -> float:
+        return self.seen.get(worker, self.settled or 0.0)
+
+    def any(self) -> bool:
+        return bool(self.seen) or self.settled is not None
+
+
 class _Membership:
     """Live workers seen through liveliness tokens (updated on zenoh's threads)."""
 
@@ -94,6 +118,7 @@ class _Membership:
 
     def update(self, key: str, alive: bool) -> None:
         worker = key[len(self._prefix):] if key.startswith(self._prefix) else key
+        log.debug("worker %s is %s", worker, "alive" if alive else "gone")
         with self._lock:
             if alive:
                 self.live.add(worker)
@@ -102,6 +127,11 @@ class _Membership:
                 self.live.discard(worker)
                 self.gone[worker] = time.monotonic()
         self._wake.set()
+
+    def forget_before(self, when: float) -> None:
+        """Drop DELETEs seen before ``when`` (our own link was down: they said nothing of others)."""
+        with self._lock:
+            self.gone = {w: t for w, t in self.gone.items() if t >= when}
 
     def snapshot(self) -> tuple[set[str], dict[str, float]]:
         with self._lock:
@@ -117,6 +147,7 @@ class Worker:
         self.id = config.worker_id or default_worker_id()
         self.host = socket.gethostname()
         self.processor = processor or make_processor(config.processor, dict(config.options))
+        self.kind = config.processor  # jobs name their processor as uploaded
         self.ledger = ledger or open_ledger(config.ledger_url)
         self.store = store or open_store(config.store_url)
         self.wake = threading.Event()
@@ -126,6 +157,7 @@ class Worker:
         self.jobs_done = 0
         self._infra_delay = 0.0
         self._last_janitor = 0.0
+        self._linked_since: float | None = None
 
     def _transport(self, settings: ZenohSettings | None) -> Transport | None:
         if settings is None:
@@ -203,7 +235,7 @@ class Worker:
                 ann = self.hints.get_nowait()
             except queue.Empty:
                 return
-            if ann.processor == self.processor.name:
+            if ann.processor == self.kind:
                 self.ledger.add_job(ann)
 
     def _housekeeping(self) -> None:
@@ -211,7 +243,7 @@ class Worker:
         if now - self._last_janitor >= self.config.poll_s:
             self._last_janitor = now
             self._heartbeat(current=None)
-            repair_results(self.ledger, self.store, processor=self.processor, limit=100)
+            repair_results(self.ledger, self.store, processor=self.processor, name=self.kind, limit=100)
 
     def _heartbeat(self, *, current: str | None, quiet: bool = False) -> None:
         try:
@@ -221,12 +253,17 @@ class Worker:
                 raise
 
     # -- choosing a job -----------------------------------------------------------------------
-    def _membership(self) -> tuple[set[str], dict[str, float]]:
-        live, gone = self.members.snapshot()
-        if self.transport is None or not self.transport.connected:
-            live = set()
+    def _membership(self) -> tuple[set[str], _Gone]:
+        if self.transport is None or not self.transport.linked():
+            self._linked_since = None
+            return {self.id}, _Gone({}, {self.id}, None)
+        if self._linked_since is None:
+            self._linked_since = time.monotonic()
+            self.members.forget_before(self._linked_since)
+        live, seen = self.members.snapshot()
         live.add(self.id)
-        return live, gone
+        settled = self._linked_since + _SETTLE_S
+        return live, _Gone(seen, live, settled if time.monotonic() >= settled else None)
 
     def _pick(self) -> tuple[Claim | None, float]:
         """Claim a job if one is ours to take now; else None and how long to wait."""
@@ -248,19 +285,19 @@ class Worker:
                 wait = min(wait, self.config.grace_s - waited)
         return None, max(wait, 0.01)
 
-    def _candidates(self, now: float, gone: dict[str, float], mono: float) -> list[tuple[JobRecord, float]]:
+    def _candidates(self, now: float, gone: _Gone, mono: float) -> list[tuple[JobRecord, float]]:
         """Claimable jobs with the ledger time since which they have been claimable."""
         found: list[tuple[JobRecord, float]] = []
-        for job in self.ledger.claimable(64, self.processor.name):
+        for job in self.ledger.claimable(64, self.kind):
             if job.state is JobState.PENDING:
                 found.append((job, max(job.updated_at, job.not_before)))
             else:
                 found.append((job, float(job.lease_until or now)))
-        if gone:
+        if gone.any():
             claimable = {j.log_id for j, _ in found}
-            for job in self.ledger.running(self.processor.name):
+            for job in self.ledger.running(self.kind):
                 if job.owner in gone and job.log_id not in claimable:
-                    found.append((job, now - (mono - gone[job.owner])))
+                    found.append((job, now - (mono - gone.since(job.owner or ""))))
         return found
 
 

@@ -38,18 +38,19 @@ def pg_cluster() -> Iterator[fh.PostgresCluster]:
 
 
 @pytest.fixture(params=["sqlite", "postgres"])
-def backend(request: pytest.FixtureRequest, tmp_path: Path) -> fh.LedgerBackend:
+def backend(request: pytest.FixtureRequest, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> fh.LedgerBackend:
+    """A fresh ledger of each kind; PostgreSQL's password reaches libpq through PGPASSWORD (in this
+    process and the workers' environment), never through the URL."""
     if request.param == "sqlite":
         return fh.LedgerBackend("sqlite", f"sqlite://{tmp_path / 'ledger.db'}", {}, None)
     cluster = request.getfixturevalue("pg_cluster")
+    for key, value in cluster.env().items():
+        monkeypatch.setenv(key, value)
     return fh.LedgerBackend("postgres", cluster.create_db(), cluster.env(), cluster)
 
 
 @pytest.fixture
-def pg_env(backend: fh.LedgerBackend, monkeypatch: pytest.MonkeyPatch) -> fh.LedgerBackend:
-    """The backend with its credentials in this process's environment (as a deployment would)."""
-    for key, value in backend.env.items():
-        monkeypatch.setenv(key, value)
+def pg_env(backend: fh.LedgerBackend) -> fh.LedgerBackend:
     return backend
 
 
@@ -71,3 +72,10 @@ def zenoh_net(tmp_path: Path) -> Iterator[dict[str, object]]:
     current = net["router"]
     if current is not None:
         current.close()  # type: ignore[attr-defined]
+
+
+@pytest.fixture
+def pool(tmp_path: Path, backend: fh.LedgerBackend, zenoh_net: dict[str, object]) -> Iterator[fh.Pool]:
+    p = fh.Pool(tmp_path, backend, zenoh_net)
+    yield p
+    p.close()

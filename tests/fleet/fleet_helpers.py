@@ -215,3 +215,92 @@ class Procs:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(5)
+
+
+class Monitor:
+    """An authenticated zenoh client collecting every message under ``fleet/jobs/**``."""
+
+    def __init__(self, settings_file: Path, key: str = "fleet/jobs/**") -> None:
+        from fleetmine.fleet.transport import Transport, load_settings
+
+        self.lock = threading.Lock()
+        self.messages: list[tuple[str, bytes]] = []
+        self.transport = Transport(load_settings(settings_file), subscriptions=((key, self._on),))
+        if not self.transport.ensure():
+            raise AssertionError("the monitor could not connect to the router")
+
+    def _on(self, key: str, payload: bytes) -> None:
+        with self.lock:
+            self.messages.append((key, payload))
+
+    def of(self, suffix: str) -> list[tuple[str, bytes]]:
+        with self.lock:
+            return [m for m in self.messages if m[0].endswith("/" + suffix)]
+
+    def close(self) -> None:
+        self.transport.close()
+
+
+class Pool:
+    """A test pool: ledger backend + store folder + router + worker subprocesses + a monitor."""
+
+    def __init__(self, tmp: Path, backend: LedgerBackend, net: dict[str, object], *,
+                 processor: str = "fleet_plugins:recorder", seconds: float = 0.3, hang_vehicle: str = "") -> None:
+        from fleetmine.fleet.ledger import open_ledger
+        from fleetmine.fleet.store import open_store
+
+        self.tmp, self.backend, self.net = tmp, backend, net
+        self.files: dict[str, Path] = net["files"]  # type: ignore[assignment]
+        self.store_dir = tmp / "store"
+        self.store = open_store(str(self.store_dir))
+        self.ledger = open_ledger(backend.url)
+        self.record = tmp / "attempts.txt"
+        self.record.touch()
+        self.processor = processor
+        self.options = [f"record={self.record}", f"seconds={seconds}", f"hang_vehicle={hang_vehicle}"]
+        logs = tmp / "logs"
+        logs.mkdir(exist_ok=True)
+        self.procs = Procs(logs, subprocess_env(backend.env))
+        self.monitor = Monitor(self.files["monitor"])
+
+    def worker(self, *extra: str, lease: float = 1.5, name: str = "worker") -> subprocess.Popen[bytes]:
+        opts = [a for o in self.options for a in ("--option", o)] if self.processor.startswith("fleet_plugins") else []
+        return self.procs.start("worker", "--ledger", self.backend.url, "--store", str(self.store_dir),
+                                "--zenoh", str(self.files["worker"]), "--processor", self.processor, *opts,
+                                "--lease", str(lease), "--grace", "0.3", "--poll", "0.5", "--backoff", "0.2",
+                                *extra, name=name)
+
+    def live(self) -> list[str]:
+        return self.monitor.transport.get_live("fleet/workers/*", timeout_s=0.5)
+
+    def wait_workers(self, n: int, timeout_s: float = 30.0) -> None:
+        wait_until(lambda: len(self.live()) >= n, timeout_s, f"{n} live workers", interval_s=0.2)
+
+    def upload(self, path: Path, vehicle: str = "veh1", transport: object = "uploader") -> str:
+        from fleetmine.fleet.transport import Transport, load_settings
+        from fleetmine.fleet.upload import upload
+
+        tr = Transport(load_settings(self.files[transport])) if isinstance(transport, str) else None
+        try:
+            res = upload(path, vehicle=vehicle, store=self.store, ledger=self.ledger, transport=tr,
+                         processor=self.processor)
+        finally:
+            if tr is not None:
+                tr.close()
+        return res.announcement.log_id
+
+    def settled(self, n: int) -> bool:
+        from fleetmine.fleet.model import JobState
+
+        counts = self.ledger.counts()
+        return counts[JobState.DONE] + counts[JobState.FAILED] >= n
+
+    def attempts(self) -> list[tuple[str, int, int]]:
+        rows = [line.split() for line in self.record.read_text().splitlines() if line.strip()]
+        return [(a, int(b), int(c)) for a, b, c in rows]
+
+    def close(self) -> None:
+        self.procs.close()
+        self.monitor.close()
+        self.ledger.close()
+
