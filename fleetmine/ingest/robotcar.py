@@ -77,6 +77,8 @@ class _RobotCarRun:
         self.lines: list[TimedName] = parse_robotcar_timestamps(read_text(ts_path, "timestamp file"), ts_path)
         self.files = {f: frozenset(os.listdir(session / "stereo" / f)) for f in self.folders}
         models_dir = sink.options.models
+        if models_dir is None and (session / "models").is_dir():
+            models_dir = session  # the session carries its own SDK models/ (and extrinsics/)
         self.models: dict[str, CameraModel]
         self.models, files = load_models(models_dir)
         self.sensors, ext_files = extrinsics(models_dir, 0)
