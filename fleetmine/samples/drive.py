@@ -8,9 +8,12 @@ motion come from ``seed``; each frame is rendered on demand, deterministically p
 from __future__ import annotations
 
 import logging
+import os
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from functools import cache
 from types import MappingProxyType
 
 import numpy as np
@@ -132,21 +135,33 @@ class Drive:
         if not 0 <= index < len(self):
             raise SamplesError(f"frame index {index} is outside the drive's {len(self)} frames")
         t = self.time_s(index)
-        left, layers = self._image(index, 0.0, 0)
+        offsets = [0.0]
+        if self.rig is not None:
+            offsets.append(self.rig.baseline)
+        if self.setup.narrow_baseline:
+            offsets.append(self.setup.narrow_baseline)
+        images = list(_pool().map(self._image, [index] * len(offsets), offsets, range(len(offsets))))
+        left, layers = images[0]
         right = disparity = None
         views: dict[str, npt.NDArray[np.uint8]] = {}
         if self.rig is not None:
-            right, _ = self._image(index, self.rig.baseline, 1)
+            right = images[1][0]
             finite = np.isfinite(layers.depth) & (layers.depth > 0)
             disparity = np.zeros_like(layers.depth)
             disparity[finite] = np.float32(self.rig.focal_baseline) / layers.depth[finite]
         if self.setup.narrow_baseline:
-            views["centre"], _ = self._image(index, self.setup.narrow_baseline, 2)
+            views["centre"] = images[2][0]
         pose = self.pose(index)
         objects = objects_in_frame(self.world, layers, self.setup.view, pose, t, self.ego.yaw(t))
         return SyntheticFrame(index=index, timestamp_ns=self.timestamps_ns[index], left=left, right=right,
                               depth_m=layers.depth, disparity=disparity, instance_ids=layers.ids, objects=objects,
                               pose=pose, ground_plane=ground_plane(pose), views=MappingProxyType(views))
+
+
+@cache
+def _pool() -> ThreadPoolExecutor:
+    """Threads for the cameras of a frame (numpy and OpenCV release the GIL in the heavy loops)."""
+    return ThreadPoolExecutor(max_workers=max(1, min(3, os.cpu_count() or 1)), thread_name_prefix="fleetmine-render")
 
 
 def _ego(rng: np.random.Generator, s: Setup) -> EgoMotion:

@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from fleetmine.samples import raycast
 from fleetmine.samples.domain import Domain
-from fleetmine.samples.scene import ObjectModel, Primitive, SceneObject, Wall, World
+from fleetmine.samples.scene import ObjectModel, SceneObject, Wall, World
 from fleetmine.samples.surfaces import ceiling_albedo, ground_albedo, sky_colour, textured, wall_albedo
 from fleetmine.samples.textures import TextureBank, texture_bank
 
@@ -119,6 +119,24 @@ class _Canvas:
         return slice(v0, v1), slice(u0, u1)
 
 
+    def rects(self, corners: npt.NDArray[np.float64]) -> npt.NDArray[np.int64] | None:
+        """(P, 4) rows [v0, v1, u0, u1] of the screen rectangles of P boxes' corners (P, 8, 3);
+        None when any corner is behind the near plane (callers then fall back to ``rect``)."""
+        pc = (corners - self.C) @ self.R
+        z = pc[..., 2]
+        if (z <= NEAR).any():
+            return None
+        v = self.view
+        u = v.fx * pc[..., 0] / z + v.cx
+        w = v.fy * pc[..., 1] / z + v.cy
+        out = np.empty((len(corners), 4), np.int64)
+        out[:, 0] = np.maximum(np.floor(w.min(axis=1)), 0)
+        out[:, 1] = np.minimum(np.ceil(w.max(axis=1)) + 1, v.height)
+        out[:, 2] = np.maximum(np.floor(u.min(axis=1)), 0)
+        out[:, 3] = np.minimum(np.ceil(u.max(axis=1)) + 1, v.width)
+        return out
+
+
 def _draw_planes(cv: _Canvas, world: World) -> None:
     dirs = cv.dirs.reshape(-1, 3)
     norms = cv.ray_norm.reshape(-1)
@@ -181,21 +199,30 @@ def _local_corners(model: ObjectModel) -> npt.NDArray[np.float64]:
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
-def _prim_rect(cv: _Canvas, prim: Primitive, rot: npt.NDArray[np.float64], pos: npt.NDArray[np.float64],
-               box: tuple[slice, slice]) -> tuple[slice, slice] | None:
-    """The primitive's screen rectangle relative to the object's rectangle ``box``."""
-    lo, hi = prim.bounds()
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    rect = cv.rect(corners @ rot.T + pos)
-    if rect is None:
-        return None
-    (r0, r1), (c0, c1) = (rect[0].start, rect[0].stop), (rect[1].start, rect[1].stop)
+@lru_cache(maxsize=8192)
+def _prim_corners(model: ObjectModel) -> npt.NDArray[np.float64]:
+    """(P, 8, 3) corners of each primitive's axis-aligned bounds (object frame)."""
+    out = []
+    for prim in model.primitives:
+        lo, hi = prim.bounds()
+        out.append([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    return np.asarray(out)
+
+
+def _prim_rects(cv: _Canvas, obj: SceneObject, rot: npt.NDArray[np.float64], pos: npt.NDArray[np.float64],
+                box: tuple[slice, slice]) -> list[tuple[slice, slice] | None]:
+    """Per primitive, its screen rectangle relative to the object's rectangle ``box`` (None if empty)."""
     rows, cols = box
-    r0, r1 = max(r0, rows.start) - rows.start, min(r1, rows.stop) - rows.start
-    c0, c1 = max(c0, cols.start) - cols.start, min(c1, cols.stop) - cols.start
-    if r0 >= r1 or c0 >= c1:
-        return None
-    return slice(r0, r1), slice(c0, c1)
+    rects = cv.rects(_prim_corners(obj.model) @ rot.T + pos)
+    if rects is None:
+        whole = (slice(0, rows.stop - rows.start), slice(0, cols.stop - cols.start))
+        return [whole] * len(obj.model.primitives)
+    r0 = np.maximum(rects[:, 0], rows.start) - rows.start
+    r1 = np.minimum(rects[:, 1], rows.stop) - rows.start
+    c0 = np.maximum(rects[:, 2], cols.start) - cols.start
+    c1 = np.minimum(rects[:, 3], cols.stop) - cols.start
+    return [(slice(a, b), slice(c, d)) if a < b and c < d else None
+            for a, b, c, d in zip(r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist(), strict=True)]
 
 
 def _draw_object(cv: _Canvas, obj: SceneObject, time_s: float, own: dict[int, int]) -> None:
@@ -212,8 +239,7 @@ def _draw_object(cv: _Canvas, obj: SceneObject, time_s: float, own: dict[int, in
     best = np.full((height, width), np.inf, np.float32)
     which = np.zeros((height, width), np.int32)
     d2 = d.reshape(height, width, 3)
-    for k, prim in enumerate(obj.model.primitives):
-        sub = _prim_rect(cv, prim, rot, pos, box)
+    for k, (prim, sub) in enumerate(zip(obj.model.primitives, _prim_rects(cv, obj, rot, pos, box), strict=True)):
         if sub is None:
             continue
         t = raycast.intersect(prim, origin, d2[sub].reshape(-1, 3)).reshape(best[sub].shape)

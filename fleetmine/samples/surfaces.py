@@ -35,30 +35,32 @@ def _hash(*ints: npt.NDArray[np.int64]) -> npt.NDArray[np.float32]:
     return ((h & np.uint64(0xFFFFFF)).astype(np.float32) / np.float32(0x1000000))
 
 
+_EDGES = np.array([-7.68, -7.5, 1.75, 3.5, 3.68], np.float32)
+"""Street zone borders across the road (world x): sidewalk | kerb | road | bike lane | kerb | sidewalk."""
+
+
 def ground_albedo(style: GroundStyle, x: F32, z: F32, footprint: F32, bank: TextureBank, domain: Domain) -> F32:
     """Street: asphalt lanes, red bike lane, kerbs, paved sidewalks, lane markings, zebra crossings.
     Airport: large floor tiles with a carpet runner."""
     if style.kind == "airport":
         return _floor_albedo(style, x, z, footprint, bank, domain)
-    colour = np.empty((len(x), 3), np.float32)
-    road = (x > -7.5) & (x < 3.5)
-    side = ~road
-    colour[:] = style.sidewalk
-    colour[road] = style.road
-    bike = (x >= 1.75) & (x < 3.5)
-    colour[bike] = style.bike_lane
-    kerb = ((x >= 3.5) & (x < 3.68)) | ((x > -7.68) & (x <= -7.5))
-    colour[kerb] = style.kerb
-    mark = (np.abs(x + 1.75) < 0.07) & (np.mod(z, 12.0) < 4.0)
-    mark |= (np.abs(x - 1.75) < 0.08) | (np.abs(x + 5.25) < 0.07)
-    mark |= (np.abs(x + 5.25 + 1.1) < 0.05) & (np.mod(z, 6.0) < 0.8)
+    zone = np.digitize(x, _EDGES)
+    palette = np.array([style.sidewalk, style.kerb, style.road, style.bike_lane, style.kerb, style.sidewalk],
+                       np.float32)
+    colour = palette[zone]
+    road = np.flatnonzero((zone == 2) | (zone == 3))
+    side = np.flatnonzero((zone != 2) & (zone != 3))
+    xr, zr = x[road], z[road]
+    mark = (np.abs(xr + 1.75) < 0.07) & (np.mod(zr, 12.0) < 4.0)
+    mark |= (np.abs(xr - 1.75) < 0.08) | (np.abs(xr + 5.25) < 0.07)
+    mark |= (np.abs(xr + 6.35) < 0.05) & (np.mod(zr, 6.0) < 0.8)
     for cz in style.crosswalks:
-        mark |= (np.abs(z - cz) < 2.0) & (x > -5.25) & (x < 1.75) & (np.mod(x, 1.0) < 0.5)
-    colour[mark & road] = style.marking
+        mark |= (np.abs(zr - cz) < 2.0) & (xr > -5.25) & (xr < 1.75) & (np.mod(xr, 1.0) < 0.5)
+    colour[road[mark]] = style.marking
     gain = np.empty(len(x), np.float32)
-    if road.any():
-        gain[road] = textured(bank, "asphalt", x[road], z[road], footprint[road], 0.008, domain)
-    if side.any():
+    if len(road):
+        gain[road] = textured(bank, "asphalt", xr, zr, footprint[road], 0.008, domain)
+    if len(side):
         gain[side] = textured(bank, "paving", x[side], z[side], footprint[side], 0.0125, domain)
     return colour * gain[:, None]
 
