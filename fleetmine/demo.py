@@ -78,7 +78,7 @@ def _run_mining(console: Console, mcap_path: Path, out: Path, gt_dir: Path, outp
     except ImportError:
         return
     _step(console, "5. evaluate against the synthetic ground truth")
-    console.print(evaluate_tracking(Path(result.sidecar), gt_dir))
+    console.print(str(evaluate_tracking(Path(result.sidecar), gt_dir)), markup=False)
 
 
 def register(app: typer.Typer) -> None:
