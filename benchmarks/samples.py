@@ -24,6 +24,7 @@ class Result:
     domain: str
     frames: int
     generate_s: float
+    cpu_s: float
     sgbm_s: float
     d1: float
     density: float
@@ -55,11 +56,12 @@ def run(domain: str, frames: int, stride: int, seed: int) -> Result:
     drive = generate(kind="kitti", frames=frames, seed=seed, size="full", domain=domain)
     matcher = sgbm()
     bad = both = valid = 0
-    gen = match = 0.0
-    t0 = time.perf_counter()
+    gen = match = cpu = 0.0
+    t0, c0 = time.perf_counter(), time.process_time()
     for frame in drive.frames():
         t1 = time.perf_counter()
         gen += t1 - t0
+        cpu += time.process_time() - c0
         if frame.index % stride == 0:
             left = cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY)
             right = cv2.cvtColor(frame.right, cv2.COLOR_RGB2GRAY)
@@ -67,9 +69,9 @@ def run(domain: str, frames: int, stride: int, seed: int) -> Result:
             counts = d1_counts(disp, frame.disparity)
             bad, both, valid = bad + counts[0], both + counts[1], valid + counts[2]
             match += time.perf_counter() - t1
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
     pairs = len(range(0, frames, stride))
-    return Result(domain=domain, frames=frames, generate_s=gen, sgbm_s=match / pairs, d1=bad / max(both, 1),
+    return Result(domain=domain, frames=frames, generate_s=gen, cpu_s=cpu, sgbm_s=match / pairs, d1=bad / max(both, 1),
                   density=both / max(valid, 1))
 
 
@@ -81,13 +83,15 @@ def main() -> None:
     parser.add_argument("--domains", nargs="+", default=["default", "dusk"])
     args = parser.parse_args()
     print(f"synthetic KITTI-like drive, 1242x375 stereo, seed {args.seed}, {args.frames} frames per domain")
-    print(f"{'domain':<14} {'frames/s':>9} {'s/frame':>8} {'x SGBM':>7} {'D1':>7} {'density':>8}")
+    print(f"{'domain':<14} {'frames/s':>9} {'s/frame':>8} {'cpu s/frame':>12} {'x SGBM':>7} {'D1':>7} {'density':>8}")
     for domain in args.domains:
         r = run(domain, args.frames, args.stride, args.seed)
         per_frame = r.generate_s / r.frames
-        print(f"{r.domain:<14} {r.frames / r.generate_s:9.2f} {per_frame:8.3f} {per_frame / r.sgbm_s:7.2f} "
+        print(f"{r.domain:<14} {r.frames / r.generate_s:9.2f} {per_frame:8.3f} {r.cpu_s / r.frames:12.3f} "
+              f"{per_frame / r.sgbm_s:7.2f} "
               f"{100 * r.d1:6.2f}% {100 * r.density:7.1f}%")
-    print("x SGBM: generation time per frame / StereoSGBM time per pair, same run (baseline)")
+    print("cpu s/frame: process CPU time (all threads) per generated frame; x SGBM: generation wall time per frame")
+    print("/ StereoSGBM wall time per pair in the same run (the baseline)")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ class Domain:
         texture_contrast: multiplies the amplitude of every procedural texture.
         texture_scale: multiplies the size of texture features (> 1 = coarser).
         texture_style: ``clean`` or ``worn`` (worn adds stains and cracks to the ground and walls).
+        shadows: objects cast shadows on the ground (along ``light_direction``).
     """
 
     name: str
@@ -58,6 +59,7 @@ class Domain:
     texture_contrast: float = 1.0
     texture_scale: float = 1.0
     texture_style: str = "clean"
+    shadows: bool = True
 
     def with_(self, **changes: object) -> Domain:
         """A copy with some fields changed (``DOMAINS['default'].with_(noise_sigma=0)``)."""

@@ -18,6 +18,7 @@ import numpy.typing as npt
 from fleetmine.samples import raycast
 from fleetmine.samples.domain import Domain
 from fleetmine.samples.scene import ObjectModel, SceneObject, Wall, World
+from fleetmine.samples.shadows import draw_shadows
 from fleetmine.samples.surfaces import ceiling_albedo, ground_albedo, sky_colour, textured, wall_albedo
 from fleetmine.samples.textures import TextureBank, texture_bank
 
@@ -303,8 +304,11 @@ def render(world: World, view: View, pose: npt.NDArray[np.float64], time_s: floa
     for wall in world.walls:
         _draw_wall(cv, wall)
     own: dict[int, int] = {}
-    for obj in visible_objects(world, cv_pose(cv), time_s):
+    objects = visible_objects(world, cv_pose(cv), time_s)
+    for obj in objects:
         _draw_object(cv, obj, time_s, own)
+    if domain.shadows:
+        draw_shadows(cv, objects, time_s, _local_corners)
     sky = ~np.isfinite(cv.depth)
     if sky.any():
         cv.colour[sky] = sky_colour(cv.dirs[sky], domain, bank)

@@ -23,7 +23,7 @@ def textured(bank: TextureBank, name: str, u: F32, v: F32, footprint: F32, texel
     texel = texel * domain.texture_scale
     level = mip_level(footprint, texel)
     tex = bank.sample(bank.index[name], u / np.float32(texel), v / np.float32(texel), level)
-    return np.clip(1.0 + 1.8 * contrast * domain.texture_contrast * tex, 0.05, 3.0).astype(np.float32)
+    return np.clip(1.0 + 1.4 * contrast * domain.texture_contrast * tex, 0.05, 3.0).astype(np.float32)
 
 
 def _hash(*ints: npt.NDArray[np.int64]) -> npt.NDArray[np.float32]:

@@ -67,7 +67,7 @@ def _paving(rng: np.random.Generator) -> F32:
 
 
 def _plaster(rng: np.random.Generator) -> F32:
-    return 0.8 * _noise(rng, 1.8, 1 / 128, 0.1) + 0.6 * _noise(rng, 0.5, 0.1)
+    return 0.45 * _noise(rng, 1.5, 1 / 64, 0.1) + 0.8 * _noise(rng, 0.5, 0.08)
 
 
 def _brick(rng: np.random.Generator) -> F32:
@@ -100,13 +100,14 @@ def _wood(rng: np.random.Generator) -> F32:
 def _floor_tiles(rng: np.random.Generator) -> F32:
     dist, idx = _grid(4, 4, offset_rows=False)
     grout = np.clip(1.5 - dist, 0, 1) * -2.0
-    return grout + _cell_values(rng, idx, 0.35) + 0.7 * _noise(rng, 1.3, 1 / 64)
+    veins = np.tanh(3 * _noise(rng, 1.6, 1 / 64, 0.1)) * 0.35
+    return grout + _cell_values(rng, idx, 0.25) + veins + 0.5 * _noise(rng, 0.4, 0.1)
 
 
 def _panel(rng: np.random.Generator) -> F32:
     dist, idx = _grid(2, 4, offset_rows=False)
     seam = np.clip(1.2 - dist, 0, 1) * -2.5
-    return seam + _cell_values(rng, idx, 0.3) + 0.5 * _noise(rng, 1.0, 0.02)
+    return seam + _cell_values(rng, idx, 0.2) + 0.25 * _noise(rng, 1.4, 1 / 64, 0.05) + 0.45 * _noise(rng, 0.4, 0.08)
 
 
 def _skin(rng: np.random.Generator) -> F32:
