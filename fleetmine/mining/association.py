@@ -2,8 +2,10 @@
 
 ``FrameContext`` holds one frame's observations in the arrays the tracker needs (world
 footpoints, ground-plane covariances, boxes) and the observation-to-observation mask IoU that
-tracklet NMS and selection share. ``predict_mask`` moves a hypothesis' 3D points into a frame and
-rasterises them; ``associate`` scores hypotheses against observations with CAMOT's gates.
+tracklet NMS and selection share. ``project_points`` + ``rasterise`` predict a hypothesis' mask
+from its moved 3D points; ``gate`` applies CAMOT's cheap gates (on the projected box, which
+equals the closed mask's box) so that masks are rasterised and compared only where needed;
+``associate`` picks the best candidate by mask IoU x motion likelihood.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import numpy.typing as npt
 from fleetmine.mining.config import TrackletConfig
 from fleetmine.mining.types import FrameData, Mask, Observation
 
-__all__ = ["Association", "FrameContext", "associate", "box_iou_matrix", "predict_mask"]
+__all__ = ["Association", "Candidates", "FrameContext", "Projection", "associate", "box_iou_matrix", "gate",
+           "project_points", "rasterise"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -43,32 +46,41 @@ class FrameContext:
     Attributes:
         frame: the frame's data (pose: camera -> world).
         observations: the frame's observations, indexed 0..n-1 everywhere below.
-        boxes: (n, 4) observation boxes.
+        boxes: (n, 4) observation boxes; ``areas`` (n,) their mask pixel counts.
         foot_world: (n, 3) footpoints in the world frame.
         cov_world: (n, 3, 3) position covariances rotated into the world frame.
         ground_inv: (n, 2, 2) inverse of the (x, z) covariance + prior, for the motion gate.
         ground_norm: (n,) ``1 / (2 pi sqrt(det))`` of the same covariance.
-        overlap: obs index pair (i < j) -> mask IoU, for pairs whose boxes overlap (IoU > 0.1).
+        projection: (3, 4) world -> pixel matrix ``P @ pose^-1``.
+    Observation pair mask IoUs are computed on demand (pairs with box IoU > 0.1) and cached.
     """
 
     frame: FrameData
     observations: list[Observation]
     cov_prior: float
+    max_points: int = 500
+    outlier_distance: float = 10.0
     boxes: FloatArray = field(init=False)
+    areas: FloatArray = field(init=False)
     foot_world: FloatArray = field(init=False)
     cov_world: FloatArray = field(init=False)
     ground_inv: FloatArray = field(init=False)
     ground_norm: FloatArray = field(init=False)
-    overlap: dict[tuple[int, int], float] = field(init=False)
     pose_inv: FloatArray = field(init=False)
+    projection: FloatArray = field(init=False)
+    ground_xz: FloatArray = field(init=False)
+    _inv_terms: tuple[FloatArray, FloatArray, FloatArray] = field(init=False)
+    _box_wh: FloatArray = field(init=False)
+    _overlap: dict[tuple[int, int], float] = field(init=False, default_factory=dict)
     _points_world: dict[int, FloatArray] = field(init=False, default_factory=dict)
-    _dense: FloatArray | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         obs, pose = self.observations, np.asarray(self.frame.pose, dtype=np.float64)
         self.pose_inv = np.linalg.inv(pose)
+        self.projection = self.frame.calibration.P @ self.pose_inv
         rot, trans = pose[:3, :3], pose[:3, 3]
         self.boxes = np.array([o.box for o in obs], dtype=np.float64).reshape(-1, 4)
+        self.areas = np.array([o.mask.area for o in obs], dtype=np.float64)
         feet = np.array([o.footpoint for o in obs], dtype=np.float64).reshape(-1, 3)
         self.foot_world = feet @ rot.T + trans
         covs = np.array([o.covariance for o in obs], dtype=np.float64).reshape(-1, 3, 3)
@@ -76,50 +88,63 @@ class FrameContext:
         ground = self.cov_world[:, [0, 2]][:, :, [0, 2]] + self.cov_prior * np.eye(2)[None]
         self.ground_inv = np.linalg.inv(ground) if len(obs) else np.zeros((0, 2, 2))
         self.ground_norm = 1.0 / (2.0 * math.pi * np.sqrt(np.linalg.det(ground))) if len(obs) else np.zeros(0)
-        self.overlap = self._pairwise_overlap()
+        self.ground_xz = self.foot_world[:, [0, 2]].T.copy()  # (2, n)
+        self._inv_terms = (self.ground_inv[:, 0, 0].copy(), 2.0 * self.ground_inv[:, 0, 1], self.ground_inv[:, 1, 1].copy())
+        wh = np.stack([self.boxes[:, 2] - self.boxes[:, 0], self.boxes[:, 3] - self.boxes[:, 1]])
+        self._box_wh = wh
 
     @property
     def index(self) -> int:
         return self.frame.index
 
-    def _pairwise_overlap(self) -> dict[tuple[int, int], float]:
-        n = len(self.observations)
-        if n < 2:
-            return {}
-        ious = box_iou_matrix(self.boxes, self.boxes)
-        rows, cols = np.nonzero(np.triu(ious > 0.1, k=1))
-        masks = [o.mask for o in self.observations]
-        return {(int(i), int(j)): masks[i].iou(masks[j]) for i, j in zip(rows, cols, strict=True)}
+    def mahalanobis_sq(self, xz: FloatArray) -> FloatArray:
+        """(n,) squared Mahalanobis distance of every observation footpoint from a world (x, z)."""
+        dx, dz = self.ground_xz[0] - xz[0], self.ground_xz[1] - xz[1]
+        a, b2, c = self._inv_terms
+        return a * dx * dx + b2 * dx * dz + c * dz * dz
 
     def mask_iou(self, i: int, j: int) -> float:
         """Mask IoU of observations i and j (1 for i == j, 0 when their boxes barely overlap)."""
         if i == j:
             return 1.0
-        return self.overlap.get((i, j) if i < j else (j, i), 0.0)
+        key = (i, j) if i < j else (j, i)
+        value = self._overlap.get(key)
+        if value is None:
+            if box_iou_matrix(self.boxes[i], self.boxes[j])[0, 0] > 0.1:
+                value = self.observations[i].mask.iou(self.observations[j].mask)
+            else:
+                value = 0.0
+            self._overlap[key] = value
+        return value
 
-    def iou_dense(self) -> FloatArray:
-        """(n, n) observation mask IoU (1 on the diagonal), built once from ``overlap``."""
-        if self._dense is None:
-            n = len(self.observations)
-            dense = np.eye(n)
-            for (i, j), v in self.overlap.items():
-                dense[i, j] = dense[j, i] = v
-            self._dense = dense
-        return self._dense
+    def iou_submatrix(self, idx: npt.NDArray[np.int64]) -> FloatArray:
+        """(k, k) mask IoU among the observations ``idx`` (1 on equal indices)."""
+        k = len(idx)
+        out = (idx[:, None] == idx[None, :]).astype(np.float64)
+        touching = box_iou_matrix(self.boxes[idx], self.boxes[idx]) > 0.1
+        for a, b in zip(*np.nonzero(np.triu(touching, k=1)), strict=True):
+            if idx[a] != idx[b]:
+                out[a, b] = out[b, a] = self.mask_iou(int(idx[a]), int(idx[b]))
+        return out if k else np.zeros((0, 0))
 
-    def points_world(self, i: int, outlier_distance: float) -> FloatArray:
-        """Observation i's 3D points in the world frame, without (x, z) Mahalanobis outliers."""
+    def points_world(self, i: int) -> FloatArray:
+        """Observation i's 3D points in the world frame: at most ``max_points`` (evenly strided),
+        without points farther than ``outlier_distance`` (x, z Mahalanobis) from the median."""
         cached = self._points_world.get(i)
         if cached is not None:
             return cached
         o = self.observations[i]
         pts = np.asarray(o.points, dtype=np.float64).reshape(-1, 3)
+        if len(pts) > self.max_points:
+            pts = pts[np.linspace(0, len(pts) - 1, self.max_points).astype(np.intp)]
         pts = pts[np.isfinite(pts).all(axis=1)]
-        if len(pts) > 3 and outlier_distance > 0:
-            cov = np.asarray(o.covariance)[np.ix_([0, 2], [0, 2])]
-            diff = pts[:, [0, 2]] - np.asarray(o.position)[[0, 2]]
-            d2 = np.einsum("ni,ij,nj->n", diff, np.linalg.inv(cov), diff)
-            keep = d2 < outlier_distance ** 2
+        if len(pts) > 3 and self.outlier_distance > 0:
+            cov = o.covariance
+            sxx, sxz, szz = float(cov[0, 0]), float(cov[0, 2]), float(cov[2, 2])
+            det = sxx * szz - sxz * sxz
+            dx, dz = pts[:, 0] - float(o.position[0]), pts[:, 2] - float(o.position[2])
+            d2 = (szz * dx * dx - 2.0 * sxz * dx * dz + sxx * dz * dz) / max(det, 1e-12)
+            keep = d2 < self.outlier_distance ** 2
             if keep.sum() > 3:
                 pts = pts[keep]
         pose = self.frame.pose
@@ -128,37 +153,54 @@ class FrameContext:
         return world
 
 
-def predict_mask(points_world: FloatArray, context: FrameContext, *, kernel: int,
-                 spacing: float = 1.0) -> tuple[Mask, FloatArray] | None:
-    """Project world points into ``context``'s camera, rasterise and close (2.5).
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Projection:
+    """World points projected into a frame: integer pixels (inside the image) and their box."""
 
-    ``spacing`` is the expected pixel distance between neighbouring projected points (>1 when
-    the points were subsampled); the closing kernel half-size is ``max(kernel, ceil(spacing))``.
-    Returns the mask and the camera-frame points, or None when no point lands in the image.
-    """
+    u: npt.NDArray[np.int64]
+    v: npt.NDArray[np.int64]
+    box: FloatArray  # (4,) x1 y1 x2 y2, x2/y2 exclusive
+    mean_camera: FloatArray  # (3,) mean camera-frame point
+
+
+def project_points(points_world: FloatArray, context: FrameContext) -> Projection | None:
+    """Project world points into ``context``'s image; None when no point lands in it."""
     calib = context.frame.calibration
-    cam = points_world @ context.pose_inv[:3, :3].T + context.pose_inv[:3, 3]
-    cam = cam[cam[:, 2] > 0.1]
-    if len(cam) == 0:
+    homo = points_world @ context.projection[:, :3].T + context.projection[:, 3]
+    z = homo[:, 2]
+    front = z > 0.1
+    if not front.any():
         return None
-    homo = cam @ calib.P[:, :3].T + calib.P[:, 3]
-    u = np.floor(homo[:, 0] / homo[:, 2]).astype(np.int64)
-    v = np.floor(homo[:, 1] / homo[:, 2]).astype(np.int64)
-    height, width = calib.height, calib.width
-    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    homo, z = homo[front], z[front]
+    uf, vf = homo[:, 0] / z, homo[:, 1] / z
+    inside = (uf >= 0) & (uf < calib.width) & (vf >= 0) & (vf < calib.height)
     if not inside.any():
         return None
-    u, v = u[inside], v[inside]
+    u, v = uf[inside].astype(np.int64), vf[inside].astype(np.int64)
+    box = np.array([u.min(), v.min(), u.max() + 1, v.max() + 1], dtype=np.float64)
+    cam = points_world[front][inside][:: max(1, int(inside.sum()) // 50)]
+    mean_camera = (cam @ context.pose_inv[:3, :3].T + context.pose_inv[:3, 3]).mean(axis=0)
+    return Projection(u=u, v=v, box=box, mean_camera=mean_camera)
+
+
+def rasterise(projection: Projection, context: FrameContext, *, kernel: int, spacing: float = 1.0) -> Mask:
+    """The projected points as a mask, closed with a (2k+1)^2 rectangle (2.5).
+
+    ``spacing`` is the expected pixel distance between neighbouring projected points (> 1 when
+    the points were subsampled); the closing half-size is ``max(kernel, ceil(spacing))``. Closing
+    never leaves the points' bounding box, so ``projection.box`` is the mask's box.
+    """
+    calib = context.frame.calibration
+    u, v = projection.u, projection.v
     k = max(kernel, math.ceil(spacing))
-    x0, y0 = max(int(u.min()) - k, 0), max(int(v.min()) - k, 0)
-    x1, y1 = min(int(u.max()) + k + 1, width), min(int(v.max()) + k + 1, height)
-    crop = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    crop[v - y0, u - x0] = 1
+    x0, y0 = int(projection.box[0]), int(projection.box[1])
+    w, h = int(projection.box[2]) - x0, int(projection.box[3]) - y0
+    crop = np.zeros((h + 2 * k, w + 2 * k), np.uint8)
+    crop[v - y0 + k, u - x0 + k] = 1
     if k > 0:
         element = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * k + 1, 2 * k + 1))
         crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, element, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    mask = Mask(x0=x0, y0=y0, crop=crop.astype(bool), image_size=(height, width))
-    return mask, cam[inside]
+    return Mask(x0=x0, y0=y0, crop=crop[k:k + h, k:k + w].astype(bool), image_size=(calib.height, calib.width))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -172,37 +214,57 @@ class Association:
     mahalanobis_sq: float
 
 
-def _size_similarity(prev: FloatArray, boxes: FloatArray) -> FloatArray:
-    w0, h0 = prev[2] - prev[0], prev[3] - prev[1]
-    w, h = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
-    return 1.0 - np.abs(h - h0) / (2 * (h + h0) + 1e-9) - np.abs(w - w0) / (2 * (w + w0) + 1e-9)
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Candidates:
+    """Observations that pass the box, motion and size gates for one predicted hypothesis."""
+
+    index: npt.NDArray[np.int64]
+    mahalanobis_sq: FloatArray
 
 
-def associate(mask: Mask, ground_xz: FloatArray, prev_box: FloatArray, context: FrameContext,
-              config: TrackletConfig) -> Association | None:
-    """The best observation for one predicted hypothesis, or None when no observation passes.
+def gate(box: FloatArray, ground_xz: FloatArray, prev_box: FloatArray, context: FrameContext,
+         config: TrackletConfig) -> Candidates:
+    """The box-IoU, Mahalanobis and size-similarity gates of 2.4 (all but mask IoU), and the
+    motion likelihood above the minimum score (score = mask IoU x likelihood cannot pass otherwise)."""
+    if len(context.observations) == 0:
+        return Candidates(index=np.zeros(0, np.int64), mahalanobis_sq=np.zeros(0))
+    d2 = context.mahalanobis_sq(ground_xz)
+    near = np.flatnonzero(d2 < config.gate_mahalanobis ** 2)
+    if len(near):
+        d2n = d2[near]
+        likely = np.exp(-0.5 * d2n) * context.ground_norm[near] > config.min_association_score
+        near, d2n = near[likely], d2n[likely]
+    if len(near):
+        b = context.boxes[near]
+        iw = np.minimum(b[:, 2], box[2]) - np.maximum(b[:, 0], box[0])
+        ih = np.minimum(b[:, 3], box[3]) - np.maximum(b[:, 1], box[1])
+        inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
+        w, h = context._box_wh[0, near], context._box_wh[1, near]
+        union = w * h + (box[2] - box[0]) * (box[3] - box[1]) - inter
+        w0, h0 = prev_box[2] - prev_box[0], prev_box[3] - prev_box[1]
+        size = 1.0 - np.abs(h - h0) / (2 * (h + h0) + 1e-9) - np.abs(w - w0) / (2 * (w + w0) + 1e-9)
+        ok = (inter > config.gate_box_iou * union) & (size > config.gate_size_similarity)
+        near, d2n = near[ok], d2n[ok]
+    else:
+        d2n = np.zeros(0)
+    return Candidates(index=near, mahalanobis_sq=d2n)
 
-    Args:
-        mask: the hypothesis' predicted mask in this frame.
-        ground_xz: the predicted world (x, z) of the Kalman filter.
-        prev_box: the hypothesis' box in the previous frame it visited (size-similarity gate).
-    """
-    n = len(context.observations)
-    if n == 0:
-        return None
-    box_iou = box_iou_matrix(np.asarray(mask.box)[None], context.boxes)[0]
-    diff = context.foot_world[:, [0, 2]] - ground_xz[None]
-    d2 = np.einsum("ni,nij,nj->n", diff, context.ground_inv, diff)
-    gate = (box_iou > config.gate_box_iou) & (d2 < config.gate_mahalanobis ** 2)
-    gate &= _size_similarity(prev_box, context.boxes) > config.gate_size_similarity
+
+def associate(mask: Mask, candidates: Candidates, context: FrameContext, config: TrackletConfig) -> Association | None:
+    """The best candidate by mask IoU x motion likelihood (mask IoU > gate, score > minimum)."""
     best: Association | None = None
-    for i in np.flatnonzero(gate):
+    area = mask.area
+    for i, d2 in zip(candidates.index, candidates.mahalanobis_sq, strict=True):
+        other = context.areas[i]
+        if min(area, other) / max(area, other, 1) <= config.gate_mask_iou:
+            continue  # IoU <= smaller / larger area: cannot pass the gate
+        likelihood = float(np.exp(-0.5 * d2) * context.ground_norm[i])
+        if likelihood <= config.min_association_score:
+            continue  # score = IoU x likelihood <= likelihood
         miou = mask.iou(context.observations[i].mask)
         if miou <= config.gate_mask_iou:
             continue
-        likelihood = float(np.exp(-0.5 * d2[i]) * context.ground_norm[i])
         score = miou * likelihood
         if score > config.min_association_score and (best is None or score > best.score):
-            best = Association(obs=int(i), score=score, mask_iou=miou, likelihood=likelihood,
-                               mahalanobis_sq=float(d2[i]))
+            best = Association(obs=int(i), score=score, mask_iou=miou, likelihood=likelihood, mahalanobis_sq=float(d2))
     return best

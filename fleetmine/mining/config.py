@@ -48,6 +48,7 @@ class TrackletConfig:
     closing_kernel: int = 4
     adaptive_closing: bool = True
     mask_outlier_mahalanobis: float = 10.0
+    max_prediction_points: int = 500
     min_mask_pixels: int = 100
     temporal_window: int = 5
     early_reject_frames: int = 2

@@ -55,9 +55,11 @@ def _parse_label_line(path: Path, number: int, line: str) -> tuple | None:
 
 
 def load_label_02(path: str | os.PathLike[str], *, num_frames: int | None = None,
-                  extras: dict[tuple[int, int], tuple[float, float]] | None = None) -> Sequence:
+                  extras: dict[tuple[int, int], tuple[float, float]] | None = None,
+                  inclusive_boxes: bool = False) -> Sequence:
     """Ground truth of a KITTI tracking label file (predictions empty). ``extras`` maps
-    (frame, track id) -> (visible fraction, distance) to override what the file implies."""
+    (frame, track id) -> (visible fraction, distance) to override what the file implies;
+    ``inclusive_boxes`` adds 1 px to x2/y2 (the synthetic world writes inclusive pixel boxes)."""
     path = Path(path)
     rows: dict[int, list] = defaultdict(list)
     ignore: dict[int, list] = defaultdict(list)
@@ -69,6 +71,8 @@ def load_label_02(path: str | os.PathLike[str], *, num_frames: int | None = None
             if parsed is None:
                 continue
             frame, tid, cls, occluded, box, location = parsed
+            if inclusive_boxes:
+                box = (box[0], box[1], box[2] + 1.0, box[3] + 1.0)
             if cls == "DontCare" or tid < 0:
                 ignore[frame].append(box)
                 continue
@@ -109,7 +113,8 @@ def load_ground_truth_sequence(gt: str | os.PathLike[str], *, num_frames: int | 
         label = gt / "label_02.txt"
         if not label.is_file():
             raise MiningError(f"ground-truth directory {str(gt)!r} has no label_02.txt.")
-        return load_label_02(label, num_frames=num_frames, extras=_objects_extras(gt / "objects.parquet"))
+        return load_label_02(label, num_frames=num_frames, extras=_objects_extras(gt / "objects.parquet"),
+                             inclusive_boxes=(gt / "drive.json").is_file())
     if not gt.is_file():
         raise FileNotFoundError(f"ground truth {str(gt)!r} does not exist")
     return load_label_02(gt, num_frames=num_frames)

@@ -1,8 +1,9 @@
 """Mined tracks -> the core track records (``TrackObservation`` per frame, ``TrackSummary`` per track).
 
-The class of a track comes from its averaged posterior (tracking.md 2.8): the arg-max over the
-classifier's classes plus a last ``unknown`` (background) entry; the track is *known* when the
-arg-max is a classifier class with at least ``known_min_probability``, else ``unknown``.
+The class of a track comes from its averaged posterior (tracking.md 2.8): the best classifier
+class; the track is *known* when that class is strictly more probable than the last ``unknown``
+(background) entry and has at least ``known_min_probability``, else ``unknown`` (so uniform
+posteriors, as from a classifier without weights, label every track unknown).
 """
 
 from __future__ import annotations
@@ -67,8 +68,9 @@ def label_track(posterior: npt.NDArray[np.float64] | None, classes: Sequence[str
     if posterior is None or len(posterior) == 0:
         return TrackLabel(label=UNKNOWN, known=False, posterior={})
     names = _class_names(classes, len(posterior))
-    best = int(np.argmax(posterior))
-    known = best < len(posterior) - 1 and float(posterior[best]) >= config.known_min_probability
+    best = int(np.argmax(posterior[:-1])) if len(posterior) > 1 else 0
+    known = (len(posterior) > 1 and float(posterior[best]) > float(posterior[-1])
+             and float(posterior[best]) >= config.known_min_probability)
     top = np.argsort(-posterior, kind="stable")[: config.posterior_top_k]
     return TrackLabel(label=names[best] if known else UNKNOWN, known=known,
                       posterior={names[i]: round(float(posterior[i]), 6) for i in top})

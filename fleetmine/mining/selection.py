@@ -108,7 +108,7 @@ def pairwise_matrix(candidates: Sequence[Tracklet], t: int, tracker: TrackletTra
         if len(present) < 2:
             continue
         sub = idx[present]
-        q[np.ix_(present, present)] += ctx.iou_dense()[np.ix_(sub, sub)]
+        q[np.ix_(present, present)] += ctx.iou_submatrix(sub)
     np.fill_diagonal(q, 0.0)
     return -0.5 * config.e2 * q
 

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
-from fleetmine.mining.association import FrameContext, associate, box_iou_matrix, predict_mask
+from fleetmine.mining.association import FrameContext, Projection, associate, box_iou_matrix, gate, project_points, rasterise
 from fleetmine.mining.config import SelectionConfig, TrackletConfig
 from fleetmine.mining.kalman import GroundKalman, KalmanState
 from fleetmine.mining.types import FrameData, Mask, Observation
@@ -27,6 +27,7 @@ from fleetmine.mining.types import FrameData, Mask, Observation
 __all__ = ["Tracklet", "TrackletFrame", "TrackletTracker"]
 
 FloatArray = npt.NDArray[np.float64]
+KITTI_PIXELS = 1242 * 375
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -123,7 +124,9 @@ class TrackletTracker:
         if self._last_index is not None and frame.index <= self._last_index:
             raise MiningError(f"frame {frame.index} arrived after frame {self._last_index}; frames must increase.")
         self._last_index = frame.index
-        ctx = FrameContext(frame=frame, observations=list(observations), cov_prior=self.config.association_cov_prior)
+        ctx = FrameContext(frame=frame, observations=list(observations), cov_prior=self.config.association_cov_prior,
+                           max_points=self.config.max_prediction_points,
+                           outlier_distance=self.config.mask_outlier_mahalanobis)
         self.contexts[frame.index] = ctx
         ended, used = self._extend(ctx)
         seeds = self._start(ctx, used)
@@ -169,6 +172,11 @@ class TrackletTracker:
             dt = self.config.dt * (ctx_to.index - ctx_from.index)
         return dt
 
+    def _min_pixels(self, ctx: FrameContext) -> float:
+        """``min_mask_pixels`` is given at KITTI resolution (1242 x 375); scaled by image area."""
+        calib = ctx.frame.calibration
+        return self.config.min_mask_pixels * (calib.width * calib.height) / KITTI_PIXELS
+
     def _allowed_hole(self, n_inliers: int) -> int:
         return min(self.config.max_hole, max(1, round(self.config.hole_ratio * n_inliers)))
 
@@ -183,28 +191,37 @@ class TrackletTracker:
         return x < left - c.exit_lateral or x > right + c.exit_lateral
 
     def _step(self, tracklet: Tracklet, ctx_prev: FrameContext, ctx: FrameContext,
-              prev_box: tuple[float, float, float, float]) -> tuple[KalmanState, TrackletFrame, int] | None:
+              prev_box: tuple[float, float, float, float], *,
+              mask_on_miss: bool = True) -> tuple[KalmanState, TrackletFrame | None, int] | None:
         """Predict ``tracklet`` from ``ctx_prev`` into ``ctx`` (backwards when ``ctx`` is older) and
-        associate; ``prev_box`` is its box in ``ctx_prev``. None when the hypothesis must end."""
-        kf = self.kalman.predict(tracklet.kf, self._dt(ctx_prev, ctx))
+        associate; ``prev_box`` is its box in ``ctx_prev``. None when the hypothesis must end; a
+        None frame when nothing passes the gates and ``mask_on_miss`` is False (early reject)."""
+        dt = self._dt(ctx_prev, ctx)
+        kf = self.kalman.predict(tracklet.kf, dt)
         if self._outside(kf, ctx):
             return None
-        moved = tracklet.points.copy()
-        dt = self._dt(ctx_prev, ctx)
-        moved[:, 0] += kf.mean[3] * dt
-        moved[:, 2] += kf.mean[4] * dt
-        predicted = predict_mask(moved, ctx, kernel=self.config.closing_kernel,
-                                 spacing=tracklet.spacing if self.config.adaptive_closing else 1.0)
-        if predicted is None or predicted[0].area <= self.config.min_mask_pixels:
+        moved = tracklet.points + np.array([kf.mean[3] * dt, 0.0, kf.mean[4] * dt])
+        projection = project_points(moved, ctx)
+        if projection is None:
             return None
-        mask, cam_points = predicted
-        assoc = associate(mask, kf.ground_xz, np.asarray(prev_box), ctx, self.config)
+        box = projection.box
+        min_pixels = self._min_pixels(ctx)
+        if (box[2] - box[0]) * (box[3] - box[1]) <= min_pixels:
+            return None  # the mask cannot be larger than its box
+        candidates = gate(box, kf.ground_xz, np.asarray(prev_box), ctx, self.config)
+        if len(candidates.index) == 0 and not mask_on_miss:
+            return kf, None, -1
+        mask = rasterise(projection, ctx, kernel=self.config.closing_kernel,
+                         spacing=tracklet.spacing if self.config.adaptive_closing else 1.0)
+        if mask.area <= min_pixels:
+            return None
+        assoc = associate(mask, candidates, ctx, self.config) if len(candidates.index) else None
         if assoc is None:
             tracklet.points = moved
-            return kf, self._predicted_frame(ctx, mask, cam_points, kf), -1
+            return kf, self._predicted_frame(ctx, mask, projection, kf), -1
         obs = ctx.observations[assoc.obs]
         kf = self.kalman.update(kf, ctx.foot_world[assoc.obs], ctx.cov_world[assoc.obs], obs.extent)
-        points = ctx.points_world(assoc.obs, self.config.mask_outlier_mahalanobis)
+        points = ctx.points_world(assoc.obs)
         tracklet.points, tracklet.spacing = points, _spacing(obs, len(points))
         return kf, self._observed_frame(ctx, assoc.obs, assoc.score), assoc.obs
 
@@ -214,9 +231,9 @@ class TrackletTracker:
                              position=np.asarray(o.position, dtype=np.float64), extent=np.asarray(o.extent),
                              objectness=float(o.score), association=float(association))
 
-    def _predicted_frame(self, ctx: FrameContext, mask: Mask, cam_points: FloatArray, kf: KalmanState) -> TrackletFrame:
+    def _predicted_frame(self, ctx: FrameContext, mask: Mask, projection: Projection, kf: KalmanState) -> TrackletFrame:
         return TrackletFrame(frame=ctx.index, timestamp_ns=ctx.frame.timestamp_ns, mask=mask, obs=-1,
-                             position=np.median(cam_points, axis=0), extent=kf.mean[5:8].copy())
+                             position=projection.mean_camera, extent=kf.mean[5:8].copy())
 
     def _extend(self, ctx: FrameContext) -> tuple[list[Tracklet], set[int]]:
         ended: list[Tracklet] = []
@@ -250,12 +267,29 @@ class TrackletTracker:
         tracklet.active = False
 
     # -- initialisation -------------------------------------------------------------------------
+    def _prescreen(self, ctx: FrameContext, indices: list[int]) -> list[int]:
+        """Seeds that have at least one observation in the previous frame within the motion gate.
+
+        A seed starts with zero velocity, so its first backward prediction stays at its own
+        footpoint: the Mahalanobis and likelihood gates of that step can be tested for all seeds
+        at once (exactly as ``gate`` would), before any mask is projected.
+        """
+        if not indices or not self.history or self.config.early_reject_frames < 1:
+            return indices if self.config.early_reject_frames < 1 else []
+        prev = self.history[-1]
+        if len(prev.observations) == 0:
+            return []
+        diff = prev.foot_world[None, :, [0, 2]] - ctx.foot_world[indices][:, None, [0, 2]]  # (S, n, 2)
+        d2 = np.einsum("sni,nij,snj->sn", diff, prev.ground_inv, diff)
+        ok = (d2 < self.config.gate_mahalanobis ** 2) & (
+            np.exp(-0.5 * d2) * prev.ground_norm[None] > self.config.min_association_score)
+        return [i for i, keep in zip(indices, ok.any(axis=1), strict=True) if keep]
+
     def _start(self, ctx: FrameContext, used: set[int]) -> list[Tracklet]:
         lo, hi = self.config.init_depth_range
         seeds: list[Tracklet] = []
-        for i, o in enumerate(ctx.observations):
-            if i in used or not (lo <= float(o.footpoint[2]) <= hi):
-                continue
+        fresh = [i for i, o in enumerate(ctx.observations) if i not in used and lo <= float(o.footpoint[2]) <= hi]
+        for i in self._prescreen(ctx, fresh):
             tracklet = self._seed(ctx, i)
             if tracklet is not None:
                 seeds.append(tracklet)
@@ -264,17 +298,22 @@ class TrackletTracker:
     def _seed(self, ctx: FrameContext, i: int) -> Tracklet | None:
         """Track observation i backwards through the history; None when it does not hold up."""
         o = ctx.observations[i]
-        points = ctx.points_world(i, self.config.mask_outlier_mahalanobis)
+        points = ctx.points_world(i)
         probe = Tracklet(id=0, created=ctx.index, frames={ctx.index: self._observed_frame(ctx, i, 0.0)},
                          kf=self.kalman.initiate(ctx.foot_world[i], ctx.cov_world[i], o.extent),
                          points=points, spacing=_spacing(o, len(points)), posterior=None,
                          last_inlier=ctx.index, n_inliers=1)
         later = ctx
         for k, past in enumerate(reversed(self.history), start=1):
-            result = self._step(probe, later, past, probe.frames[later.index].box)
+            early = k <= self.config.early_reject_frames
+            result = self._step(probe, later, past, probe.frames[later.index].box, mask_on_miss=not early)
             if result is None:
+                if early:
+                    return None
                 break
             probe.kf, tframe, obs = result
+            if tframe is None:
+                return None
             probe.frames[past.index] = tframe
             if obs >= 0:
                 probe.n_inliers += 1
@@ -306,7 +345,7 @@ class TrackletTracker:
             posterior = _fold_posterior(posterior, cur.observations[j].class_posterior if j >= 0 else None)
             prev = cur
         seed_obs = frames[ctx.index].obs
-        points = ctx.points_world(seed_obs, self.config.mask_outlier_mahalanobis)
+        points = ctx.points_world(seed_obs)
         tracklet = Tracklet(id=self._next_id, created=ctx.index, frames=frames, kf=kf, points=points,
                             spacing=_spacing(ctx.observations[seed_obs], len(points)), posterior=posterior,
                             last_inlier=ctx.index, n_inliers=len(inlier_frames))
@@ -316,7 +355,10 @@ class TrackletTracker:
     def _drop_duplicates(self, seeds: list[Tracklet], ctx: FrameContext) -> None:
         """Add the seeds that do not repeat an extended hypothesis frame by frame (2.6 step 3)."""
         for seed in seeds:
-            if not any(self._same(seed, other) for other in self.active):
+            boxes = np.array([t.last.box for t in self.active]).reshape(-1, 4)
+            close = np.flatnonzero(box_iou_matrix(np.asarray(seed.last.box)[None], boxes)[0]
+                                   >= self.config.duplicate_box_iou)
+            if not any(self._same(seed, self.active[i]) for i in close):
                 self.active.append(seed)
 
     def _same(self, a: Tracklet, b: Tracklet) -> bool:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -53,9 +54,10 @@ class Mask:
         y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
         return cls(x0=int(x0), y0=int(y0), crop=full[y0:y1, x0:x1].copy(), image_size=full.shape[:2])
 
-    @property
+    @cached_property
     def area(self) -> int:
-        return int(self.crop.sum())
+        """Number of mask pixels (computed once: the crop is never modified)."""
+        return int(np.count_nonzero(self.crop))
 
     @property
     def box(self) -> tuple[float, float, float, float]:
