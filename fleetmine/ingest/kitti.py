@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -247,7 +247,3 @@ def _text_scan(path: Path) -> bytes:
         raise IngestError(f"Velodyne scan {str(path)!r} has {values.size} values, not 4 per point.")
     return values.tobytes()
 
-
-def iter_drives(base: Path) -> Iterator[Path]:
-    """Drive folders under a KITTI base or date folder (``*_drive_*_sync`` / ``_extract``), sorted."""
-    yield from sorted(p for p in base.glob("**/*_drive_*") if p.is_dir() and p.name.endswith(("_sync", "_extract")))

@@ -38,3 +38,21 @@ def test_typescript_reader_decodes_images_calibration_and_metadata(tmp_path: Pat
     assert (calib["width"], calib["height"]) == (48, 16) and calib["frame_id"] == "cam_right"
     fix = next(r for r in rows if r["topic"] == "/gps")["message"]
     assert fix["latitude"] == pytest.approx(49.015003823272)
+
+
+def test_typescript_reader_decodes_raw_bayer_and_depth_images(tmp_path: Path) -> None:
+    from ingest_builders import write_robotcar
+    from rosbuild import write_spencer_ros2
+
+    from fleetmine.core.mcapio import RecordingReader
+
+    tree = write_robotcar(tmp_path / "rc", frames=1, size=(64, 48), folders=("left",))
+    bag = write_spencer_ros2(tmp_path / "bag", n=1)
+    for src, topic in ((tree.session, "/cam_left/image"), (bag.paths[0], "/rgbd_front/depth")):
+        out = tmp_path / f"{src.name}.mcap"
+        ingest_path(src, out)
+        with RecordingReader(out) as reader:
+            ours = next(reader.messages([topic])).decode()
+        theirs = decode_with_ts(out, [topic])[0]["message"]
+        assert theirs["encoding"] == ours.encoding and theirs["width"] == ours.width and theirs["step"] == ours.step
+        assert theirs["data"]["sha256"] == hashlib.sha256(ours.data).hexdigest()
