@@ -70,6 +70,7 @@ class FrameContext:
     projection: FloatArray = field(init=False)
     ground_xz: FloatArray = field(init=False)
     _inv_terms: tuple[FloatArray, FloatArray, FloatArray] = field(init=False)
+    _ground_cov: FloatArray = field(init=False)
     _box_wh: FloatArray = field(init=False)
     _overlap: dict[tuple[int, int], float] = field(init=False, default_factory=dict)
     _points_world: dict[int, FloatArray] = field(init=False, default_factory=dict)
@@ -86,6 +87,7 @@ class FrameContext:
         covs = np.array([o.covariance for o in obs], dtype=np.float64).reshape(-1, 3, 3)
         self.cov_world = rot[None] @ covs @ rot.T[None]
         ground = self.cov_world[:, [0, 2]][:, :, [0, 2]] + self.cov_prior * np.eye(2)[None]
+        self._ground_cov = ground
         self.ground_inv = np.linalg.inv(ground) if len(obs) else np.zeros((0, 2, 2))
         self.ground_norm = 1.0 / (2.0 * math.pi * np.sqrt(np.linalg.det(ground))) if len(obs) else np.zeros(0)
         self.ground_xz = self.foot_world[:, [0, 2]].T.copy()  # (2, n)
@@ -97,11 +99,20 @@ class FrameContext:
     def index(self) -> int:
         return self.frame.index
 
-    def mahalanobis_sq(self, xz: FloatArray) -> FloatArray:
-        """(n,) squared Mahalanobis distance of every observation footpoint from a world (x, z)."""
+    def mahalanobis_sq(self, xz: FloatArray, extra_cov: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+        """(n,) squared Mahalanobis distance of every observation footpoint from a world (x, z) and
+        (n,) the Gaussian's normaliser ``1 / (2 pi sqrt(det))``; the covariance is the observation's
+        ground covariance + prior, plus ``extra_cov`` (2, 2) when given (the prediction's)."""
         dx, dz = self.ground_xz[0] - xz[0], self.ground_xz[1] - xz[1]
-        a, b2, c = self._inv_terms
-        return a * dx * dx + b2 * dx * dz + c * dz * dz
+        if extra_cov is None:
+            a, b2, c = self._inv_terms
+            return a * dx * dx + b2 * dx * dz + c * dz * dz, self.ground_norm
+        sxx = self._ground_cov[:, 0, 0] + extra_cov[0, 0]
+        sxz = self._ground_cov[:, 0, 1] + extra_cov[0, 1]
+        szz = self._ground_cov[:, 1, 1] + extra_cov[1, 1]
+        det = sxx * szz - sxz * sxz
+        d2 = (szz * dx * dx - 2.0 * sxz * dx * dz + sxx * dz * dz) / det
+        return d2, 1.0 / (2.0 * math.pi * np.sqrt(det))
 
     def mask_iou(self, i: int, j: int) -> float:
         """Mask IoU of observations i and j (1 for i == j, 0 when their boxes barely overlap)."""
@@ -220,20 +231,22 @@ class Candidates:
 
     index: npt.NDArray[np.int64]
     mahalanobis_sq: FloatArray
+    likelihood: FloatArray
 
 
 def gate(box: FloatArray, ground_xz: FloatArray, prev_box: FloatArray, context: FrameContext,
-         config: TrackletConfig) -> Candidates:
+         config: TrackletConfig, prediction_cov: FloatArray | None = None) -> Candidates:
     """The box-IoU, Mahalanobis and size-similarity gates of 2.4 (all but mask IoU), and the
     motion likelihood above the minimum score (score = mask IoU x likelihood cannot pass otherwise)."""
     if len(context.observations) == 0:
-        return Candidates(index=np.zeros(0, np.int64), mahalanobis_sq=np.zeros(0))
-    d2 = context.mahalanobis_sq(ground_xz)
+        return Candidates(index=np.zeros(0, np.int64), mahalanobis_sq=np.zeros(0), likelihood=np.zeros(0))
+    d2, norm = context.mahalanobis_sq(ground_xz, prediction_cov)
     near = np.flatnonzero(d2 < config.gate_mahalanobis ** 2)
     if len(near):
         d2n = d2[near]
-        likely = np.exp(-0.5 * d2n) * context.ground_norm[near] > config.min_association_score
-        near, d2n = near[likely], d2n[likely]
+        lik = np.exp(-0.5 * d2n) * norm[near]
+        likely = lik > config.min_association_score
+        near, d2n, lik = near[likely], d2n[likely], lik[likely]
     if len(near):
         b = context.boxes[near]
         iw = np.minimum(b[:, 2], box[2]) - np.maximum(b[:, 0], box[0])
@@ -244,27 +257,24 @@ def gate(box: FloatArray, ground_xz: FloatArray, prev_box: FloatArray, context: 
         w0, h0 = prev_box[2] - prev_box[0], prev_box[3] - prev_box[1]
         size = 1.0 - np.abs(h - h0) / (2 * (h + h0) + 1e-9) - np.abs(w - w0) / (2 * (w + w0) + 1e-9)
         ok = (inter > config.gate_box_iou * union) & (size > config.gate_size_similarity)
-        near, d2n = near[ok], d2n[ok]
+        near, d2n, lik = near[ok], d2n[ok], lik[ok]
     else:
-        d2n = np.zeros(0)
-    return Candidates(index=near, mahalanobis_sq=d2n)
+        d2n, lik = np.zeros(0), np.zeros(0)
+    return Candidates(index=near, mahalanobis_sq=d2n, likelihood=lik)
 
 
 def associate(mask: Mask, candidates: Candidates, context: FrameContext, config: TrackletConfig) -> Association | None:
     """The best candidate by mask IoU x motion likelihood (mask IoU > gate, score > minimum)."""
     best: Association | None = None
     area = mask.area
-    for i, d2 in zip(candidates.index, candidates.mahalanobis_sq, strict=True):
+    for i, d2, likelihood in zip(candidates.index, candidates.mahalanobis_sq, candidates.likelihood, strict=True):
         other = context.areas[i]
         if min(area, other) / max(area, other, 1) <= config.gate_mask_iou:
             continue  # IoU <= smaller / larger area: cannot pass the gate
-        likelihood = float(np.exp(-0.5 * d2) * context.ground_norm[i])
-        if likelihood <= config.min_association_score:
-            continue  # score = IoU x likelihood <= likelihood
         miou = mask.iou(context.observations[i].mask)
         if miou <= config.gate_mask_iou:
             continue
         score = miou * likelihood
         if score > config.min_association_score and (best is None or score > best.score):
-            best = Association(obs=int(i), score=score, mask_iou=miou, likelihood=likelihood, mahalanobis_sq=float(d2))
+            best = Association(obs=int(i), score=score, mask_iou=miou, likelihood=float(likelihood), mahalanobis_sq=float(d2))
     return best

@@ -41,6 +41,7 @@ class TrackletConfig:
     init_velocity_var: tuple[float, float] = (1.0, 45.0)
     association_cov_prior: float = 0.2
     gate_mahalanobis: float = 5.0
+    gate_prediction_covariance: bool = False
     gate_box_iou: float = 0.3
     gate_size_similarity: float = 0.6
     gate_mask_iou: float = 0.5

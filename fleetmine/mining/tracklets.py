@@ -208,7 +208,8 @@ class TrackletTracker:
         min_pixels = self._min_pixels(ctx)
         if (box[2] - box[0]) * (box[3] - box[1]) <= min_pixels:
             return None  # the mask cannot be larger than its box
-        candidates = gate(box, kf.ground_xz, np.asarray(prev_box), ctx, self.config)
+        candidates = gate(box, kf.ground_xz, np.asarray(prev_box), ctx, self.config,
+                          kf.ground_cov if self.config.gate_prediction_covariance else None)
         if len(candidates.index) == 0 and not mask_on_miss:
             return kf, None, -1
         mask = rasterise(projection, ctx, kernel=self.config.closing_kernel,
@@ -267,29 +268,11 @@ class TrackletTracker:
         tracklet.active = False
 
     # -- initialisation -------------------------------------------------------------------------
-    def _prescreen(self, ctx: FrameContext, indices: list[int]) -> list[int]:
-        """Seeds that have at least one observation in the previous frame within the motion gate.
-
-        A seed starts with zero velocity, so its first backward prediction stays at its own
-        footpoint: the Mahalanobis and likelihood gates of that step can be tested for all seeds
-        at once (exactly as ``gate`` would), before any mask is projected.
-        """
-        if not indices or not self.history or self.config.early_reject_frames < 1:
-            return indices if self.config.early_reject_frames < 1 else []
-        prev = self.history[-1]
-        if len(prev.observations) == 0:
-            return []
-        diff = prev.foot_world[None, :, [0, 2]] - ctx.foot_world[indices][:, None, [0, 2]]  # (S, n, 2)
-        d2 = np.einsum("sni,nij,snj->sn", diff, prev.ground_inv, diff)
-        ok = (d2 < self.config.gate_mahalanobis ** 2) & (
-            np.exp(-0.5 * d2) * prev.ground_norm[None] > self.config.min_association_score)
-        return [i for i, keep in zip(indices, ok.any(axis=1), strict=True) if keep]
-
     def _start(self, ctx: FrameContext, used: set[int]) -> list[Tracklet]:
         lo, hi = self.config.init_depth_range
         seeds: list[Tracklet] = []
         fresh = [i for i, o in enumerate(ctx.observations) if i not in used and lo <= float(o.footpoint[2]) <= hi]
-        for i in self._prescreen(ctx, fresh):
+        for i in fresh:
             tracklet = self._seed(ctx, i)
             if tracklet is not None:
                 seeds.append(tracklet)
