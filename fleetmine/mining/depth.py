@@ -27,12 +27,15 @@ FloatImage = npt.NDArray[np.float32]
 class DepthConfig:
     """StereoSGBM settings (tracking.md 4.2) and the valid depth range.
 
-    ``num_disparities`` is for the full-resolution image; with ``half_resolution`` the pair is
+    ``num_disparities`` is for the full-resolution image; ``None`` picks it from the rig so that
+    depths down to ``min_stereo_depth_m`` are matched (128 for KITTI: f b = 389 px m, 3 m), which
+    keeps the unmatched left band narrow on smaller images. With ``half_resolution`` the pair is
     matched at half size with half the disparities and the disparity is scaled back up, which
-    is ~6x faster at the price of disparity precision (measured in benchmarks/mining_frontend.py).
+    is several times faster at the price of disparity precision (benchmarks/mining_frontend.py).
     """
 
-    num_disparities: int = 128
+    num_disparities: int | None = None
+    min_stereo_depth_m: float = 3.0
     block_size: int = 5
     p1_factor: int = 8
     p2_factor: int = 32
@@ -43,19 +46,22 @@ class DepthConfig:
     pre_filter_cap: int = 63
     mode: str = "3way"
     half_resolution: bool = False
+    pad_left: bool = True
     min_depth_m: float = 0.1
     max_depth_m: float = 60.0
 
     def __post_init__(self) -> None:
-        if self.num_disparities <= 0 or self.num_disparities % 16:
+        if self.num_disparities is not None and (self.num_disparities <= 0 or self.num_disparities % 16):
             raise MiningError(f"num_disparities must be a positive multiple of 16, got {self.num_disparities}.")
-        if self.half_resolution and self.num_disparities % 32:
+        if self.half_resolution and self.num_disparities is not None and self.num_disparities % 32:
             raise MiningError(
                 f"half_resolution needs num_disparities to be a multiple of 32, got {self.num_disparities}.")
         if self.block_size < 1 or self.block_size % 2 == 0:
             raise MiningError(f"block_size must be a positive odd number, got {self.block_size}.")
         if self.mode not in _MODES:
             raise MiningError(f"SGBM mode {self.mode!r} is unknown; use one of {sorted(_MODES)}.")
+        if self.min_stereo_depth_m <= 0:
+            raise MiningError(f"min_stereo_depth_m must be positive, got {self.min_stereo_depth_m}.")
         if not 0 < self.min_depth_m < self.max_depth_m:
             raise MiningError(f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty.")
 
@@ -76,16 +82,33 @@ class StereoDepth:
 
     def __init__(self, config: DepthConfig | None = None) -> None:
         self.config = config or DepthConfig()
-        c = self.config
-        disparities = c.num_disparities // 2 if c.half_resolution else c.num_disparities
-        area = c.block_size * c.block_size
-        self._matcher = cv2.StereoSGBM.create(
-            minDisparity=0, numDisparities=disparities, blockSize=c.block_size,
-            P1=c.p1_factor * area, P2=c.p2_factor * area, disp12MaxDiff=c.disp12_max_diff,
-            uniquenessRatio=c.uniqueness_ratio, speckleWindowSize=c.speckle_window_size,
-            speckleRange=c.speckle_range, preFilterCap=c.pre_filter_cap, mode=_MODES[c.mode])
+        self._matchers: dict[int, cv2.StereoSGBM] = {}
 
-    def disparity(self, left: npt.NDArray[np.uint8], right: npt.NDArray[np.uint8]) -> FloatImage:
+    def num_disparities(self, focal_baseline: float | None) -> int:
+        """Full-resolution disparity range: the configured one, or f b / min_stereo_depth_m rounded
+        to a multiple of 16 (32 with half resolution), at least 32 and at most 256."""
+        c = self.config
+        if c.num_disparities is not None:
+            return c.num_disparities
+        if focal_baseline is None:
+            return 128
+        unit = 32 if c.half_resolution else 16
+        return int(np.clip(unit * round(focal_baseline / c.min_stereo_depth_m / unit), 32, 256))
+
+    def matcher(self, num_disparities: int) -> cv2.StereoSGBM:
+        if num_disparities not in self._matchers:
+            c = self.config
+            disparities = num_disparities // 2 if c.half_resolution else num_disparities
+            area = c.block_size * c.block_size
+            self._matchers[num_disparities] = cv2.StereoSGBM.create(
+                minDisparity=0, numDisparities=disparities, blockSize=c.block_size,
+                P1=c.p1_factor * area, P2=c.p2_factor * area, disp12MaxDiff=c.disp12_max_diff,
+                uniquenessRatio=c.uniqueness_ratio, speckleWindowSize=c.speckle_window_size,
+                speckleRange=c.speckle_range, preFilterCap=c.pre_filter_cap, mode=_MODES[c.mode])
+        return self._matchers[num_disparities]
+
+    def disparity(self, left: npt.NDArray[np.uint8], right: npt.NDArray[np.uint8], *,
+                  focal_baseline: float | None = None) -> FloatImage:
         """(H, W) float32 disparity in full-resolution pixels, NaN where unmatched."""
         grey_l, grey_r = to_grey(left), to_grey(right)
         if grey_l.shape != grey_r.shape:
@@ -95,7 +118,12 @@ class StereoDepth:
             size = (w // 2, h // 2)
             grey_l = cv2.resize(grey_l, size, interpolation=cv2.INTER_AREA)
             grey_r = cv2.resize(grey_r, size, interpolation=cv2.INTER_AREA)
-        raw = self._matcher.compute(grey_l, grey_r)
+        ndisp = self.num_disparities(focal_baseline)
+        pad = (ndisp // 2 if self.config.half_resolution else ndisp) if self.config.pad_left else 0
+        if pad:  # SGBM leaves the first numDisparities columns unmatched; padding lets x >= d match
+            grey_l = cv2.copyMakeBorder(grey_l, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+            grey_r = cv2.copyMakeBorder(grey_r, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+        raw = self.matcher(ndisp).compute(grey_l, grey_r)[:, pad:]
         disp = raw.astype(np.float32) * (1.0 / 16.0)
         disp[raw <= 0] = np.nan
         if self.config.half_resolution:
@@ -108,7 +136,7 @@ class StereoDepth:
             left, right = frame.left.to_array(), frame.right.to_array()
         except ContractError as err:
             raise MiningError(f"the stereo frame at {frame.log_time_ns} ns does not decode: {err}") from err
-        disp = self.disparity(left, right)
+        disp = self.disparity(left, right, focal_baseline=frame.rig.focal_baseline)
         return self.depth_from_disparity(disp, frame.rig.focal_baseline), disp
 
     def depth_from_disparity(self, disparity: FloatImage, focal_baseline: float) -> FloatImage:

@@ -152,7 +152,7 @@ class FrontEnd:
                 except ContractError as err:
                     raise MiningError(f"the stereo frame at {frame.log_time_ns} ns does not decode: {err}") from err
             with self._timed("depth"):
-                disparity = self.stereo.disparity(left, right)
+                disparity = self.stereo.disparity(left, right, focal_baseline=rig.focal_baseline)
                 depth = self.stereo.depth_from_disparity(disparity, rig.focal_baseline)
             return left, depth, rig.left, frame.left.camera, rig.baseline
         if isinstance(frame, RGBDFrame):

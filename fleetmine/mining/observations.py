@@ -97,7 +97,7 @@ class ObservationBuilder:
 
     def build_many(self, frame: FrameData, pixel_sets: Sequence[npt.NDArray[np.intp]], scores: Sequence[float], *,
                    masks: Sequence[Mask] | None = None, limit: int | None = None,
-                   close_px: int = 0) -> list[Observation]:
+                   close_px: int = 0, trim_px: int = 0) -> list[Observation]:
         """Observations of several pixel sets (in the given order) that pass the geometric checks,
         at most ``limit``; masks are built from the pixels (closed by ``close_px``) when not given."""
         g = self.geometry
@@ -129,7 +129,8 @@ class ObservationBuilder:
             i = keep[j]
             pixels = pixel_sets[i]
             sub = pixels if len(pixels) <= MAX_POINTS else pixels[np.linspace(0, len(pixels) - 1, MAX_POINTS).astype(np.intp)]
-            mask = masks[i] if masks is not None else mask_from_pixels(pixels, frame.depth.shape, close=close_px)
+            mask = masks[i] if masks is not None else mask_from_pixels(pixels, frame.depth.shape, close=close_px,
+                                                                                     trim=trim_px)
             extent = np.array([hi[j, 0] - lo[j, 0], max(float(hi[j, 3]), 0.0), hi[j, 2] - lo[j, 2]])
             out.append(Observation(
                 frame_index=frame.index, timestamp_ns=frame.timestamp_ns, mask=mask,
@@ -154,8 +155,15 @@ def stereo_covariances(positions: FloatArray, calibration: CameraCalibration, ba
     return np.linalg.inv(info + 1e-12 * np.eye(3)) + np.diag(prior)
 
 
-def mask_from_pixels(pixels: npt.NDArray[np.intp], image_size: tuple[int, int], *, close: int = 0) -> Mask:
-    """A ``Mask`` from flat pixel indices of an (H, W) image; ``close`` > 0 fills holes of that radius."""
+def mask_from_pixels(pixels: npt.NDArray[np.intp], image_size: tuple[int, int], *, close: int = 0,
+                     trim: int = 0) -> Mask:
+    """A ``Mask`` from flat pixel indices of an (H, W) image.
+
+    ``close`` > 0 fills holes of that radius (morphological closing); ``trim`` > 0 then erodes the
+    mask horizontally by that many pixels on each side, undoing the foreground fattening of block
+    stereo matching at depth edges (SGBM widens thin objects by ~block_size / 2 + 1 px per side).
+    Thin masks are never trimmed below a third of their width.
+    """
     h, w = image_size
     ys, xs = np.divmod(np.asarray(pixels), w)
     if len(ys) == 0:
@@ -163,10 +171,27 @@ def mask_from_pixels(pixels: npt.NDArray[np.intp], image_size: tuple[int, int], 
     y0, x0 = int(ys.min()), int(xs.min())
     crop = np.zeros((int(ys.max()) - y0 + 1, int(xs.max()) - x0 + 1), np.uint8)
     crop[ys - y0, xs - x0] = 1
-    if close > 0:
+    if close > 0 or trim > 0:
         import cv2
 
-        kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * close + 1, 2 * close + 1))
-        padded = cv2.copyMakeBorder(crop, close, close, close, close, cv2.BORDER_CONSTANT, value=0)
-        crop = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[close:-close, close:-close]
+        pad = max(close, trim)
+        crop = cv2.copyMakeBorder(crop, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+        if close > 0:
+            kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * close + 1, 2 * close + 1))
+            crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, kernel)
+        trim = min(trim, (crop.shape[1] - 2 * pad) // 6)
+        if trim > 0:
+            crop = cv2.erode(crop, np.ones((1, 2 * trim + 1), np.uint8))
+        crop = crop[pad:-pad, pad:-pad]
+        if not crop.any():
+            crop[ys - y0, xs - x0] = 1
+        else:
+            return _tight(crop, x0, y0, (h, w))
     return Mask(x0=x0, y0=y0, crop=crop.astype(bool), image_size=(h, w))
+
+
+def _tight(crop: npt.NDArray[np.uint8], x0: int, y0: int, image_size: tuple[int, int]) -> Mask:
+    """A mask cropped to the bounding box of its set pixels."""
+    rows, cols = np.flatnonzero(crop.any(axis=1)), np.flatnonzero(crop.any(axis=0))
+    part = crop[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1].astype(bool)
+    return Mask(x0=x0 + int(cols[0]), y0=y0 + int(rows[0]), crop=part, image_size=image_size)

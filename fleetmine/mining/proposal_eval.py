@@ -37,7 +37,7 @@ def recalled_at(gt_boxes: npt.ArrayLike, proposal_boxes: npt.ArrayLike, budgets:
 class RecallCounter:
     """Accumulates recall per named ground-truth group over frames."""
 
-    budgets: tuple[int, ...] = (10, 25, 50, 100, 150, 300)
+    budgets: tuple[int, ...] = (10, 25, 50, 100, 150, 300, 1000)
     hits: dict[str, npt.NDArray[np.int64]] = field(default_factory=dict)
     totals: dict[str, int] = field(default_factory=dict)
 

@@ -45,22 +45,25 @@ F_REF = 721.5377  # KITTI focal length the density constants were tuned for
 class ProposalConfig:
     """Ground-grid proposal parameters (ciwt defaults unless noted; lengths in metres)."""
 
-    height_band: tuple[float, float] = (0.1, 3.0)
+    height_band: tuple[float, float] = (0.1, 6.0)  # ciwt: 3.0; poles and signs reach 4-6 m
     lateral_range_m: float = 40.0
     depth_range_m: float = 60.0
     cell_m: float = 0.1
     density_norm: float = 1500.0
     noise_threshold: float = 0.2
     kernel_radius_cells: float = 2.0
-    scales: tuple[float, ...] = (1.0, 2.0, 4.0)  # ciwt: 1..10
+    scales: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)  # ciwt: 1..10 (0.5 separates thin neighbours)
     support_threshold: float = 0.02
     min_component_cells: int = 10
     quickshift: bool = True
     min_points: int = 100  # at KITTI focal length; scaled by (fx / 721.5)^2, floor 15
     min_box_density: float = 0.2
     merge_iou: float = 0.8
+    merge_union: bool = False  # ciwt unions the merged clusters' points; the finest member gives tighter boxes
     max_proposals: int = 300
+    max_object_m: float = 12.0  # objectness decays for clusters longer than this (walls, hedges)
     mask_closing_px: int = 2
+    edge_trim_px: int = 3  # horizontal mask erosion against stereo edge fattening (at KITTI focal length)
     stride: int = 1  # use every stride-th pixel row/column of the cloud
 
     def __post_init__(self) -> None:
@@ -98,6 +101,7 @@ class _Grid:
     """Points of one frame binned into BEV cells; pixels sorted by cell."""
 
     shape: tuple[int, int]          # (rows = depth, cols = lateral)
+    row_offset: int                 # first grid row (depth) kept by the crop
     density: npt.NDArray[np.float32]
     cell_of_sorted: IntArray        # cell index per sorted point
     pixels_sorted: IntArray         # flat pixel index per sorted point
@@ -134,9 +138,11 @@ class GroundGridProposals:
         if ground is None:
             return None
         h, w = frame.depth.shape
-        pts = frame.points[::c.stride, ::c.stride].reshape(-1, 3)
-        rows_px, cols_px = np.mgrid[0:h:c.stride, 0:w:c.stride]
-        flat_px = (rows_px * w + cols_px).reshape(-1)
+        if c.stride == 1:
+            pts, flat_px = frame.points.reshape(-1, 3), np.arange(h * w)
+        else:
+            pts = frame.points[::c.stride, ::c.stride].reshape(-1, 3)
+            flat_px = (np.arange(0, h, c.stride)[:, None] * w + np.arange(0, w, c.stride)[None, :]).reshape(-1)
         with np.errstate(invalid="ignore"):
             height = pts @ ground.normal.astype(np.float32) + np.float32(ground.offset)
             keep = (height > c.height_band[0]) & (height < c.height_band[1])
@@ -149,8 +155,9 @@ class GroundGridProposals:
         row = np.floor(fwd / c.cell_m).astype(np.int64)
         inside = (col >= 0) & (col < n_cols) & (row >= 0) & (row < n_rows)
         row, col, flat_px, z = row[inside], col[inside], flat_px[inside], pts[inside, 2]
+        r0 = 0
         if len(row):  # crop the grid to the occupied area plus the widest blur's reach
-            margin = int(np.ceil(3 * max(self.passes()[i][j] for i in range(len(self.passes())) for j in (0, 1)))) + 2
+            margin = int(np.ceil(3 * max(max(p) for p in self.passes()))) + 2
             r0, c0 = max(int(row.min()) - margin, 0), max(int(col.min()) - margin, 0)
             n_rows, n_cols = min(int(row.max()) + margin + 1, n_rows) - r0, min(int(col.max()) + margin + 1, n_cols) - c0
             row, col = row - r0, col - c0
@@ -161,11 +168,12 @@ class GroundGridProposals:
         density = np.bincount(cell, weights=weight, minlength=n_cells) / c.density_norm
         density = np.clip(density, 0.0, 1.0).astype(np.float32)
         density[density < c.noise_threshold] = 0.0
-        order = np.argsort(cell, kind="stable")
+        order = np.argsort(cell.astype(np.int32))  # grouping only: order within a cell is irrelevant
         cell_sorted, px_sorted = cell[order], flat_px[order]
-        start = np.searchsorted(cell_sorted, np.arange(n_cells + 1))
+        start = np.zeros(n_cells + 1, np.int64)
+        np.cumsum(np.bincount(cell, minlength=n_cells), out=start[1:])
         prow, pcol = np.divmod(px_sorted, w)
-        return _Grid(shape=(n_rows, n_cols), density=density.reshape(n_rows, n_cols),
+        return _Grid(shape=(n_rows, n_cols), row_offset=r0, density=density.reshape(n_rows, n_cols),
                      cell_of_sorted=cell_sorted, pixels_sorted=px_sorted, cell_start=start,
                      **_cell_extremes(cell_sorted, prow, pcol, start, n_cells))
 
@@ -206,7 +214,22 @@ class GroundGridProposals:
             if new_bev:
                 acc_bev = np.vstack([acc_bev, new_bev])
                 acc_img = np.vstack([acc_img, new_img])
-        return self._observations(frame, grid, merged, persistence, len(passes))
+        scores = np.asarray(persistence, np.float64) / len(passes) * self._size_prior(frame, grid, acc_bev)
+        return self._observations(frame, grid, merged, scores)
+
+    def _size_prior(self, frame: FrameData, grid: _Grid, bev: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """min(1, max_object_m / size): size = ground-box extent, the depth extent less the stereo
+        depth noise (4 sigma_z, sigma_z = z^2 * 0.5 px / (f b)) that smears objects along the ray."""
+        c = self.config
+        if len(bev) == 0:
+            return np.zeros(0)
+        depth_ext = (bev[:, 2] - bev[:, 0]) * c.cell_m
+        lateral = (bev[:, 3] - bev[:, 1]) * c.cell_m
+        z = (grid.row_offset + (bev[:, 0] + bev[:, 2]) / 2) * c.cell_m
+        fb = frame.calibration.fx * frame.baseline
+        sigma_z = z**2 * max(frame.disparity_sigma_px, 0.1) / fb if fb > 0 else 0.0019 * z**2
+        size = np.maximum(lateral, depth_ext - 4 * sigma_z)
+        return np.minimum(1.0, c.max_object_m / np.maximum(size, 1e-6))
 
     def cluster_pass(self, grid: _Grid, sigma: tuple[float, float], min_pts: int) -> _Clusters:
         """Candidate clusters of one blur pass (components and their quick-shift modes)."""
@@ -224,13 +247,16 @@ class GroundGridProposals:
         return _clusters_from_labels(grid, groups, min_pts, c.min_box_density * c.stride**-2)
 
     def _observations(self, frame: FrameData, grid: _Grid, merged: list[list[IntArray]],
-                      persistence: list[int], n_passes: int) -> list[Observation]:
-        order = np.argsort(-np.asarray(persistence), kind="stable")[:2 * self.config.max_proposals]
-        pixel_sets = [_gather(grid, np.unique(np.concatenate(merged[j])) if len(merged[j]) > 1 else merged[j][0])
-                      for j in order]
-        scores = [persistence[j] / n_passes for j in order]
-        return self.builder.build_many(frame, pixel_sets, scores, limit=self.config.max_proposals,
-                                       close_px=self.config.mask_closing_px * self.config.stride)
+                      scores: npt.NDArray[np.float64]) -> list[Observation]:
+        order = np.argsort(-scores, kind="stable")[:2 * self.config.max_proposals]
+        if self.config.merge_union:
+            pixel_sets = [_gather(grid, np.unique(np.concatenate(merged[j])) if len(merged[j]) > 1 else merged[j][0])
+                          for j in order]
+        else:  # the first (finest-scale) member represents the merged proposal
+            pixel_sets = [_gather(grid, merged[j][0]) for j in order]
+        return self.builder.build_many(frame, pixel_sets, scores[order].tolist(), limit=self.config.max_proposals,
+                                       close_px=self.config.mask_closing_px * self.config.stride,
+                                       trim_px=int(round(self.config.edge_trim_px * frame.calibration.fx / F_REF)))
 
 
 def _cell_extremes(cell: IntArray, prow: IntArray, pcol: IntArray, start: IntArray, n_cells: int) -> dict[str, IntArray]:
@@ -247,34 +273,50 @@ def _cell_extremes(cell: IntArray, prow: IntArray, pcol: IntArray, start: IntArr
 
 
 def _quickshift_modes(blurred: npt.NDArray[np.float32], support: npt.NDArray[np.bool_]) -> IntArray:
-    """(rows*cols,) label per cell = 1 + flat index of its quick-shift mode (0 outside support)."""
+    """(rows*cols,) label per cell = 1 + flat index of its quick-shift mode (0 outside support).
+
+    Each support cell links to the largest of its 3x3 neighbourhood (itself on ties), found with
+    eight shifted comparisons; links are followed by pointer jumping until every cell points at a
+    mode. Works on the bounding box of the support.
+    """
     rows, cols = blurred.shape
-    padded = np.full((rows + 2, cols + 2), -np.inf, np.float32)
-    padded[1:-1, 1:-1] = np.where(support, blurred, -np.inf)
-    pflat = padded.reshape(-1)
-    idx = np.flatnonzero(support.reshape(-1))
-    r, cc = np.divmod(idx, cols)
-    pidx = (r + 1) * (cols + 2) + cc + 1
-    offs = np.array([dr * (cols + 2) + dc for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
-    best = pidx + offs[np.argmax(pflat[pidx[:, None] + offs[None, :]], axis=1)]
-    parent = np.arange(len(pflat))
-    parent[pidx] = best
-    for _ in range(64):
-        nxt = parent[parent[pidx]]
-        if np.array_equal(nxt, parent[pidx]):
-            break
-        parent[pidx] = nxt
-    mode = parent[pidx]
-    mr, mc = np.divmod(mode, cols + 2)
     labels = np.zeros(rows * cols, np.int64)
-    labels[idx] = (mr - 1) * cols + (mc - 1) + 1
+    rr, cc = np.nonzero(support)
+    if len(rr) == 0:
+        return labels
+    r0, r1, c0, c1 = rr.min(), rr.max() + 1, cc.min(), cc.max() + 1
+    h, w = r1 - r0, c1 - c0
+    padded = np.full((h + 2, w + 2), -np.inf, np.float32)
+    padded[1:-1, 1:-1] = np.where(support[r0:r1, c0:c1], blurred[r0:r1, c0:c1], -np.inf)
+    best = padded[1:-1, 1:-1].copy()
+    step = np.zeros((h, w), np.int64)  # flat offset (in the h x w box) of the chosen neighbour
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if dr == 0 and dc == 0:
+                continue
+            shifted = padded[1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
+            better = shifted > best
+            np.copyto(step, dr * w + dc, where=better)
+            np.maximum(best, shifted, out=best)
+    idx = np.flatnonzero(support[r0:r1, c0:c1])
+    parent = idx + step.reshape(-1)[idx]
+    lookup = np.arange(h * w)
+    lookup[idx] = parent
+    for _ in range(64):
+        nxt = lookup[lookup[idx]]
+        if np.array_equal(nxt, lookup[idx]):
+            break
+        lookup[idx] = nxt
+    mode_r, mode_c = np.divmod(lookup[idx], w)
+    box_r, box_c = np.divmod(idx, w)
+    labels[(box_r + r0) * cols + box_c + c0] = (mode_r + r0) * cols + mode_c + c0 + 1
     return labels
 
 
 def _clusters_from_labels(grid: _Grid, groups: list[IntArray], min_pts: int, min_density: float) -> _Clusters:
     """Clusters of occupied cells for each labelling in ``groups`` (0 = none); duplicates dropped."""
     counts_all = np.diff(grid.cell_start)
-    occupied = np.flatnonzero(counts_all)
+    occupied = np.flatnonzero((counts_all > 0) & (grid.density.reshape(-1) > 0))  # above the noise floor
     cols = grid.shape[1]
     cells_out: list[IntArray] = []
     bev_out, img_out, npts_out = [], [], []

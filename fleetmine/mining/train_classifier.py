@@ -36,11 +36,14 @@ class TrainConfig:
 
     out: Path
     seed: int = 0
-    train_drives: int = 6
+    train_drives: int = 8
     test_drives: int = 2
-    frames: int = 30
-    size: str = "small"
+    frames: int = 40
+    frame_stride: int = 4
+    size: str = "full"
     kind: str = "kitti"
+    domains: tuple[str, ...] = ("default", "dusk", "default", "overcast_blue", "default", "sunny_worn")
+    copies: int = 2  # jittered crops per object
     epochs: int = 12
     batch_size: int = 64
     lr: float = 3e-3
@@ -84,24 +87,33 @@ def _background_boxes(shape: tuple[int, int], objects: npt.NDArray[np.float64], 
     return out
 
 
-def synthetic_crops(seeds: Sequence[int], config: TrainConfig) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
-    """(N, 64, 64, 3) crops and (N,) class indices (``CLASSES``) from synthetic drives."""
-    from fleetmine.samples import generate
+def synthetic_crops(seeds: Sequence[int], config: TrainConfig, *, domains: Sequence[str] = ("default",)
+                    ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
+    """(N, 64, 64, 3) crops and (N,) class indices (``CLASSES``) from synthetic drives; drive k
+    uses ``domains[k % len(domains)]``, every ``frame_stride``-th frame."""
+    try:
+        from fleetmine.samples import generate
+    except ImportError:  # the package __init__ may not re-export it yet
+        from fleetmine.samples.drive import generate
 
     crops: list[npt.NDArray[np.uint8]] = []
     labels: list[int] = []
-    for seed in seeds:
+    for k, seed in enumerate(seeds):
         rng = np.random.default_rng(10_000 + seed)
-        drive = generate(kind=config.kind, frames=config.frames, seed=seed, size=config.size)
-        for frame in drive.frames():
+        drive = generate(kind=config.kind, frames=config.frames, seed=seed, size=config.size,
+                         domain=domains[k % len(domains)])
+        for index in range(0, config.frames, config.frame_stride):
+            frame = drive.frame(index)
             boxes, classes = [], []
             all_boxes = np.array([o.box2d for o in frame.objects], float).reshape(-1, 4)
             for obj in frame.objects:
                 x0, y0, x1, y1 = obj.box2d
                 if obj.visible_fraction < config.min_visible or min(x1 - x0, y1 - y0) < config.min_box_px:
                     continue
-                boxes.append(_jitter(obj.box2d, rng, config.jitter))
-                classes.append(CLASSES.index(obj.cls) if obj.known and obj.cls in KNOWN_CLASSES else len(KNOWN_CLASSES))
+                label = CLASSES.index(obj.cls) if obj.known and obj.cls in KNOWN_CLASSES else len(KNOWN_CLASSES)
+                for _ in range(config.copies):
+                    boxes.append(_jitter(obj.box2d, rng, config.jitter))
+                    classes.append(label)
             for box in _background_boxes(frame.left.shape[:2], all_boxes, config.backgrounds_per_frame, rng):
                 boxes.append(box)
                 classes.append(len(KNOWN_CLASSES))
@@ -137,7 +149,7 @@ def train_one_epoch(model, optimiser, crops, labels, mean, std, weights, batch_s
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
-        total += float(loss) * len(idx)
+        total += float(loss.detach()) * len(idx)
     return total / len(order)
 
 
@@ -164,7 +176,8 @@ def main(config: TrainConfig) -> dict[str, float]:
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     start = time.perf_counter()
-    train_x, train_y = synthetic_crops([config.seed * 100 + i for i in range(config.train_drives)], config)
+    train_x, train_y = synthetic_crops([config.seed * 100 + i for i in range(config.train_drives)], config,
+                                       domains=config.domains)
     test_x, test_y = synthetic_crops([config.seed * 100 + 50 + i for i in range(config.test_drives)], config)
     log.info("crops: %d train, %d held-out (%.1f s)", len(train_x), len(test_x), time.perf_counter() - start)
     mean = _tensor(train_x[:2000]).mean(dim=(0, 2, 3)).view(1, 3, 1, 1)
