@@ -38,6 +38,7 @@ class Domain:
         texture_scale: multiplies the size of texture features (> 1 = coarser).
         texture_style: ``clean`` or ``worn`` (worn adds stains and cracks to the ground and walls).
         shadows: objects cast shadows on the ground (along ``light_direction``).
+        camera_gain_jitter: each camera of a rig gets a fixed gain in 1 +- this (unequal exposure).
     """
 
     name: str
@@ -60,6 +61,7 @@ class Domain:
     texture_scale: float = 1.0
     texture_style: str = "clean"
     shadows: bool = True
+    camera_gain_jitter: float = 0.03
 
     def with_(self, **changes: object) -> Domain:
         """A copy with some fields changed (``DOMAINS['default'].with_(noise_sigma=0)``)."""
@@ -86,6 +88,7 @@ DOMAINS = MappingProxyType({
         name="foggy", light_direction=(0.0, -1.0, 0.0), ambient=0.65, diffuse=0.25,
         sky_top=(0.8, 0.8, 0.82), sky_horizon=(0.85, 0.85, 0.86), saturation=0.7,
         fog_density=0.03, fog_colour=(0.82, 0.82, 0.84), noise_sigma=3.0, blur_sigma=0.9),
-    "clean": Domain(name="clean", noise_sigma=0.0, shot_noise=0.0, blur_sigma=0.0, vignetting=0.0),
+    "clean": Domain(name="clean", noise_sigma=0.0, shot_noise=0.0, blur_sigma=0.0, vignetting=0.0,
+                    camera_gain_jitter=0.0),
 })
 """Named presets; ``default`` has noise and blur on (so stereo is realistic), ``clean`` has none."""

@@ -127,7 +127,9 @@ class Drive:
         t = self.time_s(index)
         layers = render(self.world, self.setup.view, self._camera_pose(index, offset), t, self.domain)
         rng = np.random.default_rng([self.seed, index, camera, 0x5EED])
-        image = develop(layers.colour, layers.depth, layers.ray_norm, self.domain, rng, self.setup.scale)
+        jitter = np.random.default_rng([self.seed, camera, 0xCA4]).uniform(-1.0, 1.0)
+        gain = 1.0 + self.domain.camera_gain_jitter * float(jitter)
+        image = develop(layers.colour, layers.depth, layers.ray_norm, self.domain, rng, self.setup.scale, gain)
         return image, layers
 
     def frame(self, index: int) -> SyntheticFrame:

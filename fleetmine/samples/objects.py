@@ -140,8 +140,8 @@ def _person_parts(rng: np.random.Generator, height: float, x: float = 0.0, lean:
              box(x - 0.05 + lean, x + 0.05 + lean, -shoulder + 0.02, -hip + 0.1, -half_w - 0.09, -half_w - 0.01, shirt, **fab),
              box(x - 0.05 + lean, x + 0.05 + lean, -shoulder + 0.02, -hip + 0.1, half_w + 0.01, half_w + 0.09, shirt, **fab)]
     if legs:
-        parts += [box(x - 0.08, x + 0.08, -hip, 0.0, -half_w + 0.02, -0.02, trousers, **fab),
-                  box(x - 0.08, x + 0.08, -hip, 0.0, 0.02, half_w - 0.02, trousers, **fab)]
+        parts += [box(x - 0.08, x + 0.08, -hip, 0.0, -half_w + 0.02, -0.02, trousers, swing=0.12, **fab),
+                  box(x - 0.08, x + 0.08, -hip, 0.0, 0.02, half_w - 0.02, trousers, swing=-0.12, **fab)]
     if rng.random() < 0.35:  # backpack
         parts.append(box(x - 0.3 + lean, x - 0.1 + lean, -shoulder + 0.02, -hip - 0.1, -half_w + 0.05, half_w - 0.05,
                          _pick(rng, CLOTHES), **fab))

@@ -52,11 +52,12 @@ def _noise(rng: np.random.Generator, shape: tuple[int, ...]) -> F32:
 
 
 def develop(colour: F32, depth: F32, ray_norm: F32, domain: Domain, rng: np.random.Generator,
-            scale: float = 1.0) -> npt.NDArray[np.uint8]:
+            scale: float = 1.0, gain: float = 1.0) -> npt.NDArray[np.uint8]:
     """(H, W, 3) uint8 RGB from linear colour (H, W, 3), camera depth Z and |ray| (for distance).
 
     ``scale`` is the image size relative to full size (blur is given in full-size pixels).
-    ``rng`` draws the sensor noise, so each camera of each frame gets its own noise.
+    ``rng`` draws the sensor noise, so each camera of each frame gets its own noise; ``gain`` is
+    the camera's own exposure gain.
     """
     import cv2
 
@@ -68,7 +69,7 @@ def develop(colour: F32, depth: F32, ray_norm: F32, domain: Domain, rng: np.rand
     if domain.saturation != 1.0:
         grey = img.mean(axis=2, keepdims=True)
         img = grey + (img - grey) * np.float32(domain.saturation)
-    img *= _gain(img.shape[0], img.shape[1], domain.vignetting, domain.colour_cast, domain.exposure)
+    img *= _gain(img.shape[0], img.shape[1], domain.vignetting, domain.colour_cast, domain.exposure * gain)
     sigma = domain.blur_sigma * scale
     if sigma > 0.05:
         img = cv2.GaussianBlur(img, (0, 0), sigma)

@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from fleetmine.samples import raycast
 from fleetmine.samples.domain import Domain
-from fleetmine.samples.scene import ObjectModel, SceneObject, Wall, World
+from fleetmine.samples.scene import ObjectModel, Primitive, SceneObject, Wall, World
 from fleetmine.samples.shadows import draw_shadows
 from fleetmine.samples.surfaces import ceiling_albedo, ground_albedo, sky_colour, textured, wall_albedo
 from fleetmine.samples.textures import TextureBank, texture_bank
@@ -178,46 +178,68 @@ def _draw_wall(cv: _Canvas, wall: Wall) -> None:
         return
     dirs, depth = cv.dirs[box], cv.depth[box]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (np.float32(wall.at - cv.C[axis]) / dirs[..., axis]).astype(np.float32)
-    s = np.float32(cv.C[along]) + t * dirs[..., along]
-    y = np.float32(cv.C[1]) + t * dirs[..., 1]
-    ok = (t > NEAR) & (s >= wall.lo) & (s <= wall.hi) & (y >= -wall.height) & (y <= -wall.base) & (t < depth)
+        t = np.float32(wall.at - cv.C[axis]) / dirs[..., axis]
+    front = np.flatnonzero((t < depth) & (t > NEAR))  # cheap test first: nearer walls hide most pixels
+    if len(front) == 0:
+        return
+    t = t.reshape(-1)[front]
+    d = dirs.reshape(-1, 3)[front]
+    s = np.float32(cv.C[along]) + t * d[:, along]
+    h = -(np.float32(cv.C[1]) + t * d[:, 1])
+    ok = (s >= wall.lo) & (s <= wall.hi) & (h <= wall.height) & (h >= wall.base)
     if not ok.any():
         return
-    t, s, h, d = t[ok], s[ok], -y[ok], dirs[ok]
+    idx, t, s, h, d = front[ok], t[ok], s[ok], h[ok], d[ok]
     n = np.zeros((1, 3), np.float32)
     n[0, axis] = -np.sign(d[0, axis])
-    albedo = wall_albedo(wall, s, h, cv.footprint(d, cv.ray_norm[box][ok], t, axis=axis), cv.bank, cv.domain)
-    cv.colour[box][ok] = albedo * cv.shade(n)[0]
-    depth[ok] = t
+    albedo = wall_albedo(wall, s, h, cv.footprint(d, cv.ray_norm[box].reshape(-1)[idx], t, axis=axis), cv.bank,
+                         cv.domain)
+    width = box[1].stop - box[1].start
+    r, c = box[0].start + idx // width, box[1].start + idx % width
+    cv.colour[r, c] = albedo * cv.shade(n)[0]
+    cv.depth[r, c] = t
+
+
+def _wall_distance(wall: Wall, centre: npt.NDArray[np.float64]) -> float:
+    """Horizontal distance from ``centre`` to the wall rectangle (nearest walls are drawn first)."""
+    axis, along = (0, 2) if wall.axis == "x" else (2, 0)
+    gap = max(wall.lo - centre[along], 0.0, centre[along] - wall.hi)
+    return float(np.hypot(wall.at - centre[axis], gap))
 
 
 @lru_cache(maxsize=8192)
 def _local_corners(model: ObjectModel) -> npt.NDArray[np.float64]:
-    """(8, 3) corners of the axis-aligned box around all primitives of ``model`` (object frame)."""
-    lo = np.min([p.bounds()[0] for p in model.primitives], axis=0)
-    hi = np.max([p.bounds()[1] for p in model.primitives], axis=0)
+    """(8, 3) corners of the axis-aligned box around all primitives of ``model`` (object frame),
+    widened by the largest walking swing."""
+    swing = max(abs(p.swing) for p in model.primitives)
+    lo = np.min([p.bounds()[0] for p in model.primitives], axis=0) - [swing, 0.0, 0.0]
+    hi = np.max([p.bounds()[1] for p in model.primitives], axis=0) + [swing, 0.0, 0.0]
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
-@lru_cache(maxsize=8192)
-def _prim_corners(model: ObjectModel) -> npt.NDArray[np.float64]:
+def _corners_of(prims: tuple[Primitive, ...]) -> npt.NDArray[np.float64]:
     """(P, 8, 3) corners of each primitive's axis-aligned bounds (object frame)."""
     out = []
-    for prim in model.primitives:
+    for prim in prims:
         lo, hi = prim.bounds()
         out.append([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     return np.asarray(out)
 
 
-def _prim_rects(cv: _Canvas, obj: SceneObject, rot: npt.NDArray[np.float64], pos: npt.NDArray[np.float64],
-                box: tuple[slice, slice]) -> list[tuple[slice, slice] | None]:
+@lru_cache(maxsize=8192)
+def _prim_corners(model: ObjectModel) -> npt.NDArray[np.float64]:
+    return _corners_of(model.primitives)
+
+
+def _prim_rects(cv: _Canvas, obj: SceneObject, prims: tuple[Primitive, ...], rot: npt.NDArray[np.float64],
+                pos: npt.NDArray[np.float64], box: tuple[slice, slice]) -> list[tuple[slice, slice] | None]:
     """Per primitive, its screen rectangle relative to the object's rectangle ``box`` (None if empty)."""
     rows, cols = box
-    rects = cv.rects(_prim_corners(obj.model) @ rot.T + pos)
+    local = _prim_corners(obj.model) if prims is obj.model.primitives else _corners_of(prims)
+    rects = cv.rects(local @ rot.T + pos)
     if rects is None:
         whole = (slice(0, rows.stop - rows.start), slice(0, cols.stop - cols.start))
-        return [whole] * len(obj.model.primitives)
+        return [whole] * len(prims)
     r0 = np.maximum(rects[:, 0], rows.start) - rows.start
     r1 = np.minimum(rects[:, 1], rows.stop) - rows.start
     c0 = np.maximum(rects[:, 2], cols.start) - cols.start
@@ -240,7 +262,8 @@ def _draw_object(cv: _Canvas, obj: SceneObject, time_s: float, own: dict[int, in
     best = np.full((height, width), np.inf, np.float32)
     which = np.zeros((height, width), np.int32)
     d2 = d.reshape(height, width, 3)
-    for k, (prim, sub) in enumerate(zip(obj.model.primitives, _prim_rects(cv, obj, rot, pos, box), strict=True)):
+    prims = obj.primitives(time_s)
+    for k, (prim, sub) in enumerate(zip(prims, _prim_rects(cv, obj, prims, rot, pos, box), strict=True)):
         if sub is None:
             continue
         t = raycast.intersect(prim, origin, d2[sub].reshape(-1, 3)).reshape(best[sub].shape)
@@ -260,7 +283,7 @@ def _draw_object(cv: _Canvas, obj: SceneObject, time_s: float, own: dict[int, in
     offset = np.asarray(obj.texture_offset, np.float32)
     for k in np.unique(which[win]):
         sel = win[which[win] == k]
-        prim = obj.model.primitives[k]
+        prim = prims[k]
         p = origin + best[sel, None] * d[sel]
         n_local = raycast.normals(prim, p)
         n_world = (n_local @ rot.T).astype(np.float32)
@@ -268,8 +291,11 @@ def _draw_object(cv: _Canvas, obj: SceneObject, time_s: float, own: dict[int, in
         dom = np.argmax(np.abs(n_local), axis=1)
         u = np.where(dom == 0, q[:, 2], q[:, 0])
         v = np.where(dom == 1, q[:, 2], q[:, 1])
-        fp = cv.footprint(world_dirs[sel], norms[sel], best[sel], n_world)
-        gain = textured(cv.bank, prim.texture, u, v, fp, prim.texel, cv.domain, prim.contrast)
+        if len(sel) < 24:  # a few pixels: the texture is averaged away at this distance
+            gain = np.ones(len(sel), np.float32)
+        else:
+            fp = cv.footprint(world_dirs[sel], norms[sel], best[sel], n_world)
+            gain = textured(cv.bank, prim.texture, u, v, fp, prim.texel, cv.domain, prim.contrast)
         albedo = np.asarray(prim.colour, np.float32)[None, :] * gain[:, None]
         shade = np.ones(len(sel), np.float32) if prim.emissive else cv.shade(n_world)
         r, c = rows.start + sel // width, cols.start + sel % width
@@ -301,14 +327,14 @@ def render(world: World, view: View, pose: npt.NDArray[np.float64], time_s: floa
     bank = texture_bank(domain.texture_style)
     cv = _Canvas(view, np.asarray(pose, dtype=np.float64), domain, bank)
     _draw_planes(cv, world)
-    for wall in world.walls:
+    for wall in sorted(world.walls, key=lambda w: _wall_distance(w, cv.C)):
         _draw_wall(cv, wall)
     own: dict[int, int] = {}
     objects = visible_objects(world, cv_pose(cv), time_s)
     for obj in objects:
         _draw_object(cv, obj, time_s, own)
     if domain.shadows:
-        draw_shadows(cv, objects, time_s, _local_corners)
+        draw_shadows(cv, [o for o in objects if o.track_id in own], time_s, _local_corners)
     sky = ~np.isfinite(cv.depth)
     if sky.any():
         cv.colour[sky] = sky_colour(cv.dirs[sky], domain, bank)

@@ -9,7 +9,7 @@ Coordinate frames:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -45,6 +45,7 @@ class Primitive:
         texel: texture texel size in metres.
         contrast: texture amplitude.
         emissive: shown at its colour, unlit (screens, lamps).
+        swing: walking swing amplitude along the object x axis (m, signed; legs of walkers).
     """
 
     kind: int
@@ -55,6 +56,7 @@ class Primitive:
     texel: float = 0.01
     contrast: float = 1.0
     emissive: bool = False
+    swing: float = 0.0
 
     def bounds(self) -> tuple[F64, F64]:
         """Axis-aligned (min, max) corners in object coordinates."""
@@ -114,6 +116,19 @@ class SceneObject:
     model: ObjectModel
     mover: Mover
     texture_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    STRIDE_M = 1.4
+    """Distance walked per gait cycle."""
+
+    def primitives(self, t: float) -> tuple[Primitive, ...]:
+        """The model's primitives at time t: legs of a moving walker swing with the gait phase."""
+        prims = self.model.primitives
+        if not self.mover.moving or not any(p.swing for p in prims):
+            return prims
+        walked = float(np.hypot(self.mover.vx, self.mover.vz)) * t
+        phase = np.sin(2 * np.pi * walked / self.STRIDE_M + self.track_id)
+        return tuple(replace(p, centre=(p.centre[0] + p.swing * phase, p.centre[1], p.centre[2])) if p.swing else p
+                     for p in prims)
 
     def pose(self, t: float) -> tuple[F64, F64]:
         """(R (3, 3), bottom centre (3,)) in the world at time t (s)."""

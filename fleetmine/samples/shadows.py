@@ -15,9 +15,9 @@ if TYPE_CHECKING:
 
 __all__ = ["draw_shadows"]
 
-MAX_DISTANCE = 60.0
+MAX_DISTANCE = 45.0
 """Objects farther than this (m) cast no shadow (it would cover a few pixels)."""
-MAX_LENGTH = 25.0
+MAX_LENGTH = 12.0
 """Longest shadow drawn (m along the light ray), for a low sun."""
 
 
@@ -32,7 +32,10 @@ def _ground_rect(cv: _Canvas, corners: np.ndarray) -> tuple[slice, slice] | None
 
 
 def draw_shadows(cv: _Canvas, objects: list[SceneObject], time_s: float, corners_of) -> None:
-    """Darken ground pixels shadowed by ``objects`` (their diffuse term removed)."""
+    """Darken ground pixels shadowed by ``objects`` (their diffuse term removed).
+
+    Only objects within MAX_DISTANCE cast shadows, at most MAX_LENGTH long.
+    """
     light = cv.light
     if light[1] > -0.05:
         return
@@ -61,7 +64,7 @@ def draw_shadows(cv: _Canvas, objects: list[SceneObject], time_s: float, corners
         origins = ((points[on_ground] - pos) @ rot).astype(np.float32)
         direction = np.broadcast_to((light @ rot).astype(np.float32), origins.shape)
         hit = np.zeros(len(origins), bool)
-        for prim in obj.model.primitives:
+        for prim in obj.primitives(time_s):
             hit |= np.isfinite(raycast.intersect(prim, origins, direction))
         idx = np.flatnonzero(candidates)[np.flatnonzero(on_ground)[hit]]
         sub = shadowed[box]
