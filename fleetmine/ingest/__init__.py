@@ -13,7 +13,14 @@ Each format is a ``Source`` in ``SOURCES``; all of them write through ``fleetmin
 from __future__ import annotations
 
 from fleetmine.ingest.api import INGEST_METADATA, detect_format, ingest_path
-from fleetmine.ingest.base import IngestOptions, IngestSummary, Progress, ProgressCallback, Sink, Source
+from fleetmine.ingest.base import (
+    IngestOptions,
+    IngestSummary,
+    Progress,
+    ProgressCallback,
+    Sink,
+    Source,
+)
 from fleetmine.ingest.registry import SOURCES
 
 __all__ = [

@@ -9,7 +9,13 @@ from pathlib import Path
 
 from fleetmine.core.errors import IngestError
 from fleetmine.core.mcapio import RecordingInfo, RecordingWriter
-from fleetmine.ingest.base import IngestOptions, IngestSummary, ProgressCallback, Sink, Source
+from fleetmine.ingest.base import (
+    IngestOptions,
+    IngestSummary,
+    ProgressCallback,
+    Sink,
+    Source,
+)
 from fleetmine.ingest.registry import SOURCES
 
 __all__ = ["INGEST_METADATA", "detect_format", "ingest_path"]
@@ -40,7 +46,7 @@ def _source(name: str | None, path: Path) -> Source:
     return SOURCES[name]
 
 
-def ingest_path(path: str | os.PathLike[str], out_mcap: str | os.PathLike[str], *, format: str | None = None,  # noqa: A002
+def ingest_path(path: str | os.PathLike[str], out_mcap: str | os.PathLike[str], *, format: str | None = None,  # noqa: A002 - the public API's name
                 vehicle: str = "unknown", sequence: str | None = None, strict: bool = False, lidar: bool = True,
                 progress: ProgressCallback | None = None, options: IngestOptions | None = None,
                 overwrite: bool = False) -> IngestSummary:

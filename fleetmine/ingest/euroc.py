@@ -25,7 +25,14 @@ from fleetmine.core.camera import CameraCalibration
 from fleetmine.core.errors import ContractError, IngestError
 from fleetmine.core.geometry import Transform
 from fleetmine.ingest.base import Sink, StaticRepeater
-from fleetmine.ingest.common import Event, check_size, merge_events, read_png, read_text, write_png
+from fleetmine.ingest.common import (
+    Event,
+    check_size,
+    merge_events,
+    read_png,
+    read_text,
+    write_png,
+)
 from fleetmine.ingest.textparse import parse_csv_rows
 
 __all__ = ["EurocSource", "SensorYaml", "parse_sensor_yaml"]

@@ -25,9 +25,26 @@ from fleetmine.core.camera import CameraCalibration
 from fleetmine.core.errors import IngestError
 from fleetmine.core.geometry import Transform
 from fleetmine.ingest.base import Sink, StaticRepeater
-from fleetmine.ingest.common import Event, check_size, merge_events, read_png, read_text, write_png
-from fleetmine.ingest.kitti_calib import CAMERAS, camera_calibrations, pose_from_oxts, static_transforms
-from fleetmine.ingest.textparse import CalibFile, parse_calib, parse_kitti_timestamps, parse_oxts
+from fleetmine.ingest.common import (
+    Event,
+    check_size,
+    merge_events,
+    read_png,
+    read_text,
+    write_png,
+)
+from fleetmine.ingest.kitti_calib import (
+    CAMERAS,
+    camera_calibrations,
+    pose_from_oxts,
+    static_transforms,
+)
+from fleetmine.ingest.textparse import (
+    CalibFile,
+    parse_calib,
+    parse_kitti_timestamps,
+    parse_oxts,
+)
 
 __all__ = ["KittiSource"]
 
@@ -115,25 +132,26 @@ class _KittiRun:
         self.drive, self.sink = drive, sink
         self.rectified = not drive.name.endswith("_extract")
         self.calib_dir = _calib_dir(drive)
-        self.cam_calib = self._calib(CALIB_FILES[0], required=True)
-        self.velo_calib = self._calib(CALIB_FILES[1], required=False)
-        self.imu_calib = self._calib(CALIB_FILES[2], required=False)
+        self.cam_calib = self._calib(self.calib_dir / CALIB_FILES[0])  # _calib_dir found it
+        self.velo_calib = self._optional_calib(CALIB_FILES[1])
+        self.imu_calib = self._optional_calib(CALIB_FILES[2])
         self.folders = [f for f in CAMERAS if (drive / f / "timestamps.txt").is_file()]
         self.calibrations: dict[str, CameraCalibration] = camera_calibrations(
             self.cam_calib, self.folders, rectified=self.rectified)
         self.origin: np.ndarray | None = None
         self.scale = 1.0
 
-    def _calib(self, name: str, *, required: bool) -> CalibFile | None:
+    def _calib(self, path: Path) -> CalibFile:
+        text = read_text(path, "calibration file")
+        self.sink.writer.add_attachment(path.name, text.encode())
+        return parse_calib(text, path)
+
+    def _optional_calib(self, name: str) -> CalibFile | None:
         path = self.calib_dir / name
         if not path.is_file():
-            if required:
-                raise IngestError(f"calibration file {str(path)!r} does not exist.")
             log.warning("%r does not exist; the rig on /tf_static leaves that link out", str(path))
             return None
-        text = read_text(path, "calibration file")
-        self.sink.writer.add_attachment(name, text.encode())
-        return parse_calib(text, path)
+        return self._calib(path)
 
     def run(self) -> None:
         if self.rectified:

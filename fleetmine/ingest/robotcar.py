@@ -106,7 +106,7 @@ class _RobotCarRun:
             if images:
                 repeater.at(line.time_ns)
                 self._ensure_calibrations(images)
-                for folder, image in images:
+                for _, image in images:
                     self.sink.writer.write_image(image)
                 self.sink.note_time(line.time_ns)
             self.sink.advance()

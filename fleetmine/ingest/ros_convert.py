@@ -26,8 +26,17 @@ from fleetmine.core.frames import RAW_ENCODINGS
 from fleetmine.core.geometry import Transform
 from fleetmine.core.time import from_sec_nsec
 
-__all__ = ["DecodeSkip", "calibration_from_info", "compressed_image", "decode_compressed_depth", "raw_image",
-           "frame_id", "stamp_ns", "topics_for", "transforms_from_tf"]
+__all__ = [
+    "DecodeSkip",
+    "calibration_from_info",
+    "compressed_image",
+    "decode_compressed_depth",
+    "frame_id",
+    "raw_image",
+    "stamp_ns",
+    "topics_for",
+    "transforms_from_tf",
+]
 
 _CONFIG_HEADER = struct.Struct("<iff")
 _PNG = b"\x89PNG\r\n\x1a\n"
@@ -151,9 +160,9 @@ def calibration_from_info(msg: Any, camera: str) -> CameraCalibration:
     if width <= 0 or height <= 0:
         raise DecodeSkip("camera_info without size", f"its camera_info has no image size ({width}x{height})")
     try:
-        return CameraCalibration(frame_id=frame_id(msg, camera), width=width, height=height,
-                                 K=list(_get(msg, "k", "K")), P=list(_get(msg, "p", "P")), R=list(_get(msg, "r", "R")),
-                                 D=list(_get(msg, "d", "D")), distortion_model=msg.distortion_model or "plumb_bob")
+        k, p, r, d = (np.asarray(_get(msg, n.lower(), n), dtype=np.float64) for n in ("K", "P", "R", "D"))
+        return CameraCalibration(frame_id=frame_id(msg, camera), width=width, height=height, K=k, P=p, R=r, D=d,
+                                 distortion_model=msg.distortion_model or "plumb_bob")
     except ContractError as err:
         raise DecodeSkip("incomplete camera_info", f"its camera_info is incomplete: {err}") from err
 

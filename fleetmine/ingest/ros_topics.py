@@ -120,10 +120,10 @@ def load_topic_map(path: Path | None) -> TopicMap:
         if not isinstance(entry, dict) or entry.get("kind") not in KINDS:
             raise IngestError(f"{where}: topic {topic!r} needs kind = one of {', '.join(KINDS)}.")
         camera = entry.get("camera", "")
-        if entry["kind"] in ("image", "depth", "calibration"):
-            if not isinstance(camera, str) or not re.fullmatch(r"[A-Za-z0-9_]+", camera):
-                raise IngestError(f"{where}: topic {topic!r} of kind {entry['kind']!r} needs a camera name of "
-                                  "letters, digits and underscores.")
+        needs_camera = entry["kind"] in ("image", "depth", "calibration")
+        if needs_camera and (not isinstance(camera, str) or not re.fullmatch(r"[A-Za-z0-9_]+", camera)):
+            raise IngestError(f"{where}: topic {topic!r} of kind {entry['kind']!r} needs a camera name of "
+                              "letters, digits and underscores.")
         rules[topic] = TopicRule(kind=entry["kind"], camera=camera if isinstance(camera, str) else "")
     return TopicMap(rules=rules, auto=auto, path=str(path))
 

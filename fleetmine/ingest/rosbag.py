@@ -211,5 +211,5 @@ class _RosRun:
                           altitude=float(msg.altitude))
         fix.timestamp.FromNanoseconds(t_ns)
         fix.position_covariance.extend(float(v) for v in msg.position_covariance)
-        fix.position_covariance_type = int(msg.position_covariance_type)
+        fix.position_covariance_type = int(msg.position_covariance_type)  # type: ignore[assignment]  # same enum values
         self.sink.writer.write_protobuf(GPS, fix, t_ns, bag_ns)

@@ -11,7 +11,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 NS = "/spencer/sensors/rgbd_front_top"
 RGB = f"{NS}/rgb/image_raw/compressed"
