@@ -106,13 +106,15 @@ def worker_cmd(
     worker_id: str | None = typer.Option(None, "--id", help="Worker id (default host-pid-slot)."),
     work_dir: Path | None = typer.Option(None, "--work-dir", help="Scratch folder for fetched logs."),
     max_jobs: int | None = typer.Option(None, "--max-jobs", help="Stop after this many committed jobs."),
+    stop_timeout: float = typer.Option(10.0, "--stop-timeout", help="On SIGTERM, seconds the current job may "
+                                       "still take before it is released to another worker."),
 ) -> None:
     """Process logs as they are announced: claim, mine, commit; stop gracefully on SIGTERM."""
     settings = None if no_zenoh else _settings(zenoh_file, connect)
     try:
         config = _worker_config(ledger, store, settings, processor=processor, options=_options(option),
                                 lease_s=lease, grace_s=grace, poll_s=poll, max_attempts=max_attempts,
-                                backoff_s=backoff, worker_id=worker_id, max_jobs=max_jobs,
+                                backoff_s=backoff, worker_id=worker_id, max_jobs=max_jobs, stop_timeout_s=stop_timeout,
                                 work_dir=str(work_dir) if work_dir else None)
         stop = threading.Event()
         with stop_on_signals(stop):

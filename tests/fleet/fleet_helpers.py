@@ -290,9 +290,13 @@ class Pool:
         return res.announcement.log_id
 
     def settled(self, n: int) -> bool:
+        from fleetmine.fleet.ledger import LedgerUnavailable
         from fleetmine.fleet.model import JobState
 
-        counts = self.ledger.counts()
+        try:
+            counts = self.ledger.counts()
+        except LedgerUnavailable:
+            return False
         return counts[JobState.DONE] + counts[JobState.FAILED] >= n
 
     def attempts(self) -> list[tuple[str, int, int]]:

@@ -9,7 +9,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from fleetmine.fleet.processors import Beat, ChecksumProcessor, JobInput, Processor
+from fleetmine.fleet.processors import Beat, ChecksumProcessor, JobInput, Processor, TransientJobError
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -29,7 +29,9 @@ class _Recorder:
             end = time.monotonic() + 120
             while time.monotonic() < end:  # hung in a loop, never beating (holds the GIL)
                 sum(range(1000))
-        steps = 6
+        if job.vehicle == "flaky":
+            raise TransientJobError(f"The flaky vehicle's log {job.log_id[:8]} failed on purpose.")
+        steps = max(6, int(self.seconds * 10))
         for i in range(steps):
             time.sleep(self.seconds / steps)
             beat((i + 1) / (steps + 1), "work")
