@@ -13,7 +13,6 @@ from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from functools import cache
 from types import MappingProxyType
 
 import numpy as np
@@ -26,8 +25,9 @@ from fleetmine.samples.ego import EgoMotion
 from fleetmine.samples.gt import GTObject, ground_plane, objects_in_frame
 from fleetmine.samples.layout import build_airport, build_street
 from fleetmine.samples.post import develop
-from fleetmine.samples.render import render
+from fleetmine.samples.render import render, shadows_at
 from fleetmine.samples.scene import World
+from fleetmine.samples.shadows import ShadowMap
 
 __all__ = ["EPOCH_NS", "Drive", "SyntheticFrame", "generate"]
 
@@ -123,9 +123,9 @@ class Drive:
             pose = pose @ shift
         return pose
 
-    def _image(self, index: int, offset: float, camera: int):
+    def _image(self, index: int, offset: float, camera: int, shadows: ShadowMap | None = None):
         t = self.time_s(index)
-        layers = render(self.world, self.setup.view, self._camera_pose(index, offset), t, self.domain)
+        layers = render(self.world, self.setup.view, self._camera_pose(index, offset), t, self.domain, shadows)
         rng = np.random.default_rng([self.seed, index, camera, 0x5EED])
         jitter = np.random.default_rng([self.seed, camera, 0xCA4]).uniform(-1.0, 1.0)
         gain = 1.0 + self.domain.camera_gain_jitter * float(jitter)
@@ -142,7 +142,9 @@ class Drive:
             offsets.append(self.rig.baseline)
         if self.setup.narrow_baseline:
             offsets.append(self.setup.narrow_baseline)
-        images = list(_pool().map(self._image, [index] * len(offsets), offsets, range(len(offsets))))
+        shadows = shadows_at(self.world, self.pose(index), t, self.domain)
+        n = len(offsets)
+        images = list(_pool().map(self._image, [index] * n, offsets, range(n), [shadows] * n))
         left, layers = images[0]
         right = disparity = None
         views: dict[str, npt.NDArray[np.uint8]] = {}
@@ -160,10 +162,22 @@ class Drive:
                               pose=pose, ground_plane=ground_plane(pose), views=MappingProxyType(views))
 
 
-@cache
+_POOL: dict[int, ThreadPoolExecutor] = {}
+
+
 def _pool() -> ThreadPoolExecutor:
-    """Threads for the cameras of a frame (numpy and OpenCV release the GIL in the heavy loops)."""
-    return ThreadPoolExecutor(max_workers=max(1, min(3, os.cpu_count() or 1)), thread_name_prefix="fleetmine-render")
+    """Threads for the cameras of a frame (numpy and OpenCV release the GIL in the heavy loops).
+
+    One pool per process: a forked child (multiprocessing workers) gets its own, since the
+    parent's threads do not exist there.
+    """
+    pid = os.getpid()
+    pool = _POOL.get(pid)
+    if pool is None:
+        _POOL.clear()
+        pool = _POOL[pid] = ThreadPoolExecutor(max_workers=max(1, min(3, os.cpu_count() or 1)),
+                                               thread_name_prefix="fleetmine-render")
+    return pool
 
 
 def _ego(rng: np.random.Generator, s: Setup) -> EgoMotion:

@@ -18,11 +18,11 @@ import numpy.typing as npt
 from fleetmine.samples import raycast
 from fleetmine.samples.domain import Domain
 from fleetmine.samples.scene import ObjectModel, Primitive, SceneObject, Wall, World
-from fleetmine.samples.shadows import draw_shadows
+from fleetmine.samples.shadows import ShadowMap, apply_shadows, shadow_map
 from fleetmine.samples.surfaces import ceiling_albedo, ground_albedo, sky_colour, textured, wall_albedo
 from fleetmine.samples.textures import TextureBank, texture_bank
 
-__all__ = ["Layers", "View", "render"]
+__all__ = ["Layers", "View", "render", "shadows_at", "visible_objects"]
 
 F32 = npt.NDArray[np.float32]
 NEAR = 0.1
@@ -322,19 +322,41 @@ def visible_objects(world: World, pose: npt.NDArray[np.float64], time_s: float) 
     return [o for _, _, o in sorted(found, key=lambda item: (item[0], item[1]))]
 
 
-def render(world: World, view: View, pose: npt.NDArray[np.float64], time_s: float, domain: Domain) -> Layers:
-    """Render the world from the camera at ``pose`` (camera->world (4, 4)) at time ``time_s``."""
+def _shade_ground(cv: _Canvas, shadows: ShadowMap) -> None:
+    """Apply the shadow map to the pixels that show the ground."""
+    depth = cv.depth.reshape(-1)
+    dirs = cv.dirs.reshape(-1, 3)
+    pix = np.flatnonzero((cv.ids.reshape(-1) == 0) & np.isfinite(depth) & (dirs[:, 1] > 1e-5))
+    t = depth[pix]
+    y = np.float32(cv.C[1]) + t * dirs[pix, 1]
+    ground = np.abs(y) < 5e-3
+    pix, t = pix[ground], t[ground]
+    x = np.float32(cv.C[0]) + t * dirs[pix, 0]
+    z = np.float32(cv.C[2]) + t * dirs[pix, 2]
+    apply_shadows(cv.colour.reshape(-1, 3), x, z, pix, shadows)
+
+
+def shadows_at(world: World, pose: npt.NDArray[np.float64], time_s: float, domain: Domain) -> ShadowMap | None:
+    """The ground shadow map of the objects near the camera at ``pose`` (shared by a rig's cameras)."""
+    return shadow_map(visible_objects(world, pose, time_s), time_s, pose[:3, 3], domain, _corners_of)
+
+
+def render(world: World, view: View, pose: npt.NDArray[np.float64], time_s: float, domain: Domain,
+           shadows: ShadowMap | None = None) -> Layers:
+    """Render the world from the camera at ``pose`` (camera->world (4, 4)) at time ``time_s``.
+
+    ``shadows`` (from ``shadows_at``) darkens the ground; None draws no shadows.
+    """
     bank = texture_bank(domain.texture_style)
     cv = _Canvas(view, np.asarray(pose, dtype=np.float64), domain, bank)
     _draw_planes(cv, world)
     for wall in sorted(world.walls, key=lambda w: _wall_distance(w, cv.C)):
         _draw_wall(cv, wall)
     own: dict[int, int] = {}
-    objects = visible_objects(world, cv_pose(cv), time_s)
-    for obj in objects:
+    for obj in visible_objects(world, cv_pose(cv), time_s):
         _draw_object(cv, obj, time_s, own)
-    if domain.shadows:
-        draw_shadows(cv, [o for o in objects if o.track_id in own], time_s, _local_corners)
+    if shadows is not None:
+        _shade_ground(cv, shadows)
     sky = ~np.isfinite(cv.depth)
     if sky.any():
         cv.colour[sky] = sky_colour(cv.dirs[sky], domain, bank)

@@ -1,74 +1,108 @@
-"""Cast shadows of objects on the ground: a shadow ray towards the light from every ground pixel
-inside the object's projected shadow footprint. World-space, so every camera sees the same shadow."""
+"""Cast shadows of objects on the ground, as a world-space shadow map shared by all cameras.
+
+``shadow_map`` rasterises, on a ground grid around the camera (5 cm cells), which cells see the
+light: a shadow ray from each cell centre towards the light is tested against the primitives of
+the objects whose shadow can reach the cell. The map is blurred by one cell (a soft penumbra)
+and ``apply_shadows`` darkens ground pixels by it (the diffuse term removed). Being in world
+space, every camera of a rig sees the same shadow.
+"""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from fleetmine.samples import raycast
+from fleetmine.samples.domain import Domain
 from fleetmine.samples.scene import SceneObject
 
-if TYPE_CHECKING:
-    from fleetmine.samples.render import _Canvas
-
-__all__ = ["draw_shadows"]
+__all__ = ["ShadowMap", "apply_shadows", "shadow_map"]
 
 MAX_DISTANCE = 45.0
-"""Objects farther than this (m) cast no shadow (it would cover a few pixels)."""
+"""Objects farther than this (m) from the camera cast no shadow."""
 MAX_LENGTH = 12.0
 """Longest shadow drawn (m along the light ray), for a low sun."""
+CELL = 0.05
+F32 = npt.NDArray[np.float32]
 
 
-def _ground_rect(cv: _Canvas, corners: np.ndarray) -> tuple[slice, slice] | None:
-    light = cv.light.astype(np.float64)
-    s = np.minimum(corners[:, 1] / light[1], MAX_LENGTH)
-    ground = corners - s[:, None] * light
-    x0, x1 = ground[:, 0].min(), ground[:, 0].max()
-    z0, z1 = ground[:, 2].min(), ground[:, 2].max()
-    box = np.array([[x, 0.0, z] for x in (x0, x1) for z in (z0, z1)] * 2)
-    return cv.rect(box)
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ShadowMap:
+    """Shadow amount in [0, 1] on the ground grid: cell (i, j) covers x0 + j * cell, z0 + i * cell."""
+
+    x0: float
+    z0: float
+    cell: float
+    amount: F32
+    factor: float
 
 
-def draw_shadows(cv: _Canvas, objects: list[SceneObject], time_s: float, corners_of) -> None:
-    """Darken ground pixels shadowed by ``objects`` (their diffuse term removed).
+def _light(domain: Domain) -> npt.NDArray[np.float64]:
+    light = np.asarray(domain.light_direction, np.float64)
+    return light / np.linalg.norm(light)
 
-    Only objects within MAX_DISTANCE cast shadows, at most MAX_LENGTH long.
+
+def _footprints(corners: npt.NDArray[np.float64], light: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """(P, 4) ground bounding boxes [x0, x1, z0, z1] of the shadows of boxes with corners (P, 8, 3)."""
+    s = np.minimum(corners[..., 1] / light[1], MAX_LENGTH)
+    ground = corners - s[..., None] * light
+    return np.stack([ground[..., 0].min(-1), ground[..., 0].max(-1), ground[..., 2].min(-1), ground[..., 2].max(-1)], -1)
+
+
+def shadow_map(objects: list[SceneObject], time_s: float, centre: npt.NDArray[np.float64], domain: Domain,
+               corners_of) -> ShadowMap | None:
+    """The shadow map at ``time_s`` around camera centre ``centre``; None when nothing casts shadows.
+
+    ``corners_of(prims)`` gives (P, 8, 3) primitive bounding-box corners in object coordinates.
     """
-    light = cv.light
-    if light[1] > -0.05:
-        return
-    lit = cv.domain.ambient + cv.domain.diffuse * float(-light[1])
-    if lit <= 0:
-        return
-    factor = np.float32(cv.domain.ambient / lit)
-    shadowed = np.zeros(cv.depth.shape, bool)
-    centre = cv.C
-    for obj in objects:
+    import cv2
+
+    light = _light(domain)
+    lit = domain.ambient + domain.diffuse * float(-light[1])
+    if not domain.shadows or light[1] > -0.05 or lit <= 0:
+        return None
+    casters = [o for o in objects if np.hypot(*(np.asarray(o.mover.position(time_s)) - centre[[0, 2]])) < MAX_DISTANCE]
+    if not casters:
+        return None
+    x0, z0 = float(centre[0]) - 20.0, float(centre[2]) - 10.0
+    shape = (int((MAX_DISTANCE + MAX_LENGTH + 10.0) / CELL), int(40.0 / CELL))
+    hit = np.zeros(shape, np.float32)
+    for obj in casters:
         rot, pos = obj.pose(time_s)
-        if np.hypot(pos[0] - centre[0], pos[2] - centre[2]) > MAX_DISTANCE:
-            continue
-        box = _ground_rect(cv, corners_of(obj.model) @ rot.T + pos)
-        if box is None:
-            continue
-        depth = cv.depth[box]
-        candidates = np.isfinite(depth) & (cv.ids[box] == 0) & ~shadowed[box]
-        if not candidates.any():
-            continue
-        d = cv.dirs[box][candidates]
-        points = cv.C.astype(np.float32) + depth[candidates][:, None] * d
-        on_ground = np.abs(points[:, 1]) < 5e-3
-        if not on_ground.any():
-            continue
-        origins = ((points[on_ground] - pos) @ rot).astype(np.float32)
-        direction = np.broadcast_to((light @ rot).astype(np.float32), origins.shape)
-        hit = np.zeros(len(origins), bool)
-        for prim in obj.primitives(time_s):
-            hit |= np.isfinite(raycast.intersect(prim, origins, direction))
-        idx = np.flatnonzero(candidates)[np.flatnonzero(on_ground)[hit]]
-        sub = shadowed[box]
-        flat = np.zeros(sub.size, bool)
-        flat[idx] = True
-        sub |= flat.reshape(sub.shape)
-    cv.colour[shadowed] *= factor
+        prims = obj.primitives(time_s)
+        boxes = _footprints(corners_of(prims) @ rot.T + pos, light)
+        for prim, (bx0, bx1, bz0, bz1) in zip(prims, boxes, strict=True):
+            j0, j1 = max(int((bx0 - x0) / CELL), 0), min(int((bx1 - x0) / CELL) + 1, shape[1])
+            i0, i1 = max(int((bz0 - z0) / CELL), 0), min(int((bz1 - z0) / CELL) + 1, shape[0])
+            if i0 >= i1 or j0 >= j1:
+                continue
+            zz, xx = np.mgrid[i0:i1, j0:j1]
+            world = np.stack([x0 + (xx.ravel() + 0.5) * CELL, np.zeros(xx.size), z0 + (zz.ravel() + 0.5) * CELL], 1)
+            origins = ((world - pos) @ rot).astype(np.float32)
+            direction = np.broadcast_to((light @ rot).astype(np.float32), origins.shape)
+            blocked = np.isfinite(raycast.intersect(prim, origins, direction)).reshape(i1 - i0, j1 - j0)
+            np.maximum(hit[i0:i1, j0:j1], blocked.astype(np.float32), out=hit[i0:i1, j0:j1])
+    amount = cv2.GaussianBlur(hit, (0, 0), 1.0)
+    return ShadowMap(x0=x0, z0=z0, cell=CELL, amount=amount, factor=domain.ambient / lit)
+
+
+def apply_shadows(colour: F32, ground_x: F32, ground_z: F32, pixels: npt.NDArray[np.intp], shadows: ShadowMap) -> None:
+    """Darken the flat ``colour`` (N, 3) at ``pixels`` whose ground points are (ground_x, ground_z)."""
+    import cv2
+
+    u = ((ground_x - shadows.x0) / shadows.cell - 0.5).astype(np.float32)
+    v = ((ground_z - shadows.z0) / shadows.cell - 0.5).astype(np.float32)
+    inside = (u > -1) & (v > -1) & (u < shadows.amount.shape[1]) & (v < shadows.amount.shape[0])
+    if not inside.any():
+        return
+    idx = np.flatnonzero(inside)
+    n = len(idx)
+    pad = (-n) % 1024
+    mu = np.concatenate([u[idx], np.full(pad, -10, np.float32)]).reshape(-1, 1024)
+    mv = np.concatenate([v[idx], np.full(pad, -10, np.float32)]).reshape(-1, 1024)
+    amount = cv2.remap(shadows.amount, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                       borderValue=0).reshape(-1)[:n]
+    shade = 1.0 - amount * np.float32(1.0 - shadows.factor)
+    colour[pixels[idx]] *= shade[:, None]
