@@ -140,3 +140,39 @@ def write_spencer_ros2(folder: Path, *, n: int = 3, size: tuple[int, int] = (32,
                 conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
             writer.write(conns[topic], t, ts.serialize_cdr(msg, msgtype))
     return RgbdBag(paths=[folder], times=[T0_NS + i * PERIOD_NS for i in range(n)], jpegs=jpegs, depths_mm=depths)
+
+
+def write_rgbd_bag(path: Path, *, colors: Sequence[bytes], depths_mm: Sequence[np.ndarray],
+                   poses: Sequence[Sequence[float]], fx: float, fy: float, cx: float, cy: float) -> list[int]:
+    """One ROS1 bag of given colour files (PNG/JPEG bytes), depth images (mm) and poses
+    (tx ty tz qx qy qz qw, odom -> camera) on the SPENCER topics; returns the stamps."""
+    from rosbags.rosbag1 import Writer
+
+    ts = ros1_store()
+    g = ts.types
+    h, w = depths_mm[0].shape
+    roi = g["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    frame = "rgbd_front_top_rgb_optical_frame"
+    stamps = [T0_NS + i * PERIOD_NS for i in range(len(colors))]
+    with Writer(path) as writer:
+        conns = {topic: writer.add_connection(topic, msgtype, typestore=ts) for topic, msgtype in (
+            (RGB, "sensor_msgs/msg/CompressedImage"), (DEPTH, "sensor_msgs/msg/CompressedImage"),
+            (RGB_INFO, "sensor_msgs/msg/CameraInfo"), ("/tf", "tf2_msgs/msg/TFMessage"))}
+        for t, color, depth, pose in zip(stamps, colors, depths_mm, poses, strict=True):
+            kind = "png" if color[:4] == b"\x89PNG" else "jpeg"
+            img = g["sensor_msgs/msg/CompressedImage"](header=_header(ts, t, frame, True), format=f"rgb8; {kind} compressed bgr8",
+                                                      data=np.frombuffer(color, np.uint8))
+            dep = g["sensor_msgs/msg/CompressedImage"](header=_header(ts, t, frame, True), format="16UC1; compressedDepth",
+                                                      data=np.frombuffer(compressed_depth_payload(depth), np.uint8))
+            info = g["sensor_msgs/msg/CameraInfo"](
+                header=_header(ts, t, frame, True), height=h, width=w, distortion_model="plumb_bob", D=np.zeros(5),
+                K=np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1.0]), R=np.eye(3).ravel(),
+                P=np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0.0]), binning_x=0, binning_y=0, roi=roi)
+            tx, ty, tz, qx, qy, qz, qw = pose
+            tr = g["geometry_msgs/msg/Transform"](translation=g["geometry_msgs/msg/Vector3"](x=tx, y=ty, z=tz),
+                                                  rotation=g["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))
+            tf = g["tf2_msgs/msg/TFMessage"](transforms=[g["geometry_msgs/msg/TransformStamped"](
+                header=_header(ts, t, "odom", True), child_frame_id=frame, transform=tr)])
+            for topic, msg, dt in ((RGB, img, 0), (DEPTH, dep, 1), (RGB_INFO, info, 2), ("/tf", tf, 3)):
+                writer.write(conns[topic], t + 1_000_000 + dt, ts.serialize_ros1(msg, conns[topic].msgtype))
+    return stamps

@@ -169,3 +169,32 @@ def test_real_rosbag2_with_service_events_and_truncation(real_data: Path, tmp_pa
     with pytest.raises(IngestError, match=r"rcl_interfaces/msg/ParameterEvent"):
         ingest_path(tmp_path / "whole.mcap", tmp_path / "o.mcap")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.mcap", "whole.mcap"]
+
+
+@pytest.mark.realdata
+def test_real_kinect_rgbd_frames_in_a_bag(real_data: Path, tmp_path: Path) -> None:
+    from rosbuild import write_rgbd_bag
+
+    src = real_data / "rgbd_frames" / "ch5" / "rgbd"
+    colors = [(src / "color" / f"{i}.png").read_bytes() for i in range(1, 6)]
+    depths = [cv2.imread(str(src / "depth" / f"{i}.pgm"), cv2.IMREAD_UNCHANGED) for i in range(1, 6)]  # uint16 mm
+    poses = [[float(v) for v in line.split()] for line in (src / "pose.txt").read_text().splitlines()[:5]]
+    stamps = write_rgbd_bag(tmp_path / "kinect.bag", colors=colors, depths_mm=depths, poses=poses,
+                            fx=518.0, fy=519.0, cx=325.5, cy=253.5)
+    out = tmp_path / "kinect.mcap"
+    summary = ingest_path(tmp_path / "kinect.bag", out)
+    assert summary.frames["/rgbd_front/image"] == 5 and summary.skipped == {}
+    assert _errors(out) == []
+    with RecordingReader(out) as reader:
+        frames = list(reader.rgbd_frames("rgbd_front"))
+        assert [f.log_time_ns for f in frames] == stamps
+        for frame, color, depth in zip(frames, colors, depths, strict=True):
+            assert frame.color.encoding == "png" and frame.color.data == color
+            np.testing.assert_array_equal(frame.depth.to_array(), depth)
+            metres = frame.depth_m()
+            assert np.isnan(metres[depth == 0]).all()
+            np.testing.assert_allclose(metres[depth > 0], depth[depth > 0] / 1000.0, rtol=1e-6)
+        poses_out = list(reader.transforms())
+        np.testing.assert_allclose(poses_out[2].translation, poses[2][:3])
+        np.testing.assert_allclose(np.abs(poses_out[2].rotation), np.abs(np.array(poses[2][3:])) / np.linalg.norm(poses[2][3:]),
+                                   atol=1e-9)
