@@ -7,6 +7,7 @@ object coordinates (origin bottom centre, x along the length, y down, z along th
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -61,8 +62,12 @@ def ellipsoid(x: float, y: float, z: float, rx: float, ry: float, rz: float, col
 
 
 def _model(cls: str, prims: list[Primitive]) -> ObjectModel:
+    """The model with its primitives shifted so that the origin is the bottom centre of their bounds."""
     lo = np.min([p.bounds()[0] for p in prims], axis=0)
     hi = np.max([p.bounds()[1] for p in prims], axis=0)
+    shift = np.array([(lo[0] + hi[0]) / 2, 0.0, (lo[2] + hi[2]) / 2])
+    if np.any(shift):
+        prims = [replace(p, centre=tuple((np.asarray(p.centre) - shift).tolist())) for p in prims]
     h, w, length = float(-lo[1]), float(hi[2] - lo[2]), float(hi[0] - lo[0])
     return ObjectModel(cls=cls, known=cls in KNOWN_CLASSES, primitives=tuple(prims), dimensions=(h, w, length))
 
@@ -162,10 +167,9 @@ def cyclist(rng: np.random.Generator) -> ObjectModel:
              box(base - 0.08, base - 0.02, -r - 0.65, -r, -0.03, 0.03, frame_c),
              box(base - 0.1, base, -r - 0.68, -r - 0.62, -0.28, 0.28, (0.05, 0.05, 0.05))]
     rider_h = rng.uniform(1.6, 1.9)
-    body = _person_parts(rng, rider_h * 0.62, x=-0.1, lean=0.18, legs=False)
-    lift = r + 0.55 - 0.52 * rider_h * 0.62
-    body = [Primitive(kind=p.kind, centre=(p.centre[0], p.centre[1] - lift, p.centre[2]), size=p.size,
-                      colour=p.colour, texture=p.texture, texel=p.texel, contrast=p.contrast) for p in body]
+    body = _person_parts(rng, rider_h * 0.8, x=-0.1, lean=0.18, legs=False)
+    lift = r + 0.6 - 0.52 * rider_h * 0.8
+    body = [replace(p, centre=(p.centre[0], p.centre[1] - lift, p.centre[2])) for p in body]
     legs_c = _pick(rng, CLOTHES)
     body += [box(-0.15, 0.1, -r - 0.6, -r - 0.15, -0.17, -0.04, legs_c, texture="fabric", texel=0.004),
              box(-0.05, 0.2, -r - 0.6, -r + 0.05, 0.04, 0.17, legs_c, texture="fabric", texel=0.004)]
