@@ -18,7 +18,9 @@ console = Console(stderr=False)
 
 
 def _fail(err: Exception) -> typer.Exit:
-    Console(stderr=True).print(f"[red]error:[/red] {err}")
+    from rich.markup import escape
+
+    Console(stderr=True).print(f"[red]error:[/red] {escape(str(err))}")
     return typer.Exit(code=1)
 
 

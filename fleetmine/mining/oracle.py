@@ -10,7 +10,9 @@ or the last "unknown" entry) and the rest spread evenly. Poses are relative to t
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator, Sequence
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -21,7 +23,7 @@ from fleetmine.mining.depth import point_cloud
 from fleetmine.mining.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, GroundPlane, Mask, Observation
 
-__all__ = ["oracle_frame", "oracle_frames", "oracle_posterior"]
+__all__ = ["oracle_frame", "oracle_frames", "oracle_from_ground_truth", "oracle_posterior"]
 
 
 def oracle_posterior(cls: str, classes: Sequence[str], confidence: float = 0.9) -> npt.NDArray[np.float64]:
@@ -89,5 +91,25 @@ def oracle_frames(drive: Any, *, classes: Sequence[str] | None = None, start: in
     first = np.linalg.inv(np.asarray(drive.pose(start), dtype=np.float64))
     builder = ObservationBuilder(GeometryFilter())
     for frame in drive.frames(start, stop):
+        yield oracle_frame(frame, calibration, baseline=baseline, classes=classes, world_from_first=first,
+                           camera=camera, min_box_area=min_box_area, builder=builder)
+
+
+def oracle_from_ground_truth(gt_dir: str | os.PathLike[str], calibration: CameraCalibration, *, baseline: float,
+                             classes: Sequence[str] | None = None, camera: str = "cam_left",
+                             min_box_area: float = 100.0) -> Iterator[tuple[FrameData, list[Observation]]]:
+    """Oracle (FrameData, observations) from a ground-truth directory (``write_ground_truth``):
+    instance PNGs, GT depth (mm PNG), poses and ground planes; the image is left black."""
+    from fleetmine.samples import KNOWN_CLASSES, load_ground_truth
+
+    gt = load_ground_truth(gt_dir)
+    classes = list(KNOWN_CLASSES) if classes is None else list(classes)
+    first = np.linalg.inv(gt.poses[0])
+    builder = ObservationBuilder(GeometryFilter())
+    black = np.zeros((calibration.height, calibration.width, 3), np.uint8)
+    for index in range(len(gt)):
+        frame = SimpleNamespace(index=index, timestamp_ns=gt.timestamps_ns[index], left=black,
+                                depth_m=gt.depth_m(index), instance_ids=gt.instance_ids(index),
+                                objects=gt.objects[index], pose=gt.poses[index], ground_plane=gt.ground_planes[index])
         yield oracle_frame(frame, calibration, baseline=baseline, classes=classes, world_from_first=first,
                            camera=camera, min_box_area=min_box_area, builder=builder)
