@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import heapq
+import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,9 +12,10 @@ from fleetmine.core.camera import CameraCalibration
 from fleetmine.core.errors import IngestError
 from fleetmine.core.frames import Image
 from fleetmine.ingest.base import Sink
-from fleetmine.ingest.png import PngError, PngInfo, png_info
+from fleetmine.ingest.passthrough import PassthroughWriter
+from fleetmine.ingest.png import HEAD_BYTES, IEND, PngError, PngInfo, png_ends, png_info
 
-__all__ = ["Event", "check_size", "merge_events", "read_png", "read_text", "write_png"]
+__all__ = ["Event", "PngFile", "check_size", "merge_events", "open_png", "pass_png", "read_text", "write_png"]
 
 
 def read_text(path: Path, what: str) -> str:
@@ -28,23 +30,62 @@ def read_text(path: Path, what: str) -> str:
         raise IngestError(f"{what} {str(path)!r} is a directory, not a file.") from err
 
 
-def read_png(path: Path, sink: Sink, reason: str) -> tuple[bytes, PngInfo] | None:
-    """The bytes of a PNG file and its header, or None (skip counted) if it is corrupt."""
+@dataclass(frozen=True, kw_only=True)
+class PngFile:
+    """An opened, checked PNG file: its descriptor (owned by whoever passes it on), size and IHDR."""
+
+    path: str
+    fd: int
+    size: int
+    info: PngInfo
+
+
+def _check_open_png(fd: int, size: int) -> PngInfo:
+    info = png_ends(os.pread(fd, HEAD_BYTES, 0), os.pread(fd, len(IEND), max(size - len(IEND), 0)))
+    if info is None:  # no IEND trailer: walk the chunks for a precise reason (always raises or returns)
+        info = png_info(os.pread(fd, size, 0))
+    return info
+
+
+def open_png(path: str | Path, sink: Sink, reason: str) -> PngFile | None:
+    """Open and check a PNG file without reading it (header and IEND trailer), or None (skip
+    counted) if it is missing or corrupt. The caller owns the returned descriptor."""
     try:
-        data = path.read_bytes()
+        fd = os.open(path, os.O_RDONLY)
     except FileNotFoundError:
         sink.skip(f"{reason}: missing file", f"image {str(path)!r} is listed but does not exist")
         return None
     try:
-        info = png_info(data)
+        size = os.fstat(fd).st_size
+        info = _check_open_png(fd, size)
     except PngError as err:
+        os.close(fd)
         sink.skip(f"{reason}: corrupt PNG", f"image {str(path)!r} is not a valid PNG: {err}")
         return None
-    sink.advance(0, bytes_read=len(data))
-    return data, info
+    except BaseException:
+        os.close(fd)
+        raise
+    sink.advance(0, bytes_read=size)
+    return PngFile(path=str(path), fd=fd, size=size, info=info)
 
 
-def check_size(path: Path, info: PngInfo, calibration: CameraCalibration, source: str) -> None:
+def pass_png(sink: Sink, png: PngFile, *, camera: str, log_time_ns: int, stamp_ns: int | None = None) -> None:
+    """Pass a checked PNG file through untouched (takes over ``png.fd``): zero-copy when the writer
+    supports it, else read into memory and written as bytes."""
+    writer = sink.writer
+    if isinstance(writer, PassthroughWriter) and writer.supported:
+        writer.write_image_file(camera=camera, fd=png.fd, size=png.size, path=png.path, fmt="png",
+                                log_time_ns=log_time_ns, stamp_ns=stamp_ns)
+        sink.note_time(log_time_ns)
+        return
+    try:
+        data = os.pread(png.fd, png.size, 0)
+    finally:
+        os.close(png.fd)
+    write_png(sink, camera=camera, data=data, log_time_ns=log_time_ns, stamp_ns=stamp_ns)
+
+
+def check_size(path: str | Path, info: PngInfo, calibration: CameraCalibration, source: str) -> None:
     """IngestError if the image size differs from the calibration's (wrong calibration file?)."""
     if (info.width, info.height) != (calibration.width, calibration.height):
         raise IngestError(
@@ -53,7 +94,7 @@ def check_size(path: Path, info: PngInfo, calibration: CameraCalibration, source
             "does not belong to these images.")
 
 
-def write_png(sink: Sink, *, camera: str, path: Path, data: bytes, log_time_ns: int,
+def write_png(sink: Sink, *, camera: str, data: bytes, log_time_ns: int,
               stamp_ns: int | None = None) -> None:
     """Pass PNG bytes through untouched as a CompressedImage on ``/<camera>/image``.
 

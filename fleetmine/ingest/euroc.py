@@ -12,6 +12,7 @@ goes on ``/tf_static`` as ``body -> cam_left / cam_right / imu0``. cam0 -> ``cam
 from __future__ import annotations
 
 import io
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,9 +30,9 @@ from fleetmine.ingest.common import (
     Event,
     check_size,
     merge_events,
-    read_png,
+    open_png,
+    pass_png,
     read_text,
-    write_png,
 )
 from fleetmine.ingest.textparse import parse_csv_rows
 
@@ -185,12 +186,15 @@ class _EurocRun:
 
     def _image(self, folder: str, path: Path, t_ns: int) -> None:
         camera = CAMERAS[folder]
-        read = read_png(path, self.sink, f"/{camera}/image")
-        if read is None:
+        png = open_png(path, self.sink, f"/{camera}/image")
+        if png is None:
             return
-        data, info = read
-        check_size(path, info, self.calibrations[folder], repr(self.sensors[folder].path))
-        write_png(self.sink, camera=camera, path=path, data=data, log_time_ns=t_ns)
+        try:
+            check_size(path, png.info, self.calibrations[folder], repr(self.sensors[folder].path))
+        except IngestError:
+            os.close(png.fd)
+            raise
+        pass_png(self.sink, png, camera=camera, log_time_ns=t_ns)
 
     def _write_static(self, t_ns: int) -> None:
         for folder, cal in self.calibrations.items():

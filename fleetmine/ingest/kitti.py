@@ -29,9 +29,9 @@ from fleetmine.ingest.common import (
     Event,
     check_size,
     merge_events,
-    read_png,
+    open_png,
+    pass_png,
     read_text,
-    write_png,
 )
 from fleetmine.ingest.kitti_calib import (
     CAMERAS,
@@ -64,8 +64,8 @@ class _Stream:
     files: frozenset[str]
     suffix: str
 
-    def path(self, drive: Path, index: int) -> Path:
-        return drive / self.folder / "data" / f"{index:010d}{self.suffix}"
+    def path(self, drive: Path, index: int) -> str:
+        return f"{drive}/{self.folder}/data/{index:010d}{self.suffix}"
 
 
 def _calib_dir(drive: Path) -> Path:
@@ -200,16 +200,18 @@ class _KittiRun:
     def _image(self, stream: _Stream, event: Event) -> None:
         path = stream.path(self.drive, event.index)
         camera = CAMERAS[stream.folder]
-        read = read_png(path, self.sink, f"/{camera}/image")
-        if read is None:
+        png = open_png(path, self.sink, f"/{camera}/image")
+        if png is None:
             return
-        data, info = read
-        cal = self.calibrations[stream.folder]
         n = stream.folder[-2:]
         key = f"S_rect_{n}" if self.rectified else f"S_{n}"
-        check_size(path, info, cal, f"{self.cam_calib.path!r} line {self.cam_calib.lines.get(key, 0)} ({key})")
-        write_png(self.sink, camera=camera, path=path, data=data, log_time_ns=self._pair_time(stream, event),
-                  stamp_ns=event.time_ns)
+        try:
+            check_size(path, png.info, self.calibrations[stream.folder],
+                       f"{self.cam_calib.path!r} line {self.cam_calib.lines.get(key, 0)} ({key})")
+        except IngestError:
+            os.close(png.fd)
+            raise
+        pass_png(self.sink, png, camera=camera, log_time_ns=self._pair_time(stream, event), stamp_ns=event.time_ns)
 
     def _pair_time(self, stream: _Stream, event: Event) -> int:
         """The left image's time of this frame for a right camera in a rectified drive, else its own."""
@@ -222,7 +224,7 @@ class _KittiRun:
         return t_left
 
     def _oxts(self, stream: _Stream, event: Event) -> None:
-        path = stream.path(self.drive, event.index)
+        path = Path(stream.path(self.drive, event.index))
         packet = parse_oxts(read_text(path, "OXTS packet"), path)
         if self.origin is None:
             self.scale = float(np.cos(packet.lat * np.pi / 180.0))
@@ -239,7 +241,7 @@ class _KittiRun:
         self.sink.note_time(t)
 
     def _lidar(self, stream: _Stream, event: Event) -> None:
-        path = stream.path(self.drive, event.index)
+        path = Path(stream.path(self.drive, event.index))
         if self.rectified:
             data = path.read_bytes()
             if len(data) % 16 or not data:

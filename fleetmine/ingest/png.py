@@ -7,10 +7,11 @@ to whoever needs pixels.
 
 from __future__ import annotations
 
+import mmap
 import struct
 from dataclasses import dataclass
 
-__all__ = ["PngError", "PngInfo", "png_info"]
+__all__ = ["HEAD_BYTES", "IEND", "PngError", "PngInfo", "png_ends", "png_info"]
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _CHUNK_HEADER = struct.Struct(">I4s")
@@ -31,9 +32,39 @@ class PngInfo:
     channels: int
 
 
-def png_info(data: bytes | memoryview) -> PngInfo:
+HEAD_BYTES = 8 + 25  # signature + IHDR chunk
+IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+
+
+def png_ends(head: bytes, tail: bytes) -> PngInfo | None:
+    """The IHDR of a PNG from its first 33 and last 12 bytes when it ends with IEND, else None.
+
+    The quick check for large files: a truncated file lacks the IEND trailer. Raises PngError
+    when the header is already wrong.
+    """
+    if len(head) < HEAD_BYTES or head[:8] != _SIGNATURE:
+        raise PngError("it does not start with the PNG signature")
+    length, kind = _CHUNK_HEADER.unpack_from(head, 8)
+    if kind != b"IHDR" or length != 13:
+        raise PngError("its first chunk is not a 13-byte IHDR")
+    width, height, depth, colour, _, _, _ = _IHDR.unpack_from(head, 16)
+    if width == 0 or height == 0 or colour not in _CHANNELS:
+        raise PngError(f"its IHDR is invalid ({width}x{height}, colour type {colour})")
+    if tail != IEND:
+        return None
+    return PngInfo(width=width, height=height, bit_depth=depth, channels=_CHANNELS[colour])
+
+
+def png_info(data: bytes | memoryview | mmap.mmap) -> PngInfo:
     """Size and pixel layout of a PNG; raises PngError if it is truncated or malformed."""
     view = memoryview(data)
+    try:
+        return _walk(view)
+    finally:
+        view.release()  # an mmap cannot close while a view of it lives (e.g. in a traceback)
+
+
+def _walk(view: memoryview) -> PngInfo:
     if len(view) < 8 + 25 + 12 or bytes(view[:8]) != _SIGNATURE:
         raise PngError("it does not start with the PNG signature" if len(view) >= 8 else "it is too short to be a PNG")
     length, kind = _CHUNK_HEADER.unpack_from(view, 8)

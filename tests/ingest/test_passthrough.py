@@ -1,0 +1,80 @@
+"""The zero-copy image path (PassthroughWriter): a valid, indexed MCAP whatever the chunking."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers_ts import decode_with_ts, node_available
+from ingest_builders import png_bytes, write_kitti
+
+from fleetmine.core.check import validate
+from fleetmine.core.errors import IngestError
+from fleetmine.core.geometry import Transform
+from fleetmine.core.mcapio import RecordingInfo, RecordingReader
+from fleetmine.ingest import ingest_path
+from fleetmine.ingest.passthrough import PassthroughWriter
+
+
+def _files(tmp_path: Path, n: int) -> list[Path]:
+    rng = np.random.default_rng(0)
+    out = []
+    for i in range(n):
+        p = tmp_path / f"{i}.png"
+        p.write_bytes(png_bytes(rng, 40, 30, 3))
+        out.append(p)
+    return out
+
+
+def _queue(writer: PassthroughWriter, path: Path, camera: str, t: int, stamp: int | None = None) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    writer.write_image_file(camera=camera, fd=fd, size=os.fstat(fd).st_size, path=str(path), fmt="png",
+                            log_time_ns=t, stamp_ns=stamp)
+
+
+def test_small_chunks_interleaved_with_other_streams(tmp_path: Path) -> None:
+    files = _files(tmp_path, 12)
+    out = tmp_path / "p.mcap"
+    with PassthroughWriter(out, recording=RecordingInfo(source_format="test", source_path="x"), chunk_size=5000) as w:
+        assert w.supported
+        for i, f in enumerate(files):
+            _queue(w, f, "cam_left" if i % 2 == 0 else "cam_right", 1000 * (i // 2), stamp=1000 * (i // 2) + i % 2)
+            w.write_transforms([Transform.from_matrix(parent="world", child="imu", timestamp_ns=i, matrix=np.eye(4))], i)
+    assert [p for p in validate(out) if p.severity == "error" and "calibration" not in p.message] == []
+    with RecordingReader(out) as reader:
+        assert reader.message_counts() == {"/cam_left/image": 6, "/cam_right/image": 6, "/tf": 12}
+        left = list(reader.images("cam_left"))
+        assert [im.data for im in left] == [f.read_bytes() for f in files[0::2]]
+        right = [m.decode() for m in reader.messages(["/cam_right/image"])]
+        assert [m.timestamp.ToNanoseconds() for m in right] == [1000 * i + 1 for i in range(6)]
+        assert len(reader.summary.chunk_indexes) > 6
+    if node_available():
+        rows = decode_with_ts(out, ["/cam_left/image"])
+        assert [r["message"]["data"]["sha256"] for r in rows] == [hashlib.sha256(f.read_bytes()).hexdigest()
+                                                                   for f in files[0::2]]
+
+
+def test_file_shrinking_while_queued_is_an_error_and_leaves_nothing(tmp_path: Path) -> None:
+    files = _files(tmp_path, 2)
+    out = tmp_path / "p.mcap"
+    with pytest.raises(IngestError, match="shrank"), PassthroughWriter(out) as w:
+        _queue(w, files[0], "cam_left", 1)
+        files[0].write_bytes(b"")
+    assert not out.exists() and not list(tmp_path.glob(".p.mcap*"))
+
+
+def test_fallback_without_the_fast_path_gives_the_same_images(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tree = write_kitti(tmp_path / "raw", frames=3)
+    ingest_path(tree.drive, tmp_path / "fast.mcap")
+    monkeypatch.setattr(PassthroughWriter, "supported", property(lambda self: False))
+    ingest_path(tree.drive, tmp_path / "slow.mcap")
+    images = []
+    for name in ("fast.mcap", "slow.mcap"):
+        with RecordingReader(tmp_path / name) as reader:
+            images.append([(m.topic, m.log_time_ns, m.publish_time_ns, m.decode().SerializeToString(deterministic=True))
+                           for m in reader.messages(["/cam_left/image", "/cam_right/image"])])
+            assert [p for p in validate(tmp_path / name) if p.severity == "error"] == []
+    assert images[0] == images[1] and len(images[0]) == 6
