@@ -54,15 +54,16 @@ def crop_batch(image: npt.NDArray[np.uint8], boxes: Sequence[tuple[float, float,
 
 
 def build_crop_cnn(num_outputs: int = len(KNOWN_CLASSES) + 1):
-    """The crop CNN: 4 conv blocks (16-32-64-96 channels) + global pooling + linear, ~0.1 M params."""
+    """The crop CNN on 64x64 RGB: a stride-2 stem and three conv blocks (24-48-96-128 channels),
+    global average pooling and a linear layer; ~0.2 M parameters, ~8 M multiply-adds per crop."""
     from torch import nn
 
-    def block(cin: int, cout: int) -> list[nn.Module]:
-        return [nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
-                nn.MaxPool2d(2)]
+    def block(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
+        return [nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(cout),
+                nn.ReLU(inplace=True), nn.MaxPool2d(2)]
 
-    return nn.Sequential(*block(3, 16), *block(16, 32), *block(32, 64), *block(64, 96),
-                         nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Dropout(0.2), nn.Linear(96, num_outputs))
+    return nn.Sequential(*block(3, 24, 2), *block(24, 48), *block(48, 96), *block(96, 128),
+                         nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Dropout(0.2), nn.Linear(128, num_outputs))
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -107,11 +107,8 @@ class ObservationBuilder:
         if ground is None or len(keep) == 0:
             return []
         flat_points = frame.points.reshape(-1, 3)
-        concat = np.concatenate([pixel_sets[i] for i in keep])
-        n = sizes[keep]
-        offsets = np.r_[0, np.cumsum(n)[:-1]]
         frac = np.linspace(0.0, 1.0, STAT_POINTS)
-        sample = concat[offsets[:, None] + np.round(frac[None, :] * (n[:, None] - 1)).astype(np.int64)]
+        sample = np.stack([pixel_sets[i][np.round(frac * (sizes[i] - 1)).astype(np.int64)] for i in keep])
         pts = flat_points[sample].astype(np.float64)                       # (P, K, 3)
         heights = pts @ ground.normal + ground.offset                        # (P, K)
         stacked = np.concatenate([pts, heights[..., None]], axis=2)

@@ -58,7 +58,7 @@ class ProposalConfig:
     quickshift: bool = True
     min_points: int = 100  # at KITTI focal length; scaled by (fx / 721.5)^2, floor 15
     min_box_density: float = 0.2
-    merge_iou: float = 0.8
+    merge_iou: float = 0.7  # ciwt: 0.8; 0.7 merges more near-duplicates, raising persistence of stable clusters
     merge_union: bool = False  # ciwt unions the merged clusters' points; the finest member gives tighter boxes
     max_proposals: int = 300
     max_object_m: float = 12.0  # objectness decays for clusters longer than this (walls, hedges)
@@ -248,7 +248,7 @@ class GroundGridProposals:
 
     def _observations(self, frame: FrameData, grid: _Grid, merged: list[list[IntArray]],
                       scores: npt.NDArray[np.float64]) -> list[Observation]:
-        order = np.argsort(-scores, kind="stable")[:2 * self.config.max_proposals]
+        order = np.argsort(-scores, kind="stable")[:int(1.25 * self.config.max_proposals) + 10]
         if self.config.merge_union:
             pixel_sets = [_gather(grid, np.unique(np.concatenate(merged[j])) if len(merged[j]) > 1 else merged[j][0])
                           for j in order]

@@ -52,6 +52,7 @@ class TrainConfig:
     backgrounds_per_frame: int = 4
     jitter: float = 0.12
     threads: int = 2
+    crops_cache: Path | None = None  # optional .npz to reuse generated crops between runs
 
 
 def _iou(box: npt.NDArray[np.float64], boxes: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
@@ -125,6 +126,21 @@ def synthetic_crops(seeds: Sequence[int], config: TrainConfig, *, domains: Seque
     return np.concatenate(crops), np.asarray(labels, np.int64)
 
 
+def _crops(config: TrainConfig) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.uint8],
+                                          npt.NDArray[np.int64]]:
+    """Train and held-out crops (held-out drives: other seeds, default domain); optionally cached."""
+    cache = config.crops_cache
+    if cache is not None and cache.is_file():
+        data = np.load(cache)
+        return data["train_x"], data["train_y"], data["test_x"], data["test_y"]
+    train_x, train_y = synthetic_crops([config.seed * 100 + i for i in range(config.train_drives)], config,
+                                       domains=config.domains)
+    test_x, test_y = synthetic_crops([config.seed * 100 + 50 + i for i in range(config.test_drives)], config)
+    if cache is not None:
+        np.savez(cache, train_x=train_x, train_y=train_y, test_x=test_x, test_y=test_y)
+    return train_x, train_y, test_x, test_y
+
+
 def _tensor(crops: npt.NDArray[np.uint8]):
     import torch
 
@@ -176,9 +192,7 @@ def main(config: TrainConfig) -> dict[str, float]:
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     start = time.perf_counter()
-    train_x, train_y = synthetic_crops([config.seed * 100 + i for i in range(config.train_drives)], config,
-                                       domains=config.domains)
-    test_x, test_y = synthetic_crops([config.seed * 100 + 50 + i for i in range(config.test_drives)], config)
+    train_x, train_y, test_x, test_y = _crops(config)
     log.info("crops: %d train, %d held-out (%.1f s)", len(train_x), len(test_x), time.perf_counter() - start)
     mean = _tensor(train_x[:2000]).mean(dim=(0, 2, 3)).view(1, 3, 1, 1)
     std = _tensor(train_x[:2000]).std(dim=(0, 2, 3)).view(1, 3, 1, 1)
@@ -214,9 +228,10 @@ def _parse(argv: Sequence[str] | None) -> TrainConfig:
     parser.add_argument("--test-drives", type=int, default=TrainConfig.test_drives)
     parser.add_argument("--frames", type=int, default=TrainConfig.frames)
     parser.add_argument("--size", default=TrainConfig.size)
+    parser.add_argument("--crops-cache", type=Path, default=None, help="reuse/save generated crops (.npz)")
     args = parser.parse_args(argv)
     return TrainConfig(out=args.out, seed=args.seed, epochs=args.epochs, train_drives=args.train_drives,
-                       test_drives=args.test_drives, frames=args.frames, size=args.size)
+                       test_drives=args.test_drives, frames=args.frames, size=args.size, crops_cache=args.crops_cache)
 
 
 def cli(argv: Sequence[str] | None = None) -> None:
