@@ -95,27 +95,36 @@ def wall_albedo(wall: Wall, s: F32, h: F32, footprint: F32, bank: TextureBank, d
     colour[:] = wall.colour
     gain = textured(bank, wall.texture, s, h, footprint, wall.texel, domain, wall.contrast)
     colour *= gain[:, None]
-    floor = np.floor(h / wall.floor_height).astype(np.int64)
-    fh = np.mod(h, wall.floor_height) / wall.floor_height
-    bay = np.floor(s / wall.window_pitch).astype(np.int64)
-    fs = np.mod(s, wall.window_pitch) / wall.window_pitch
-    seed = np.full_like(bay, wall.seed)
+    q = h / np.float32(wall.floor_height)
+    floor_f = np.floor(q)
+    fh = q - floor_f
+    r = s / np.float32(wall.window_pitch)
+    bay_f = np.floor(r)
+    fs = r - bay_f
+    floor, bay = floor_f.astype(np.int64), bay_f.astype(np.int64)
+    b0 = int(bay.min()) if len(bay) else 0
+    bays = np.arange(b0, int(bay.max()) + 1 if len(bay) else 1, dtype=np.int64)
+    seed = np.full_like(bays, wall.seed)
+    per_bay = _hash(bays, seed)[bay - b0]  # hash per bay / floor cell, looked up per pixel
     if wall.pattern in ("windows", "shops"):
-        window = (fs > 0.25) & (fs < 0.75) & (fh > 0.3) & (fh < 0.8) & (floor >= 1) & (h < wall.height - 0.8)
+        floors = np.arange(0, int(floor.max()) + 1 if len(floor) else 1, dtype=np.int64)
+        cells = _hash(np.repeat(bays, len(floors)), np.tile(floors, len(bays)), np.repeat(seed, len(floors)))
+        lit = cells.reshape(len(bays), len(floors))[bay - b0, np.maximum(floor, 0)]
+        upper = floor >= 1
+        window = (fs > 0.25) & (fs < 0.75) & (fh > 0.3) & (fh < 0.8) & upper & (h < wall.height - 0.8)
         if wall.pattern == "shops":
             window |= (floor == 0) & (fh > 0.12) & (fh < 0.85) & (fs > 0.08) & (fs < 0.92)
         else:
-            window |= (floor == 0) & (fh > 0.05) & (fh < 0.7) & (fs > 0.4) & (fs < 0.6) & (_hash(bay, seed) < 0.3)
-        frame = window & ~((fs > 0.27) & (fs < 0.73) & (fh > 0.33) & (fh < 0.77)) & (floor >= 1)
-        lit = _hash(bay, floor, seed)
+            window |= (floor == 0) & (fh > 0.05) & (fh < 0.7) & (fs > 0.4) & (fs < 0.6) & (per_bay < 0.3)
+        frame = window & upper & ~((fs > 0.27) & (fs < 0.73) & (fh > 0.33) & (fh < 0.77))
         glass = np.asarray(wall.window_colour, np.float32)[None, :] * (0.6 + 0.8 * lit[window, None])
         colour[window] = glass
         colour[window & (lit > 0.9)] = (0.6, 0.5, 0.3)
         colour[frame] = np.asarray(wall.colour, np.float32) * 1.25
     elif wall.pattern == "posters":
-        poster = (fs > 0.2) & (fs < 0.55) & (h > 0.9) & (h < 2.3) & (_hash(bay, seed) < 0.6)
-        tint = np.stack([_hash(bay, seed, seed + k) for k in range(3)], axis=1)[poster]
-        colour[poster] = (0.1 + 0.8 * tint) * gain[poster, None]
+        poster = (fs > 0.2) & (fs < 0.55) & (h > 0.9) & (h < 2.3) & (per_bay < 0.6)
+        tints = np.stack([_hash(bays, seed, seed + k) for k in range(3)], axis=1)
+        colour[poster] = (0.1 + 0.8 * tints[bay[poster] - b0]) * gain[poster, None]
         band = (h > 2.7) & (h < 3.3)
         colour[band] = np.asarray((0.12, 0.14, 0.18), np.float32) * gain[band, None]
     return colour
