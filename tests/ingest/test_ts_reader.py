@@ -56,3 +56,17 @@ def test_typescript_reader_decodes_raw_bayer_and_depth_images(tmp_path: Path) ->
         theirs = decode_with_ts(out, [topic])[0]["message"]
         assert theirs["encoding"] == ours.encoding and theirs["width"] == ours.width and theirs["step"] == ours.step
         assert theirs["data"]["sha256"] == hashlib.sha256(ours.data).hexdigest()
+
+
+@pytest.mark.realdata
+def test_typescript_reader_on_real_euroc_and_kitti_output(real_data: Path, tmp_path: Path) -> None:
+    out = tmp_path / "mh01.mcap"
+    ingest_path(real_data / "euroc_mh01_stereo", out)
+    rows = decode_with_ts(out, ["/cam_right/image", "/cam_right/calibration"])
+    image = next(r for r in rows if r["topic"] == "/cam_right/image")
+    first = (real_data / "euroc_mh01_stereo" / "mav0" / "cam1" / "data.csv").read_text().splitlines()[1].split(",")
+    png = (real_data / "euroc_mh01_stereo" / "mav0" / "cam1" / "data" / first[1].strip()).read_bytes()
+    assert image["logTime"] == first[0] and image["message"]["data"]["sha256"] == hashlib.sha256(png).hexdigest()
+    calib = next(r for r in rows if r["topic"] == "/cam_right/calibration")["message"]
+    assert calib["distortion_model"] == "plumb_bob" and calib["K"][0] == pytest.approx(457.587)
+    assert calib["P"][3] < 0  # -fx' * baseline of the rectified pair
