@@ -31,6 +31,7 @@ _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, se
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _CHUNK_FIXED = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
 _OP_MESSAGE, _OP_CHUNK = 0x05, 0x06
+_MAX_OPEN = 128  # files queued (open) per chunk at most, whatever their size
 _PRIVATE = ("_Writer__chunk_indices", "_Writer__statistics", "_Writer__channels", "_Writer__schemas", "_Writer__stream")
 
 
@@ -93,7 +94,7 @@ class PassthroughWriter(RecordingWriter):
         self._queued_bytes += size
         self.message_counts[topic] += 1
         self.bytes_written_payload += len(proto_head) + size
-        if self._queued_bytes >= self._chunk_limit:
+        if self._queued_bytes >= self._chunk_limit or len(self._queue) >= _MAX_OPEN:
             self._flush_files()
 
     def _announcements(self, pending: list[_Pending]) -> bytes:

@@ -78,3 +78,16 @@ def test_fallback_without_the_fast_path_gives_the_same_images(tmp_path: Path, mo
                            for m in reader.messages(["/cam_left/image", "/cam_right/image"])])
             assert [p for p in validate(tmp_path / name) if p.severity == "error"] == []
     assert images[0] == images[1] and len(images[0]) == 6
+
+
+def test_many_tiny_files_do_not_exhaust_file_descriptors(tmp_path: Path) -> None:
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    tree = write_kitti(tmp_path / "raw", frames=300, cams=("image_02",), size=(8, 4), oxts=False, velodyne=False)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (min(256, hard), hard))
+    try:
+        summary = ingest_path(tree.drive, tmp_path / "tiny.mcap")
+    finally:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+    assert summary.frames["/cam_left/image"] == 300
