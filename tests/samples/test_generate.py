@@ -144,3 +144,31 @@ def test_bad_arguments_raise_samples_error():
         generate(domain="mars")
     with pytest.raises(SamplesError, match="frame"):
         generate(frames=0)
+
+
+def test_visible_fraction_counts_occluded_pixels(kitti_frames):
+    _, frames = kitti_frames
+    objects = [o for f in frames for o in f.objects]
+    assert any(o.occlusion >= 1 for o in objects) and any(o.occlusion == 0 for o in objects)
+    for o in objects:
+        expected = 0 if o.visible_fraction >= 0.9 else 1 if o.visible_fraction >= 0.6 else 2 \
+            if o.visible_fraction >= 0.3 else 3
+        assert o.occlusion == expected
+        assert o.distance > 0 and len(o.dimensions) == 3 and -np.pi <= o.rotation_y < np.pi
+
+
+def test_other_kinds_are_deterministic():
+    for kind in ("robotcar", "rgbd"):
+        a = generate(kind=kind, frames=2, seed=9, size="small").frame(1)
+        b = generate(kind=kind, frames=2, seed=9, size="small").frame(1)
+        np.testing.assert_array_equal(a.left, b.left)
+        np.testing.assert_array_equal(a.depth_m, b.depth_m)
+        assert a.objects == b.objects
+
+
+def test_custom_domain_and_scene_choice():
+    dark = DOMAINS["default"].with_(name="dark", exposure=0.4, noise_sigma=0.0)
+    f = generate(kind="kitti", frames=1, seed=2, size="small", domain=dark, scene="airport").frame(0)
+    g = generate(kind="kitti", frames=1, seed=2, size="small", scene="airport").frame(0)
+    assert f.left.mean() < g.left.mean() - 20
+    assert np.isfinite(f.depth_m).all()  # the airport has a ceiling, even for the stereo kinds

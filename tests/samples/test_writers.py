@@ -87,3 +87,10 @@ def test_ground_truth_round_trip(tmp_path, kitti_drive):
     assert fields[2] in {"Car", "Van", "Truck", "Pedestrian", "Cyclist", "Bus"} | {o.cls for f in frames for o in f.objects}
     with pytest.raises(FileExistsError):
         write_ground_truth(kitti_drive, out)
+
+
+def test_load_ground_truth_of_a_missing_folder_says_which(tmp_path):
+    from fleetmine.core import SamplesError
+
+    with pytest.raises(SamplesError, match="not a complete ground-truth directory"):
+        load_ground_truth(tmp_path / "nothing")
