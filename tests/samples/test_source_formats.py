@@ -180,3 +180,15 @@ def test_ros1_bag(tmp_path):
     assert rgb[0].format == "jpeg" and colour.shape == (240, 320, 3)
     assert np.abs(colour[..., ::-1].astype(int) - drive.frame(0).left.astype(int)).mean() < 6
     assert info[0].width == 320 and info[0].height == 240 and info[0].K[0] == pytest.approx(262.5)
+
+
+def test_writers_refuse_the_wrong_kind(tmp_path, kitti_drive):
+    from fleetmine.core import SamplesError
+
+    with pytest.raises(SamplesError, match="robotcar"):
+        write_robotcar(kitti_drive, tmp_path)
+    with pytest.raises(SamplesError, match="rgbd"):
+        write_ros1_bag(kitti_drive, tmp_path / "x.bag")
+    with pytest.raises(SamplesError, match="kitti"):
+        write_kitti_raw(generate(kind="rgbd", frames=1, size="small"), tmp_path)
+    assert not list(tmp_path.iterdir()) or all(not p.name.startswith(".") for p in tmp_path.rglob("*"))
