@@ -140,6 +140,7 @@ class _KittiRun:
             self.cam_calib, self.folders, rectified=self.rectified)
         self.origin: np.ndarray | None = None
         self.scale = 1.0
+        self.last_log: dict[str, int] = {}  # camera -> last log time written (per-channel order)
 
     def _calib(self, path: Path) -> CalibFile:
         text = read_text(path, "calibration file")
@@ -211,7 +212,16 @@ class _KittiRun:
         except IngestError:
             os.close(png.fd)
             raise
-        pass_png(self.sink, png, camera=camera, log_time_ns=self._pair_time(stream, event), stamp_ns=event.time_ns)
+        log_time = self._pair_time(stream, event)
+        if log_time < self.last_log.get(camera, -1):  # left times unordered where the right ones are not
+            log_time = event.time_ns
+        if log_time < self.last_log.get(camera, -1):
+            os.close(png.fd)
+            self.sink.skip(f"/{camera}/image: timestamp out of order",
+                           f"frame {event.index} of {str(self.drive / stream.folder)!r} cannot keep its time order")
+            return
+        self.last_log[camera] = log_time
+        pass_png(self.sink, png, camera=camera, log_time_ns=log_time, stamp_ns=event.time_ns)
 
     def _pair_time(self, stream: _Stream, event: Event) -> int:
         """The left image's time of this frame for a right camera in a rectified drive, else its own."""

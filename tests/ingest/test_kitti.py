@@ -99,6 +99,25 @@ def test_blank_timestamps_and_missing_frames_never_shift_later_frames(tmp_path: 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.mcap", "raw"]  # no partial file left
 
 
+def test_unordered_timestamps_are_written_in_time_order(tmp_path: Path) -> None:
+    tree = write_kitti(tmp_path / "raw", frames=5, oxts=False, velodyne=False)
+    for folder in ("image_02", "image_03"):
+        ts = tree.drive / folder / "timestamps.txt"
+        lines = ts.read_text().splitlines()
+        lines[2], lines[3] = lines[3], lines[2]  # frame 2 stamped after frame 3
+        ts.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "d.mcap"
+    summary = ingest_path(tree.drive, out)
+    assert summary.frames["/cam_left/image"] == 5 and summary.skipped == {}
+    assert _errors(out) == []
+    with RecordingReader(out) as reader:
+        left = list(reader.images("cam_left"))
+        t = tree.times["image_02"]
+        assert [im.log_time_ns for im in left] == [t[0], t[1], t[2], t[3], t[4]]
+        assert left[2].data == tree.images["image_02"][3]  # the file stamped t[2] is frame 3
+        assert len(list(reader.stereo_frames())) == 5
+
+
 def test_no_lidar_option_and_gray_only_drive(tmp_path: Path) -> None:
     tree = write_kitti(tmp_path / "raw", frames=2, cams=("image_00",))
     summary = ingest_path(tree.drive, tmp_path / "d.mcap", lidar=False)
