@@ -67,7 +67,7 @@ orimode:       orientation mode of primary GPS receiver (see gps_mode_to_string)
 
 
 def _e(values: npt.ArrayLike) -> str:
-    return " ".join(f"{v:e}" for v in np.asarray(values, dtype=np.float64).reshape(-1))
+    return " ".join(f"{v + 0.0:e}" for v in np.asarray(values, dtype=np.float64).reshape(-1))  # + 0.0: no "-0"
 
 
 def _homogeneous(rot: F64, trans: F64) -> F64:
@@ -117,7 +117,7 @@ def oxts_record(drive: Drive, index: int, heading: float) -> list[float]:
 
 
 def _oxts_line(values: list[float]) -> str:
-    floats = " ".join(f"{v:.12g}" for v in values[:25])
+    floats = " ".join(f"{v + 0.0:.12g}" for v in values[:25])
     return floats + " " + " ".join(str(int(v)) for v in values[25:])
 
 
