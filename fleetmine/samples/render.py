@@ -353,7 +353,7 @@ def render(world: World, view: View, pose: npt.NDArray[np.float64], time_s: floa
     for wall in sorted(world.walls, key=lambda w: _wall_distance(w, cv.C)):
         _draw_wall(cv, wall)
     own: dict[int, int] = {}
-    for obj in visible_objects(world, cv_pose(cv), time_s):
+    for obj in visible_objects(world, _pose_of(cv), time_s):
         _draw_object(cv, obj, time_s, own)
     if shadows is not None:
         _shade_ground(cv, shadows)
@@ -363,7 +363,7 @@ def render(world: World, view: View, pose: npt.NDArray[np.float64], time_s: floa
     return Layers(colour=cv.colour, depth=cv.depth, ids=cv.ids, own=own, ray_norm=cv.ray_norm)
 
 
-def cv_pose(cv: _Canvas) -> npt.NDArray[np.float64]:
+def _pose_of(cv: _Canvas) -> npt.NDArray[np.float64]:
     m = np.eye(4)
     m[:3, :3] = cv.R
     m[:3, 3] = cv.C

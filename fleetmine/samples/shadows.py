@@ -9,6 +9,7 @@ space, every camera of a rig sees the same shadow.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy.typing as npt
 
 from fleetmine.samples import raycast
 from fleetmine.samples.domain import Domain
-from fleetmine.samples.scene import SceneObject
+from fleetmine.samples.scene import Primitive, SceneObject
 
 __all__ = ["ShadowMap", "apply_shadows", "shadow_map"]
 
@@ -52,7 +53,7 @@ def _footprints(corners: npt.NDArray[np.float64], light: npt.NDArray[np.float64]
 
 
 def shadow_map(objects: list[SceneObject], time_s: float, centre: npt.NDArray[np.float64], domain: Domain,
-               corners_of) -> ShadowMap | None:
+               corners_of: Callable[[tuple[Primitive, ...]], npt.NDArray[np.float64]]) -> ShadowMap | None:
     """The shadow map at ``time_s`` around camera centre ``centre``; None when nothing casts shadows.
 
     ``corners_of(prims)`` gives (P, 8, 3) primitive bounding-box corners in object coordinates.

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Protocol
 
@@ -14,7 +13,7 @@ import numpy.typing as npt
 
 from fleetmine.samples.drive import Drive, SyntheticFrame
 
-__all__ = ["DEPTH_MAX_M", "FrameSink", "atomic_dir", "bayer_gbrg", "depth_mm", "feed", "grey"]
+__all__ = ["DEPTH_MAX_M", "AtomicDir", "FrameSink", "bayer_gbrg", "depth_mm", "feed", "grey"]
 
 DEPTH_MAX_M = 10.0
 """RGB-D sensor range: depth beyond it is invalid (0), as in the compressedDepth codec default."""
@@ -46,25 +45,9 @@ def feed(drive: Drive, sinks: Iterable[FrameSink], progress: Callable[[int], Non
     return [sink.close() for sink in sinks]
 
 
-@contextmanager
-def atomic_dir(final: Path) -> Iterator[Path]:
-    """Yield a temporary sibling directory that becomes ``final`` on success (removed on error)."""
-    if final.exists():
-        raise FileExistsError(f"{str(final)!r} exists; refusing to overwrite it")
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.with_name(f".{final.name}.partial-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    os.replace(tmp, final)
-
-
 class AtomicDir:
-    """Non-context form of ``atomic_dir`` for sinks: ``path`` while writing, ``commit()`` / ``abort()``."""
+    """An output directory written under a temporary sibling name (``path``) and renamed to ``final``
+    by ``commit()``; ``abort()`` removes it. Refuses an existing ``final``."""
 
     def __init__(self, final: Path) -> None:
         self.final = Path(final)
