@@ -7,6 +7,11 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests are seeded: the same cases on every run (CI included), no wall-clock deadline.
+settings.register_profile("fleetmine", derandomize=True, deadline=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "fleetmine"))
 
 REPO = Path(__file__).resolve().parents[1]
 REAL_DATA = Path(os.environ.get("FLEETMINE_REAL_DATA", REPO.parent / "shared" / "data" / "real"))
