@@ -12,6 +12,7 @@ goes on ``/tf_static`` as ``body -> cam_left / cam_right / imu0``. cam0 -> ``cam
 from __future__ import annotations
 
 import io
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -71,12 +72,21 @@ def _load_yaml(text: str, path: str) -> dict[str, Any]:
     return data
 
 
+def _finite_number(v: object) -> bool:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # an int beyond float range
+        return False
+
+
 def _numbers(data: dict[str, Any], key: str, n: int | None, path: str) -> list[float]:
     value = data.get(key)
     if isinstance(value, dict):
         value = value.get("data")
     if not isinstance(value, list) or (n is not None and len(value) != n) or \
-            not all(isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v) for v in value):
+            not all(_finite_number(v) for v in value):
         expected = f"{n} numbers" if n is not None else "a list of numbers"
         raise IngestError(f"{path!r}: {key} must be {expected}, found {str(value)[:60]!r}.")
     return [float(v) for v in value]

@@ -5,7 +5,8 @@ about five times (protobuf serialisation, chunk buffer, chunk record, record buf
 CRCs every chunk; ingest then runs several times slower than copying the files. This subclass adds
 ``write_image_file``: the image stream's chunks are written by hand as MCAP records, the protobuf
 ``CompressedImage`` is framed around the file's bytes, and the bytes themselves go from the source
-file into the output with ``os.sendfile`` (in the kernel, as ``shutil.copyfile`` does). Chunks
+file into the output with ``os.sendfile`` (in the kernel, as ``shutil.copyfile`` does), on a
+sender thread while the next chunk is prepared (both calls release the GIL). Chunks
 carry CRC 0 ("not computed", MCAP spec). Chunk indexes, message indexes and statistics are added
 to the mcap writer's own summary bookkeeping, so the file is an ordinary indexed MCAP.
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import os
 import struct
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,6 +58,69 @@ class _Pending:
     path: str
 
 
+@dataclass(frozen=True)
+class _Chunk:
+    header: bytes  # chunk record header + schema/channel records
+    fixed_len: int  # opcode, length and the chunk's fields before its records
+    records_len: int
+    start: int
+    end: int
+    offsets: dict[int, list[tuple[int, int]]]  # channel -> (log time, offset in the records)
+
+
+def _prepare_chunk(pending: list[_Pending], prefix: bytes) -> _Chunk:
+    offsets: dict[int, list[tuple[int, int]]] = {}
+    pos = len(prefix)
+    for p in pending:
+        offsets.setdefault(p.channel_id, []).append((p.log_time_ns, pos))
+        pos += len(p.head) + p.size
+    start, end = min(p.log_time_ns for p in pending), max(p.log_time_ns for p in pending)
+    body = _CHUNK_FIXED.pack(start, end, pos, 0) + struct.pack("<I", 0) + struct.pack("<Q", pos)  # "" = no compression
+    header = struct.pack("<BQ", _OP_CHUNK, len(body) + pos) + body + prefix
+    return _Chunk(header=header, fixed_len=9 + len(body), records_len=pos, start=start, end=end, offsets=offsets)
+
+
+def _close_all(pending: list[_Pending]) -> None:
+    for p in pending:
+        os.close(p.fd)
+
+
+def _send_chunk(fd: int, chunk: _Chunk, pending: list[_Pending]) -> Any:
+    """Write one chunk and its message indexes at the end of ``fd`` (runs on the sender thread:
+    sendfile and writev release the GIL, so the next chunk is prepared meanwhile). Returns the
+    ChunkIndex; closes the files."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import ChunkIndex, MessageIndex
+
+    try:
+        chunk_offset = os.lseek(fd, 0, os.SEEK_END)
+        heads = [chunk.header]
+        for p in pending:
+            heads.append(p.head)
+            os.writev(fd, heads)
+            heads = []
+            sent = 0
+            while sent < p.size:
+                n = os.sendfile(fd, p.fd, sent, p.size - sent)
+                if n == 0:
+                    raise IngestError(f"{p.path!r} shrank while it was being written ({sent} of {p.size} bytes).")
+                sent += n
+    finally:
+        _close_all(pending)
+    chunk_length = chunk.fixed_len + chunk.records_len
+    index_offset = chunk_offset + chunk_length
+    builder, index_offsets = RecordBuilder(), {}
+    for cid, records in chunk.offsets.items():
+        index_offsets[cid] = index_offset + builder.count
+        MessageIndex(channel_id=cid, records=records).write(builder)
+    index_bytes = builder.end()
+    os.write(fd, index_bytes)
+    return ChunkIndex(message_start_time=chunk.start, message_end_time=chunk.end, chunk_start_offset=chunk_offset,
+                      chunk_length=chunk_length, message_index_offsets=index_offsets,
+                      message_index_length=len(index_bytes), compression="", compressed_size=chunk.records_len,
+                      uncompressed_size=chunk.records_len)
+
+
 class PassthroughWriter(RecordingWriter):
     """RecordingWriter with ``write_image_file``: image files go into MCAP without user-space copies."""
 
@@ -65,6 +130,8 @@ class PassthroughWriter(RecordingWriter):
         self._queued_bytes = 0
         self._announced: set[int] = set()
         self._chunk_limit = self._streams["image"].flush_bytes
+        self._sender = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-passthrough")
+        self._inflight: tuple[list[_Pending], Future[Any]] | None = None
 
     @property
     def supported(self) -> bool:
@@ -115,63 +182,32 @@ class PassthroughWriter(RecordingWriter):
         return builder.end()
 
     def _flush_files(self) -> None:
+        """Hand the queued files to the background sender (after the previous chunk is done)."""
         if not self._queue:
             return
+        self._wait()
         pending, self._queue, self._queued_bytes = self._queue, [], 0
         try:
-            self._write_chunk(pending)
-        finally:
-            for p in pending:
-                os.close(p.fd)
+            chunk = _prepare_chunk(pending, self._announcements(pending))
+            self._fh.flush()  # the sender writes to the descriptor directly
+        except BaseException:
+            _close_all(pending)
+            raise
+        self._inflight = (pending, self._sender.submit(_send_chunk, self._fh.fileno(), chunk, pending))
 
-    def _write_chunk(self, pending: list[_Pending]) -> None:
-        from mcap.data_stream import RecordBuilder
-        from mcap.records import ChunkIndex, MessageIndex
+    def _wait(self) -> None:
+        """Finish the chunk in flight, then account it in the mcap writer's summary bookkeeping.
 
-        prefix = self._announcements(pending)
-        offsets: dict[int, list[tuple[int, int]]] = {}
-        pos = len(prefix)
-        for p in pending:
-            offsets.setdefault(p.channel_id, []).append((p.log_time_ns, pos))
-            pos += len(p.head) + p.size
-        records_len = pos
-        start, end = min(p.log_time_ns for p in pending), max(p.log_time_ns for p in pending)
-        compression = b""
-        body = _CHUNK_FIXED.pack(start, end, records_len, 0) + struct.pack("<I", 0) + compression + \
-            struct.pack("<Q", records_len)
-        chunk_header = struct.pack("<BQ", _OP_CHUNK, len(body) + records_len) + body
-        self._fh.flush()
-        fd = self._fh.fileno()
-        chunk_offset = os.lseek(fd, 0, os.SEEK_END)
-        self._send(fd, [chunk_header + prefix], pending)
-        index_offset = chunk_offset + len(chunk_header) + records_len
-        builder, index_offsets = RecordBuilder(), {}
-        for cid, records in offsets.items():
-            index_offsets[cid] = index_offset + builder.count
-            MessageIndex(channel_id=cid, records=records).write(builder)
-        index_bytes = builder.end()
-        os.write(fd, index_bytes)
+        Called before anything else writes to the file (other streams, attachments, metadata).
+        """
+        inflight = getattr(self, "_inflight", None)  # also called during RecordingWriter.__init__
+        if inflight is None:
+            return
+        pending, future = inflight
+        self._inflight = None
+        chunk_index = future.result()
         self._fh.seek(0, os.SEEK_END)
-        self._account(pending, ChunkIndex(
-            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
-            chunk_length=len(chunk_header) + records_len, message_index_offsets=index_offsets,
-            message_index_length=len(index_bytes), compression="", compressed_size=records_len,
-            uncompressed_size=records_len))
-
-    @staticmethod
-    def _send(fd: int, first: list[bytes], pending: list[_Pending]) -> None:
-        """Write the chunk: headers with writev, each file's bytes with sendfile."""
-        heads = list(first)
-        for p in pending:
-            heads.append(p.head)
-            os.writev(fd, heads)
-            heads = []
-            sent = 0
-            while sent < p.size:
-                n = os.sendfile(fd, p.fd, sent, p.size - sent)
-                if n == 0:
-                    raise IngestError(f"{p.path!r} shrank while it was being written ({sent} of {p.size} bytes).")
-                sent += n
+        self._account(pending, chunk_index)
 
     def _account(self, pending: list[_Pending], chunk_index: Any) -> None:
         stats = self._writer._Writer__statistics  # type: ignore[attr-defined]
@@ -186,17 +222,36 @@ class PassthroughWriter(RecordingWriter):
         stats.chunk_count += 1
         self._writer._Writer__chunk_indices.append(chunk_index)  # type: ignore[attr-defined]
 
+    # -- everything else that writes to the file waits for the chunk in flight -------------------
+    def _flush_stream(self, name: str) -> None:
+        self._wait()
+        super()._flush_stream(name)
+
+    def add_attachment(self, *args: Any, **kwargs: Any) -> None:
+        self._wait()
+        super().add_attachment(*args, **kwargs)
+
+    def add_metadata(self, *args: Any, **kwargs: Any) -> None:
+        self._wait()
+        super().add_metadata(*args, **kwargs)
+
     def close(self):  # -> Path
         if not self._closed:
             try:
                 self._flush_files()
+                self._wait()
             except BaseException:
                 self.abort()
                 raise
+        self._sender.shutdown()
         return super().close()
 
     def abort(self) -> None:
-        for p in self._queue:
-            os.close(p.fd)
+        if self._inflight is not None:
+            _, future = self._inflight
+            self._inflight = None
+            future.exception()  # wait; its error is the one being handled already, or irrelevant now
+        _close_all(self._queue)
         self._queue = []
+        self._sender.shutdown()
         super().abort()
