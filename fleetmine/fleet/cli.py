@@ -105,7 +105,7 @@ def worker_cmd(
     backoff: float = typer.Option(2.0, "--backoff", help="First retry delay in seconds (doubles per attempt)."),
     worker_id: str | None = typer.Option(None, "--id", help="Worker id (default host-pid-slot)."),
     work_dir: Path | None = typer.Option(None, "--work-dir", help="Scratch folder for fetched logs."),
-    max_jobs: int | None = typer.Option(None, "--max-jobs", help="Stop after this many committed jobs."),
+    max_jobs: int | None = typer.Option(None, "--max-jobs", help="Stop after this many jobs done or failed."),
     stop_timeout: float = typer.Option(10.0, "--stop-timeout", help="On SIGTERM, seconds the current job may "
                                        "still take before it is released to another worker."),
 ) -> None:

@@ -17,10 +17,11 @@ import importlib
 import json
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from fleetmine import __version__
 from fleetmine.core.errors import ContractError, FleetError, IngestError, MiningError
 from fleetmine.fleet.model import LogKind
 from fleetmine.fleet.packing import MCAP_MAGIC, unpack_folder
@@ -157,12 +158,41 @@ class SpinProcessor:
 
 
 def _stage_progress(beat: Beat, stage: str, lo: float, hi: float) -> Callable[..., None]:
-    """Adapt a stage's progress callback (``(done, total)`` or ``(fraction)``) to ``beat``."""
-    def progress(*args: Any, **_kw: Any) -> None:
-        numbers = [a for a in args if isinstance(a, int | float)]
-        frac = numbers[0] / numbers[1] if len(numbers) >= 2 and numbers[1] else (numbers[0] if numbers else 0.0)
+    """Adapt a stage's progress callback to ``beat``: mining calls ``(done, total)``, ingest calls
+    with a report object holding ``done`` and ``total`` (None when unknown)."""
+    def progress(*args: Any) -> None:
+        if len(args) == 1 and hasattr(args[0], "done"):
+            done, total = args[0].done, getattr(args[0], "total", None)
+        else:
+            done, total = (args + (None, None))[:2]
+        frac = done / total if isinstance(done, int | float) and total else 0.0
         beat(lo + (hi - lo) * min(max(float(frac), 0.0), 1.0), stage)
     return progress
+
+
+def _find_source(top: Path) -> Path:
+    """The recording in an unpacked raw upload: the folder itself, or the one sub-folder that
+    ``fleetmine.ingest`` recognises (a KITTI date folder holds the calibration beside its drive)."""
+    from fleetmine.ingest import detect_format
+
+    try:
+        detect_format(top)
+        return top
+    except IngestError as err:
+        first = err
+    found = []
+    for child in sorted(p for p in top.iterdir() if p.is_dir()):
+        try:
+            detect_format(child)
+            found.append(child)
+        except IngestError:
+            continue
+    if len(found) == 1:
+        return found[0]
+    if found:
+        raise PermanentJobError(f"The raw upload {top.name!r} holds {len(found)} recordings "
+                                f"({', '.join(p.name for p in found)}); upload one at a time.")
+    raise first
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -170,7 +200,7 @@ class MineProcessor:
     """Ingest (raw uploads) then mine tracks with ``fleetmine.ingest`` / ``fleetmine.mining``."""
 
     name: str = "mine"
-    version: str = "1"
+    version: str = field(default_factory=lambda: f"v{__version__}")
 
     def __post_init__(self) -> None:
         for module in ("fleetmine.ingest", "fleetmine.mining"):
@@ -185,7 +215,7 @@ class MineProcessor:
 
         recording = job.path
         if job.kind is LogKind.RAW:
-            source = unpack_folder(job.path, job.path.parent / "raw")
+            source = _find_source(unpack_folder(job.path, job.path.parent / "raw"))
             recording = out_dir / "recording.mcap"
             beat(0.0, "ingest")
             ingest_path(source, recording, vehicle=job.vehicle, progress=_stage_progress(beat, "ingest", 0.0, 0.3))

@@ -139,7 +139,7 @@ class _Membership:
 
 
 class Worker:
-    """One worker slot; ``run(stop)`` returns when ``stop`` is set (or after ``max_jobs``)."""
+    """One worker slot; ``run(stop)`` returns when ``stop`` is set (or after ``max_jobs`` jobs done or failed)."""
 
     def __init__(self, config: WorkerConfig, *, ledger: Ledger | None = None, store: BlobStore | None = None,
                  processor: Processor | None = None) -> None:
@@ -155,6 +155,7 @@ class Worker:
         self.members = _Membership(config.zenoh.prefix if config.zenoh else "fleet", self.wake)
         self.transport = self._transport(config.zenoh)
         self.jobs_done = 0
+        self.jobs_settled = 0
         self._infra_delay = 0.0
         self._last_janitor = 0.0
         self._linked_since: float | None = None
@@ -179,7 +180,7 @@ class Worker:
         log.info("worker %s starts (processor %s, lease %.1f s)", self.id, self.processor.name, self.config.lease_s)
         try:
             while not stop.is_set():
-                if self.config.max_jobs is not None and self.jobs_done >= self.config.max_jobs:
+                if self.config.max_jobs is not None and self.jobs_settled >= self.config.max_jobs:
                     break
                 delay = self._step(stop)
                 if delay > 0:
@@ -211,6 +212,8 @@ class Worker:
     def _after(self, outcome: AttemptOutcome) -> float:
         if outcome.committed:
             self.jobs_done += 1
+        if outcome.state in ("done", "failed"):
+            self.jobs_settled += 1
         if outcome.infra_error is not None:
             return self._infra_backoff(outcome.infra_error)
         self._infra_delay = 0.0

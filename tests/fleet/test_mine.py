@@ -1,0 +1,53 @@
+"""The default ``mine`` processor through a worker: raw KITTI upload -> ingest -> mining -> commit."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+
+from fleetmine.fleet.ledger import open_ledger
+from fleetmine.fleet.model import JobState
+from fleetmine.fleet.store import open_store
+from fleetmine.fleet.upload import upload
+from fleetmine.fleet.worker import Worker, WorkerConfig
+
+pytest.importorskip("fleetmine.mining")
+samples = pytest.importorskip("fleetmine.samples")
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _run(tmp: Path, n_jobs: int) -> None:
+    config = WorkerConfig(ledger_url=f"sqlite://{tmp / 'ledger.db'}", store_url=str(tmp / "store"),
+                          max_jobs=n_jobs, poll_s=0.2, lease_s=20, max_attempts=1)
+    stop = threading.Event()
+    timer = threading.Timer(200, stop.set)  # bounded even if a job never commits
+    timer.start()
+    try:
+        Worker(config).run(stop)
+    finally:
+        timer.cancel()
+
+
+def test_raw_kitti_and_mcap_uploads_are_mined(tmp_path: Path) -> None:
+    drive = samples.generate(kind="kitti", frames=3, seed=3, size="small")
+    date_dir = samples.write_kitti_raw(drive, tmp_path / "raw").parent
+    mcap = samples.write_mcap(drive, tmp_path / "drive.mcap", vehicle="car1")
+    ledger, store = open_ledger(f"sqlite://{tmp_path / 'ledger.db'}"), open_store(str(tmp_path / "store"))
+    raw_id = upload(date_dir, vehicle="car1", store=store, ledger=ledger, transport=None).announcement.log_id
+    mcap_id = upload(mcap, vehicle="car1", store=store, ledger=ledger, transport=None).announcement.log_id
+    garbage = tmp_path / "garbage" / "not_a_drive"
+    garbage.mkdir(parents=True)
+    (garbage / "notes.txt").write_text("no images here")
+    bad_id = upload(garbage.parent, vehicle="car1", store=store, ledger=ledger, transport=None).announcement.log_id
+    _run(tmp_path, 3)
+    for log_id in (raw_id, mcap_id):
+        job = ledger.get(log_id)
+        assert job.state is JobState.DONE, job.error
+        names = {k.rsplit("/", 1)[-1] for k in store.list(store.key_of(job.result_uri))}
+        assert any(n.endswith(".tracks.mcap") for n in names) and "part-0.parquet" in names
+    assert "recording.mcap" in {k.rsplit("/", 1)[-1] for k in store.list(f"results/{raw_id}")}
+    failed = ledger.get(bad_id)
+    assert failed.state is JobState.FAILED and failed.error.startswith("IngestError:") and failed.attempts == 0
