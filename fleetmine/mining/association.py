@@ -20,7 +20,7 @@ import numpy.typing as npt
 from fleetmine.mining.config import TrackletConfig
 from fleetmine.mining.types import FrameData, Mask, Observation
 
-__all__ = ["Association", "Candidates", "FrameContext", "Projection", "associate", "box_iou_matrix", "gate",
+__all__ = ["Association", "Candidates", "FrameContext", "PointSpacing", "Projection", "associate", "box_iou_matrix", "gate",
            "project_points", "rasterise"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -142,26 +142,44 @@ class FrameContext:
         """Observation i's 3D points in the world frame: at most ``max_points`` (evenly strided),
         without points farther than ``outlier_distance`` (x, z Mahalanobis) from the median."""
         cached = self._points_world.get(i)
-        if cached is not None:
-            return cached
-        o = self.observations[i]
-        pts = np.asarray(o.points, dtype=np.float64).reshape(-1, 3)
-        if len(pts) > self.max_points:
-            pts = pts[np.linspace(0, len(pts) - 1, self.max_points).astype(np.intp)]
-        pts = pts[np.isfinite(pts).all(axis=1)]
-        if len(pts) > 3 and self.outlier_distance > 0:
-            cov = o.covariance
-            sxx, sxz, szz = float(cov[0, 0]), float(cov[0, 2]), float(cov[2, 2])
-            det = sxx * szz - sxz * sxz
-            dx, dz = pts[:, 0] - float(o.position[0]), pts[:, 2] - float(o.position[2])
-            d2 = (szz * dx * dx - 2.0 * sxz * dx * dz + sxx * dz * dz) / max(det, 1e-12)
-            keep = d2 < self.outlier_distance ** 2
-            if keep.sum() > 3:
-                pts = pts[keep]
+        if cached is None:
+            self.prepare_points([i])
+            cached = self._points_world[i]
+        return cached
+
+    def prepare_points(self, indices: list[int]) -> None:
+        """Compute ``points_world`` for many observations at once (vectorised over all of them)."""
+        todo = [i for i in indices if i not in self._points_world]
+        if not todo:
+            return
+        chunks, owners = [], []
+        for k, i in enumerate(todo):
+            pts = np.asarray(self.observations[i].points, dtype=np.float64).reshape(-1, 3)
+            if len(pts) > self.max_points:
+                pts = pts[np.linspace(0, len(pts) - 1, self.max_points).astype(np.intp)]
+            chunks.append(pts)
+            owners.append(np.full(len(pts), k))
+        pts, owner = np.concatenate(chunks), np.concatenate(owners)
+        finite = np.isfinite(pts).all(axis=1)
+        pts, owner = pts[finite], owner[finite]
+        keep = np.ones(len(pts), bool)
+        if self.outlier_distance > 0 and len(pts):
+            cov = np.array([self.observations[i].covariance for i in todo])
+            pos = np.array([self.observations[i].position for i in todo], dtype=np.float64)
+            sxx, sxz, szz = cov[:, 0, 0][owner], cov[:, 0, 2][owner], cov[:, 2, 2][owner]
+            det = np.maximum(sxx * szz - sxz * sxz, 1e-12)
+            dx, dz = pts[:, 0] - pos[owner, 0], pts[:, 2] - pos[owner, 2]
+            inlier = (szz * dx * dx - 2.0 * sxz * dx * dz + sxx * dz * dz) / det < self.outlier_distance ** 2
+            total = np.bincount(owner, minlength=len(todo))
+            kept = np.bincount(owner[inlier], minlength=len(todo))
+            apply = (total > 3) & (kept > 3)  # as per observation: filter only when > 3 points remain
+            keep = inlier | ~apply[owner]
+        pts, owner = pts[keep], owner[keep]
         pose = self.frame.pose
         world = pts @ pose[:3, :3].T + pose[:3, 3]
-        self._points_world[i] = world
-        return world
+        bounds = np.searchsorted(owner, np.arange(len(todo) + 1))
+        for k, i in enumerate(todo):
+            self._points_world[i] = world[bounds[k]:bounds[k + 1]]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -194,24 +212,49 @@ def project_points(points_world: FloatArray, context: FrameContext) -> Projectio
     return Projection(u=u, v=v, box=box, mean_camera=mean_camera)
 
 
-def rasterise(projection: Projection, context: FrameContext, *, kernel: int, spacing: float = 1.0) -> Mask:
-    """The projected points as a mask, closed with a (2k+1)^2 rectangle (2.5).
+@dataclass(frozen=True, kw_only=True)
+class PointSpacing:
+    """How densely an observation's (subsampled) points cover its mask, in its own frame.
 
-    ``spacing`` is the expected pixel distance between neighbouring projected points (> 1 when
-    the points were subsampled); the closing half-size is ``max(kernel, ceil(spacing))``. Closing
-    never leaves the points' bounding box, so ``projection.box`` is the mask's box.
+    Points are a raster-order stride of the mask's pixels, so neighbours are ``run`` pixels apart
+    along a row and ``rows`` rows apart (1 when every row holds points); ``depth`` is their mean
+    camera depth (m), which scales both gaps when the points are projected elsewhere.
+    """
+
+    run: float = 1.0
+    rows: float = 1.0
+    depth: float = 0.0
+
+    @classmethod
+    def of(cls, mask: Mask, n_points: int, depth: float) -> PointSpacing:
+        stride = max(mask.area, 1) / max(n_points, 1)
+        width = max(mask.crop.shape[1], 1)
+        return cls(run=min(stride, width), rows=max(1.0, stride / width), depth=depth)
+
+
+def rasterise(projection: Projection, context: FrameContext, *, kernel: int,
+              spacing: PointSpacing | None = None) -> Mask:
+    """The projected points as a mask, closed with a rectangle (2.5).
+
+    The closing half-sizes are ``kernel`` (CAMOT: 4) or, when larger, half the gaps between the
+    projected points (``spacing`` scaled by the depth ratio), so that subsampled points still give
+    a filled mask. Closing never leaves the points' bounding box: ``projection.box`` is the mask's box.
     """
     calib = context.frame.calibration
     u, v = projection.u, projection.v
-    k = max(kernel, math.ceil(spacing))
+    kx = ky = kernel
+    if spacing is not None and spacing.depth > 0 and projection.mean_camera[2] > 0:
+        scale = spacing.depth / float(projection.mean_camera[2])
+        kx = max(kernel, math.ceil(spacing.run * scale / 2.0))
+        ky = max(kernel, math.ceil(spacing.rows * scale / 2.0))
     x0, y0 = int(projection.box[0]), int(projection.box[1])
     w, h = int(projection.box[2]) - x0, int(projection.box[3]) - y0
-    crop = np.zeros((h + 2 * k, w + 2 * k), np.uint8)
-    crop[v - y0 + k, u - x0 + k] = 1
-    if k > 0:
-        element = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * k + 1, 2 * k + 1))
+    crop = np.zeros((h + 2 * ky, w + 2 * kx), np.uint8)
+    crop[v - y0 + ky, u - x0 + kx] = 1
+    if kx > 0 or ky > 0:
+        element = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * kx + 1, 2 * ky + 1))
         crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, element, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    return Mask(x0=x0, y0=y0, crop=crop[k:k + h, k:k + w].astype(bool), image_size=(calib.height, calib.width))
+    return Mask(x0=x0, y0=y0, crop=crop[ky:ky + h, kx:kx + w].astype(bool), image_size=(calib.height, calib.width))
 
 
 @dataclass(frozen=True, kw_only=True)

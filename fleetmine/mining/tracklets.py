@@ -19,9 +19,10 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
-from fleetmine.mining.association import FrameContext, Projection, associate, box_iou_matrix, gate, project_points, rasterise
+from fleetmine.mining.association import FrameContext, PointSpacing, Projection, associate, box_iou_matrix, gate, project_points, rasterise
 from fleetmine.mining.config import SelectionConfig, TrackletConfig
 from fleetmine.mining.kalman import GroundKalman, KalmanState
+from fleetmine.mining.seeding import first_step_survivors
 from fleetmine.mining.types import FrameData, Mask, Observation
 
 __all__ = ["Tracklet", "TrackletFrame", "TrackletTracker"]
@@ -61,7 +62,7 @@ class Tracklet:
     frames: dict[int, TrackletFrame]
     kf: KalmanState
     points: FloatArray  # (N, 3) world points of the latest mask
-    spacing: float
+    spacing: PointSpacing
     posterior: FloatArray | None
     last_inlier: int
     n_inliers: int
@@ -92,8 +93,10 @@ def _fold_posterior(p: FloatArray | None, obs_p: FloatArray | None) -> FloatArra
     return None if p is None else (p + 1.0 / len(p)) / 2.0
 
 
-def _spacing(obs: Observation, n_points: int) -> float:
-    return math.sqrt(max(obs.mask.area, 1) / max(n_points, 1))
+def _spacing(obs: Observation, n_points: int) -> PointSpacing:
+    pts = np.asarray(obs.points, dtype=np.float64).reshape(-1, 3)
+    depth = float(np.nanmean(pts[:, 2])) if len(pts) else float(obs.position[2])
+    return PointSpacing.of(obs.mask, n_points, depth)
 
 
 class TrackletTracker:
@@ -213,7 +216,7 @@ class TrackletTracker:
         if len(candidates.index) == 0 and not mask_on_miss:
             return kf, None, -1
         mask = rasterise(projection, ctx, kernel=self.config.closing_kernel,
-                         spacing=tracklet.spacing if self.config.adaptive_closing else 1.0)
+                         spacing=tracklet.spacing if self.config.adaptive_closing else None)
         if mask.area <= min_pixels:
             return None
         assoc = associate(mask, candidates, ctx, self.config) if len(candidates.index) else None
@@ -272,6 +275,8 @@ class TrackletTracker:
         lo, hi = self.config.init_depth_range
         seeds: list[Tracklet] = []
         fresh = [i for i, o in enumerate(ctx.observations) if i not in used and lo <= float(o.footpoint[2]) <= hi]
+        if self.history:
+            fresh = first_step_survivors(ctx, self.history[-1], fresh, self.config, self._min_pixels(self.history[-1]))
         for i in fresh:
             tracklet = self._seed(ctx, i)
             if tracklet is not None:
