@@ -49,7 +49,13 @@ t = time.perf_counter()
 s = ingest_path(sys.argv[1], sys.argv[2], lidar=False)
 dt = time.perf_counter() - t
 hwm = int(re.search(r"VmHWM:\s+(\d+) kB", Path("/proc/self/status").read_text()).group(1))
-print(json.dumps({"seconds": dt, "bytes": s.bytes, "messages": sum(s.frames.values()),
+warm = None
+if len(sys.argv) > 3:  # a second drive in the same process: a worker's steady state (imports done)
+    Path(sys.argv[2]).unlink()
+    t = time.perf_counter()
+    ingest_path(sys.argv[1], sys.argv[2], lidar=False)
+    warm = time.perf_counter() - t
+print(json.dumps({"seconds": dt, "warm_seconds": warm, "bytes": s.bytes, "messages": sum(s.frames.values()),
                   "images": sum(n for k, n in s.frames.items() if k.endswith("/image")), "rss_mb": hwm / 1024}))
 """
 
@@ -106,11 +112,11 @@ def time_copy(drive: Path, work: Path) -> float:
     return dt
 
 
-def run_ingest(drive: Path, out: Path) -> dict:
+def run_ingest(drive: Path, out: Path, *, warm: bool = False) -> dict:
     out.unlink(missing_ok=True)
     t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", _CHILD, str(drive), str(out)], capture_output=True, text=True,
-                          cwd=REPO, check=True)
+    proc = subprocess.run([sys.executable, "-c", _CHILD, str(drive), str(out), *(["warm"] if warm else [])],
+                          capture_output=True, text=True, cwd=REPO, check=True)
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     result["process_seconds"] = time.perf_counter() - t
     out.unlink()
@@ -188,15 +194,17 @@ def main() -> None:
         copies, ingests = [], []
         for _ in range(args.runs):
             copies.append(time_copy(drive, work))
-            ingests.append(run_ingest(drive, work / "out.mcap"))
+            ingests.append(run_ingest(drive, work / "out.mcap", warm=True))
         copy_s = statistics.median(copies)
         ing_s = statistics.median(r["seconds"] for r in ingests)
-        proc_s = statistics.median(r["process_seconds"] for r in ingests)
-        frames_s = args.frames / ing_s
-        print(f"ingest:   {ing_s:.3f} s  ({proc_s:.3f} s with interpreter start)  {frames_s:.0f} frames/s  "
-              f"{ingests[0]['images'] / ing_s:.0f} images/s  {total / 1e6 / ing_s:.0f} MB/s")
+        warm_s = statistics.median(r["warm_seconds"] for r in ingests)
+        proc_s = statistics.median(r["process_seconds"] - r["warm_seconds"] for r in ingests)
+        print(f"ingest, first drive of a process: {ing_s:.3f} s ({proc_s:.3f} s with interpreter start)  "
+              f"{args.frames / ing_s:.0f} frames/s  {total / 1e6 / ing_s:.0f} MB/s")
+        print(f"ingest, next drive (warm worker): {warm_s:.3f} s  {args.frames / warm_s:.0f} frames/s  "
+              f"{ingests[0]['images'] / warm_s:.0f} images/s  {total / 1e6 / warm_s:.0f} MB/s")
         print(f"copytree: {copy_s:.3f} s  {total / 1e6 / copy_s:.0f} MB/s")
-        print(f"ratio ingest/copy: {ing_s / copy_s:.2f}x  (target <= 1.25x)")
+        print(f"ratio ingest/copy: first {ing_s / copy_s:.2f}x, warm {warm_s / copy_s:.2f}x  (target <= 1.25x)")
         print(f"peak RSS of the ingest process: {statistics.median(r['rss_mb'] for r in ingests):.0f} MB")
         if not args.no_kitti2mcap:
             exe = find_kitti2mcap(args.kitti2mcap, install=not args.no_install)
