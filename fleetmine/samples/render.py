@@ -79,6 +79,7 @@ class _Canvas:
         self.depth = np.full((h, w), np.inf, np.float32)
         self.colour = np.zeros((h, w, 3), np.float32)
         self.ids = np.zeros((h, w), np.int32)
+        self.ground: tuple[npt.NDArray[np.intp], F32, F32, F32] | None = None  # pixels, t, x, z of ground hits
         light = np.asarray(domain.light_direction, np.float64)
         self.light = (light / np.linalg.norm(light)).astype(np.float32)
 
@@ -159,6 +160,7 @@ def _draw_planes(cv: _Canvas, world: World) -> None:
         shade = np.full(len(pix), cv.shade(normal)[0], np.float32)
         if sign > 0:
             albedo = ground_albedo(world.ground, x, z, fp, cv.bank, cv.domain)
+            cv.ground = (pix, t, x, z)
         else:
             albedo, lamp = ceiling_albedo(world.ground, x, z, fp, cv.bank, cv.domain)
             shade[lamp] = 1.0
@@ -324,16 +326,11 @@ def visible_objects(world: World, pose: npt.NDArray[np.float64], time_s: float) 
 
 def _shade_ground(cv: _Canvas, shadows: ShadowMap) -> None:
     """Apply the shadow map to the pixels that show the ground."""
-    depth = cv.depth.reshape(-1)
-    dirs = cv.dirs.reshape(-1, 3)
-    pix = np.flatnonzero((cv.ids.reshape(-1) == 0) & np.isfinite(depth) & (dirs[:, 1] > 1e-5))
-    t = depth[pix]
-    y = np.float32(cv.C[1]) + t * dirs[pix, 1]
-    ground = np.abs(y) < 5e-3
-    pix, t = pix[ground], t[ground]
-    x = np.float32(cv.C[0]) + t * dirs[pix, 0]
-    z = np.float32(cv.C[2]) + t * dirs[pix, 2]
-    apply_shadows(cv.colour.reshape(-1, 3), x, z, pix, shadows)
+    if cv.ground is None:
+        return
+    pix, t, x, z = cv.ground
+    still = cv.depth.reshape(-1)[pix] == t  # not covered by a wall or an object since
+    apply_shadows(cv.colour.reshape(-1, 3), x[still], z[still], pix[still], shadows)
 
 
 def shadows_at(world: World, pose: npt.NDArray[np.float64], time_s: float, domain: Domain) -> ShadowMap | None:

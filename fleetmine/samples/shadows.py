@@ -85,8 +85,14 @@ def shadow_map(objects: list[SceneObject], time_s: float, centre: npt.NDArray[np
             direction = np.broadcast_to((light @ rot).astype(np.float32), origins.shape)
             blocked = np.isfinite(raycast.intersect(prim, origins, direction)).reshape(i1 - i0, j1 - j0)
             np.maximum(hit[i0:i1, j0:j1], blocked.astype(np.float32), out=hit[i0:i1, j0:j1])
-    amount = cv2.GaussianBlur(hit, (0, 0), 1.0)
-    return ShadowMap(x0=x0, z0=z0, cell=CELL, amount=amount, factor=domain.ambient / lit)
+    rows, cols = np.flatnonzero(hit.any(axis=1)), np.flatnonzero(hit.any(axis=0))
+    if len(rows) == 0:
+        return None
+    i0, i1 = max(int(rows[0]) - 3, 0), int(rows[-1]) + 4
+    j0, j1 = max(int(cols[0]) - 3, 0), int(cols[-1]) + 4
+    amount = cv2.GaussianBlur(hit[i0:i1, j0:j1], (0, 0), 1.0)  # cropped to the shadows (+ blur margin)
+    return ShadowMap(x0=x0 + j0 * CELL, z0=z0 + i0 * CELL, cell=CELL, amount=np.ascontiguousarray(amount),
+                     factor=domain.ambient / lit)
 
 
 def apply_shadows(colour: F32, ground_x: F32, ground_z: F32, pixels: npt.NDArray[np.intp], shadows: ShadowMap) -> None:
