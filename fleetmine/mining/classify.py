@@ -98,7 +98,7 @@ class CropCNNClassifier:
 
     name = "crop_cnn"
 
-    def __init__(self, weights: str | Path | None = None, *, batch_size: int = 128, threads: int | None = None) -> None:
+    def __init__(self, weights: str | Path | None = None, *, batch_size: int = 128, top_k: int | None = 100) -> None:
         import torch
 
         path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
@@ -116,6 +116,7 @@ class CropCNNClassifier:
         self.mean = torch.tensor(data.get("mean", [0.5, 0.5, 0.5]), dtype=torch.float32).view(1, 3, 1, 1)
         self.std = torch.tensor(data.get("std", [0.25, 0.25, 0.25]), dtype=torch.float32).view(1, 3, 1, 1)
         self.batch_size = batch_size
+        self.top_k = top_k
         self.accuracy = data.get("accuracy")
 
     def predict_crops(self, crops: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64]:
@@ -132,7 +133,15 @@ class CropCNNClassifier:
         return np.concatenate(outs).astype(np.float64)
 
     def classify(self, frame: FrameData, observations: Sequence[Observation]) -> npt.NDArray[np.float64]:
-        return self.predict_crops(crop_batch(frame.image, [o.box for o in observations]))
+        """Posteriors of the ``top_k`` best-scoring observations (all if None); the rest get a
+        uniform posterior (no evidence), which keeps the per-frame cost bounded on a CPU."""
+        k = len(self.classes) + 1
+        out = np.full((len(observations), k), 1.0 / k)
+        order = np.argsort([-o.score for o in observations], kind="stable")
+        chosen = order if self.top_k is None else order[:self.top_k]
+        if len(chosen):
+            out[chosen] = self.predict_crops(crop_batch(frame.image, [observations[i].box for i in chosen]))
+        return out
 
 
 def _make_fasterrcnn(weights: str | Path | None = None, **options: Any) -> Classifier:

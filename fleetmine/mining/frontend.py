@@ -53,6 +53,7 @@ class FrontEndConfig:
     proposal_options: tuple[tuple[str, Any], ...] = ()
     classifier: str = "crop_cnn"
     classifier_weights: str | None = None
+    classifier_options: tuple[tuple[str, Any], ...] = ()
     egomotion: str = "auto"
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     disparity_sigma_px: float = 0.5
@@ -70,7 +71,7 @@ class FrontEndConfig:
             [ground]      camera_height_m = 1.2          # GroundConfig fields
             [proposals]   generator = "ground_grid"      # + ProposalConfig fields (or the generator's options)
             [geometry]    max_depth_m = 40.0             # GeometryFilter fields
-            [classifier]  name = "crop_cnn"   weights = "my.pt"
+            [classifier]  name = "crop_cnn"   weights = "my.pt"   top_k = 100   # + the classifier's options
             [egomotion]   source = "auto"                # + OdometryConfig fields
         """
         known = {"depth", "ground", "proposals", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px"}
@@ -81,9 +82,6 @@ class FrontEndConfig:
         generator = str(props.pop("generator", "ground_grid"))
         ego = dict(data.get("egomotion", {}))
         classifier = dict(data.get("classifier", {}))
-        extra = sorted(set(classifier) - {"name", "weights"})
-        if extra:
-            raise MiningError(f"the [classifier] section has unknown key(s) {extra}; use 'name' and 'weights'.")
         return cls(
             depth=options_into(DepthConfig, data.get("depth", {}), "[depth]"),
             ground=options_into(GroundConfig, data.get("ground", {}), "[ground]"),
@@ -91,8 +89,9 @@ class FrontEndConfig:
             proposal_options=() if generator == "ground_grid" else tuple(sorted(props.items())),
             geometry=options_into(GeometryFilter, data.get("geometry", {}), "[geometry]"),
             proposal_generator=generator,
-            classifier=str(classifier.get("name", "crop_cnn")),
-            classifier_weights=classifier.get("weights"),
+            classifier=str(classifier.pop("name", "crop_cnn")),
+            classifier_weights=classifier.pop("weights", None),
+            classifier_options=tuple(sorted(classifier.items())),
             egomotion=str(ego.pop("source", "auto")),
             odometry=options_into(OdometryConfig, ego, "[egomotion]"),
             disparity_sigma_px=float(data.get("disparity_sigma_px", 0.5)),
@@ -112,7 +111,11 @@ def _make_classifier(config: FrontEndConfig) -> Classifier:
     if config.classifier == "crop_cnn" and config.classifier_weights is None and not DEFAULT_WEIGHTS.is_file():
         log.warning("the packaged crop_cnn weights %s are missing; using uniform posteriors", DEFAULT_WEIGHTS)
         return UniformClassifier()
-    return make_classifier(config.classifier, config.classifier_weights)
+    try:
+        return make_classifier(config.classifier, config.classifier_weights, **dict(config.classifier_options))
+    except TypeError as err:
+        raise MiningError(f"classifier {config.classifier!r} does not take the options "
+                          f"{sorted(dict(config.classifier_options))}: {err}") from err
 
 
 class FrontEnd:

@@ -52,8 +52,9 @@ class ProposalConfig:
     density_norm: float = 1500.0
     noise_threshold: float = 0.2
     kernel_radius_cells: float = 2.0
-    scales: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)  # ciwt: 1..10 (0.5 separates thin neighbours)
+    scales: tuple[float, ...] = (0.5, 1.0, 2.0)  # ciwt: 1..10 (0.5 separates thin neighbours)
     support_threshold: float = 0.02
+    coarse_sigma_cells: float = 2.0  # passes with both sigmas >= this run on a 2x coarser grid
     min_component_cells: int = 10
     quickshift: bool = True
     min_points: int = 100  # at KITTI focal length; scaled by (fx / 721.5)^2, floor 15
@@ -232,19 +233,33 @@ class GroundGridProposals:
         return np.minimum(1.0, c.max_object_m / np.maximum(size, 1e-6))
 
     def cluster_pass(self, grid: _Grid, sigma: tuple[float, float], min_pts: int) -> _Clusters:
-        """Candidate clusters of one blur pass (components and their quick-shift modes)."""
+        """Candidate clusters of one blur pass (components and their quick-shift modes).
+
+        Passes whose kernel is wide (both sigmas >= ``coarse_sigma_cells``) run on a 2x coarser
+        copy of the density map (mean of 2x2 cells, sigma halved); their labels are mapped back
+        to the fine cells, which still define the clusters' points and boxes.
+        """
         c = self.config
-        blurred = cv2.GaussianBlur(grid.density, (0, 0), sigmaX=sigma[0], sigmaY=sigma[1],
+        coarse = min(sigma) >= c.coarse_sigma_cells
+        density = grid.density
+        if coarse:
+            rows, cols = density.shape
+            density = cv2.resize(density[:rows // 2 * 2, :cols // 2 * 2], (cols // 2, rows // 2),
+                                 interpolation=cv2.INTER_AREA)
+            sigma = (sigma[0] / 2, sigma[1] / 2)
+        blurred = cv2.GaussianBlur(density, (0, 0), sigmaX=sigma[0], sigmaY=sigma[1],
                                    borderType=cv2.BORDER_CONSTANT)
         support = blurred > c.support_threshold
         _, comp, stats, _ = cv2.connectedComponentsWithStats(support.astype(np.uint8), connectivity=8)
-        big = stats[:, cv2.CC_STAT_AREA] >= c.min_component_cells
+        big = stats[:, cv2.CC_STAT_AREA] >= (c.min_component_cells / 4 if coarse else c.min_component_cells)
         big[0] = False
-        labels = np.where(big[comp], comp, 0).reshape(-1)
+        labels = np.where(big[comp], comp, 0)
         groups = [labels]
         if c.quickshift:
-            groups.append(_quickshift_modes(blurred, (labels > 0).reshape(blurred.shape)))
-        return _clusters_from_labels(grid, groups, min_pts, c.min_box_density * c.stride**-2)
+            groups.append(_quickshift_modes(blurred, labels > 0).reshape(labels.shape))
+        if coarse:
+            groups = [_upsample_labels(g, grid.density.shape) for g in groups]
+        return _clusters_from_labels(grid, [g.reshape(-1) for g in groups], min_pts, c.min_box_density * c.stride**-2)
 
     def _observations(self, frame: FrameData, grid: _Grid, merged: list[list[IntArray]],
                       scores: npt.NDArray[np.float64]) -> list[Observation]:
@@ -257,6 +272,15 @@ class GroundGridProposals:
         return self.builder.build_many(frame, pixel_sets, scores[order].tolist(), limit=self.config.max_proposals,
                                        close_px=self.config.mask_closing_px * self.config.stride,
                                        trim_px=int(round(self.config.edge_trim_px * frame.calibration.fx / F_REF)))
+
+
+def _upsample_labels(labels: IntArray, shape: tuple[int, int]) -> IntArray:
+    """Coarse (r, c) labels to a fine (rows, cols) grid: fine cell (i, j) takes label (i // 2, j // 2)."""
+    rows, cols = shape
+    fine = np.zeros(shape, np.int64)
+    up = np.repeat(np.repeat(labels, 2, axis=0), 2, axis=1)
+    fine[:up.shape[0], :up.shape[1]] = up[:rows, :cols]
+    return fine
 
 
 def _cell_extremes(cell: IntArray, prow: IntArray, pcol: IntArray, start: IntArray, n_cells: int) -> dict[str, IntArray]:

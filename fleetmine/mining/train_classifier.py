@@ -44,7 +44,7 @@ class TrainConfig:
     kind: str = "kitti"
     domains: tuple[str, ...] = ("default", "dusk", "default", "overcast_blue", "default", "sunny_worn")
     copies: int = 2  # jittered crops per object
-    epochs: int = 12
+    epochs: int = 16
     batch_size: int = 64
     lr: float = 3e-3
     min_visible: float = 0.3
