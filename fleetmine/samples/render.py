@@ -26,6 +26,8 @@ __all__ = ["Layers", "View", "render", "shadows_at", "visible_objects"]
 
 F32 = npt.NDArray[np.float32]
 NEAR = 0.1
+WALL_RANGE = 400.0
+"""Walls farther than this (m) are not drawn (long drives have kilometres of facades)."""
 _PAIRS = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)])
 
 
@@ -347,8 +349,11 @@ def render(world: World, view: View, pose: npt.NDArray[np.float64], time_s: floa
     bank = texture_bank(domain.texture_style)
     cv = _Canvas(view, np.asarray(pose, dtype=np.float64), domain, bank)
     _draw_planes(cv, world)
-    for wall in sorted(world.walls, key=lambda w: _wall_distance(w, cv.C)):
-        _draw_wall(cv, wall)
+    walls = sorted((_wall_distance(w, cv.C), i) for i, w in enumerate(world.walls))
+    for dist, i in walls:
+        if dist > WALL_RANGE:
+            break
+        _draw_wall(cv, world.walls[i])
     own: dict[int, int] = {}
     for obj in visible_objects(world, _pose_of(cv), time_s):
         _draw_object(cv, obj, time_s, own)
