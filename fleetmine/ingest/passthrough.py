@@ -17,6 +17,7 @@ It relies on private fields of ``mcap.writer.Writer`` and is only used when they
 
 from __future__ import annotations
 
+import errno
 import os
 import struct
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -85,6 +86,30 @@ def _close_all(pending: list[_Pending]) -> None:
         os.close(p.fd)
 
 
+def _copy_file(out: int, p: _Pending) -> None:
+    """``p.size`` bytes of ``p.fd`` appended to ``out``: sendfile, or read/write where the file
+    systems do not support it."""
+    sent = 0
+    use_sendfile = True
+    while sent < p.size:
+        if use_sendfile:
+            try:
+                n = os.sendfile(out, p.fd, sent, p.size - sent)
+            except OSError as err:
+                if err.errno not in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
+                    raise
+                use_sendfile = False
+                continue
+        else:
+            block = os.pread(p.fd, min(p.size - sent, 1 << 20), sent)
+            n = len(block)
+            if n:
+                os.write(out, block)  # regular files: a full write
+        if n == 0:
+            raise IngestError(f"{p.path!r} shrank while it was being written ({sent} of {p.size} bytes).")
+        sent += n
+
+
 def _send_chunk(fd: int, chunk: _Chunk, pending: list[_Pending]) -> Any:
     """Write one chunk and its message indexes at the end of ``fd`` (runs on the sender thread:
     sendfile and writev release the GIL, so the next chunk is prepared meanwhile). Returns the
@@ -99,12 +124,7 @@ def _send_chunk(fd: int, chunk: _Chunk, pending: list[_Pending]) -> Any:
             heads.append(p.head)
             os.writev(fd, heads)
             heads = []
-            sent = 0
-            while sent < p.size:
-                n = os.sendfile(fd, p.fd, sent, p.size - sent)
-                if n == 0:
-                    raise IngestError(f"{p.path!r} shrank while it was being written ({sent} of {p.size} bytes).")
-                sent += n
+            _copy_file(fd, p)
     finally:
         _close_all(pending)
     chunk_length = chunk.fixed_len + chunk.records_len

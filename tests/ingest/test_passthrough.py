@@ -91,3 +91,18 @@ def test_many_tiny_files_do_not_exhaust_file_descriptors(tmp_path: Path) -> None
     finally:
         resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
     assert summary.frames["/cam_left/image"] == 300
+
+
+def test_read_write_fallback_where_sendfile_is_unsupported(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+
+    def no_sendfile(*args: object) -> int:
+        raise OSError(errno.EINVAL, "sendfile not supported here")
+
+    tree = write_kitti(tmp_path / "raw", frames=2, oxts=False, velodyne=False)
+    monkeypatch.setattr(os, "sendfile", no_sendfile)
+    out = tmp_path / "d.mcap"
+    ingest_path(tree.drive, out)
+    with RecordingReader(out) as reader:
+        assert [im.data for im in reader.images("cam_left")] == tree.images["image_02"]
+    assert [p for p in validate(out) if p.severity == "error"] == []
