@@ -69,15 +69,18 @@ def upload_cmd(
     Uploading the same bytes twice is one job. Without a reachable router the job is still
     recorded; the workers' periodic sweep finds it.
     """
-    transport = None if no_zenoh else Transport(_settings(zenoh_file, connect))
-    led = open_ledger(ledger)
+    transport = None
+    led = None
     try:
+        transport = None if no_zenoh else Transport(_settings(zenoh_file, connect))
+        led = open_ledger(ledger)
         result = upload(log_path, vehicle=vehicle, store=open_store(store), ledger=led, transport=transport,
                         processor=processor)
     except FleetmineError as err:
         raise _fail(err) from err
     finally:
-        led.close()
+        if led is not None:
+            led.close()
         if transport is not None:
             transport.close()
     ann = result.announcement
@@ -184,14 +187,17 @@ def status_cmd(
     alive_within: float = typer.Option(30.0, "--alive-within", help="A worker heartbeating this recently is alive."),
 ) -> None:
     """Jobs by state, workers alive, throughput, and failures with their errors."""
-    transport = Transport(_settings(zenoh_file, connect)) if (zenoh_file or connect) else None
-    led = open_ledger(ledger)
+    transport = None
+    led = None
     try:
+        transport = Transport(_settings(zenoh_file, connect)) if (zenoh_file or connect) else None
+        led = open_ledger(ledger)
         status = collect_status(led, transport=transport, alive_within_s=alive_within)
     except FleetmineError as err:
         raise _fail(err) from err
     finally:
-        led.close()
+        if led is not None:
+            led.close()
         if transport is not None:
             transport.close()
     if as_json:

@@ -1,0 +1,271 @@
+"""Fleet worker-pool benchmark: dispatch rate, upload-to-result latency, scaling, takeover times.
+
+    .venv/bin/python benchmarks/fleet.py [--jobs 300] [--cpu-jobs 12] [--spin-rounds 40]
+                                         [--lease 2.0] [--zenoh-lease-ms 1000] [--workdir DIR]
+
+Everything runs on 127.0.0.1: a Python zenoh router (this process), worker subprocesses
+(``python -m fleetmine.fleet worker``), a SQLite ledger and a folder store in a temp dir.
+
+1. Dispatch: ``--jobs`` no-op jobs are put into the ledger while one worker idles; the rate is
+   (jobs - 1) / (last finish - first finish) from the ledger's clock. Baseline, same run: the
+   bare ledger claim + commit round trip in this process (no store, no zenoh, no processes).
+2. Latency: a small raw KITTI drive (4 synthetic frames) uploaded to a warm ``mine`` worker,
+   timed from the upload call to the ``done`` event on zenoh (median of 3); skipped with a
+   message when fleetmine.mining cannot be imported.
+3. Scaling: ``--cpu-jobs`` CPU-bound ``spin`` jobs with 1 worker, then with 2; the throughput
+   ratio (target >= 1.7x on 2 cores).
+4. Takeover: a 20 s ``sleep`` job's worker is SIGKILLed (then, separately, SIGSTOPped); the time
+   until a second worker holds the job (epoch 2), with the configured job and zenoh leases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from fleetmine.fleet.ledger import Ledger, open_ledger
+from fleetmine.fleet.model import Announcement, JobEvent, JobState
+from fleetmine.fleet.store import open_store
+from fleetmine.fleet.transport import Transport, ZenohSettings, open_router, router_locators
+from fleetmine.fleet.upload import upload
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class Bench:
+    """One benchmark environment: router, ledger, store, worker subprocesses."""
+
+    def __init__(self, root: Path, args: argparse.Namespace) -> None:
+        self.root, self.args = root, args
+        router = ZenohSettings(mode="router", listen=("tcp/127.0.0.1:0",), lease_ms=args.zenoh_lease_ms)
+        self.router = open_router(router)
+        self.endpoint = router_locators(self.router)[0]
+        self.client = ZenohSettings(connect=(self.endpoint,), lease_ms=args.zenoh_lease_ms)
+        self.cfg = root / "zenoh.toml"
+        self.cfg.write_text(f'[zenoh]\nconnect = ["{self.endpoint}"]\nlease_ms = {args.zenoh_lease_ms}\n')
+        self.procs: list[subprocess.Popen[bytes]] = []
+        self.events: list[tuple[float, JobEvent]] = []
+        self.monitor = Transport(self.client, subscriptions=(("fleet/jobs/*/done", self._on_done),))
+        self.monitor.ensure()
+        self.n = 0
+        self.started = 0
+
+    def _on_done(self, _key: str, payload: bytes) -> None:
+        self.events.append((time.monotonic(), JobEvent.decode(payload)))
+
+    def fresh(self) -> tuple[Ledger, str, Path]:
+        self.n += 1
+        url = f"sqlite://{self.root / f'ledger{self.n}.db'}"
+        return open_ledger(url), url, self.root / f"store{self.n}"
+
+    def worker(self, url: str, store: Path, processor: str, *opts: str) -> subprocess.Popen[bytes]:
+        self.started += 1
+        log = open(self.root / f"worker{self.started}.log", "wb")  # noqa: SIM115 - lives with the process
+        cmd = [sys.executable, "-m", "fleetmine.fleet", "-v", "worker", "--ledger", url, "--store", str(store),
+               "--zenoh", str(self.cfg), "--processor", processor, "--lease", str(self.args.lease),
+               "--grace", "0.2", "--poll", "0.5", *opts]
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
+        self.procs.append(proc)
+        return proc
+
+    def wait_live(self, n: int, timeout_s: float = 60) -> None:
+        end = time.monotonic() + timeout_s
+        while len(self.monitor.get_live("fleet/workers/*", 0.5)) < n:
+            if time.monotonic() > end:
+                raise SystemExit(f"workers did not come up; see {self.root}/worker*.log")
+            time.sleep(0.1)
+
+    def stop_workers(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                os.kill(proc.pid, signal.SIGCONT)
+                proc.terminate()
+        for proc in self.procs:
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        self.procs.clear()
+        time.sleep(1.5)  # let the router forget their tokens
+
+    def close(self) -> None:
+        self.stop_workers()
+        self.monitor.close()
+        self.router.close()
+
+
+def _tiny_mcap(path: Path, text: str) -> Path:
+    from mcap.writer import Writer
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        cid = w.register_channel("/bench", "json", w.register_schema("bench", "jsonschema", b"{}"))
+        w.add_message(cid, log_time=1, publish_time=1, data=f'"{text}"'.encode())
+        w.finish()
+    return path
+
+
+def _fake_jobs(ledger: Ledger, store_dir: Path, n: int, processor: str, tag: str) -> list[str]:
+    store = open_store(str(store_dir))
+    ids = []
+    for i in range(n):
+        src = _tiny_mcap(store_dir.parent / f"blob-{tag}-{i}.mcap", f"{tag}{i}")
+        sha = __import__("hashlib").sha256(src.read_bytes()).hexdigest()
+        uri = store.put_file(f"logs/{sha}.mcap", src)
+        ledger.add_job(Announcement(log_id=sha, uri=uri, sha256=sha, vehicle="bench", processor=processor))
+        ids.append(sha)
+    return ids
+
+
+def _wait_settled(ledger: Ledger, n: int, timeout_s: float) -> None:
+    end = time.monotonic() + timeout_s
+    while True:
+        counts = ledger.counts()
+        if counts[JobState.DONE] + counts[JobState.FAILED] >= n:
+            return
+        if time.monotonic() > end:
+            raise SystemExit(f"only {counts} after {timeout_s} s")
+        time.sleep(0.05)
+
+
+def _span(ledger: Ledger) -> float:
+    done = [j.finished_at for j in ledger.jobs(JobState.DONE, limit=100_000) if j.finished_at]
+    return max(done) - min(done)
+
+
+def bench_baseline(root: Path, n: int) -> float:
+    ledger = open_ledger(f"sqlite://{root / 'baseline.db'}")
+    for i in range(n):
+        ledger.add_job(Announcement(log_id=f"{i:064x}", uri="u", sha256="s", vehicle="b", processor="noop"))
+    t0 = time.perf_counter()
+    for i in range(n):
+        claim = ledger.claim(f"{i:064x}", "w", 30.0)
+        ledger.commit(claim, "r")  # type: ignore[arg-type]
+    return n / (time.perf_counter() - t0)
+
+
+def bench_dispatch(b: Bench, n: int) -> float:
+    ledger, url, store = b.fresh()
+    b.worker(url, store, "noop")
+    b.wait_live(1)
+    _fake_jobs(ledger, store, n, "noop", "d")
+    _wait_settled(ledger, n, 300)
+    rate = (n - 1) / _span(ledger)
+    b.stop_workers()
+    return rate
+
+
+def bench_latency(b: Bench) -> list[float] | str:
+    try:
+        import fleetmine.mining  # noqa: F401
+        from fleetmine.samples import generate, write_kitti_raw
+    except ImportError as err:
+        return f"skipped: fleetmine.mining is not importable ({err})"
+    ledger, url, store_dir = b.fresh()
+    store = open_store(str(store_dir))
+    b.worker(url, store_dir, "mine")
+    b.wait_live(1)
+    uploader = Transport(b.client)
+    times = []
+    for seed in range(4):  # the first one warms the worker up (imports, model load)
+        drive = generate(kind="kitti", frames=4, seed=seed, size="small")
+        folder = write_kitti_raw(drive, b.root / f"raw{seed}").parent
+        t0 = time.monotonic()
+        res = upload(folder, vehicle="car1", store=store, ledger=ledger, transport=uploader)
+        log_id = res.announcement.log_id
+        end = t0 + 300
+        while not any(e.log_id == log_id for _, e in b.events) and time.monotonic() < end:
+            time.sleep(0.01)
+        done_at = next((t for t, e in b.events if e.log_id == log_id), None)
+        if done_at is None:
+            return f"failed: {ledger.get(log_id)}"
+        if seed > 0:
+            times.append(done_at - t0)
+    uploader.close()
+    b.stop_workers()
+    return times
+
+
+def bench_scaling(b: Bench, jobs: int, rounds: int) -> tuple[float, float]:
+    rates = []
+    for workers in (1, 2):
+        ledger, url, store = b.fresh()
+        for _ in range(workers):
+            b.worker(url, store, "spin", "--option", f"rounds={rounds}")
+        b.wait_live(workers)
+        t0 = time.monotonic()
+        _fake_jobs(ledger, store, jobs, "spin", f"s{workers}")
+        _wait_settled(ledger, jobs, 600)
+        rates.append(jobs / (time.monotonic() - t0))
+        self_load = os.getloadavg()[0]
+        print(f"  spin with {workers} worker(s): {rates[-1]:.2f} jobs/s (load average {self_load:.1f})")
+        b.stop_workers()
+    return rates[0], rates[1]
+
+
+def bench_takeover(b: Bench, fault: signal.Signals) -> float:
+    ledger, url, store = b.fresh()
+    pids = [b.worker(url, store, "sleep", "--option", "seconds=20", "--option", "steps=200") for _ in range(2)]
+    b.wait_live(2)
+    [log_id] = _fake_jobs(ledger, store, 1, "sleep", f"t{fault.name}")
+    while (job := ledger.get(log_id)) is None or job.state is not JobState.RUNNING:
+        time.sleep(0.01)
+    time.sleep(0.5)
+    owner = ledger.get(log_id).owner or ""
+    victim = next(p for p in pids if owner.split("-")[-2] == str(p.pid))
+    t0 = time.monotonic()
+    victim.send_signal(fault)
+    while ledger.get(log_id).epoch < 2:
+        if time.monotonic() - t0 > 60:
+            raise SystemExit("no takeover within 60 s")
+        time.sleep(0.01)
+    took = time.monotonic() - t0
+    b.stop_workers()
+    return took
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jobs", type=int, default=300)
+    parser.add_argument("--cpu-jobs", type=int, default=12)
+    parser.add_argument("--spin-rounds", type=int, default=40)
+    parser.add_argument("--lease", type=float, default=2.0, help="job lease, s")
+    parser.add_argument("--zenoh-lease-ms", type=int, default=1000)
+    parser.add_argument("--workdir", type=Path, default=None)
+    args = parser.parse_args()
+    root = Path(tempfile.mkdtemp(prefix="fleet-bench-", dir=args.workdir))
+    b = Bench(root, args)
+    try:
+        base = bench_baseline(root, 500)
+        rate = bench_dispatch(b, args.jobs)
+        print(f"dispatch (no-op jobs, 1 worker, SQLite): {rate:.1f} jobs/s; bare ledger claim+commit "
+              f"{base:.0f}/s in-process; ratio {rate / base:.3f}")
+        lat = bench_latency(b)
+        if isinstance(lat, str):
+            print(f"upload-to-result latency (mine, 4-frame raw KITTI): {lat}")
+        else:
+            print(f"upload-to-result latency (mine, 4-frame raw KITTI, warm worker): median "
+                  f"{statistics.median(lat):.2f} s over {len(lat)} ({', '.join(f'{x:.2f}' for x in lat)})")
+        one, two = bench_scaling(b, args.cpu_jobs, args.spin_rounds)
+        print(f"CPU-bound spin jobs: 1 worker {one:.2f} jobs/s, 2 workers {two:.2f} jobs/s; "
+              f"ratio {two / one:.2f}x (target >= 1.7x on {os.cpu_count()} cores)")
+        for fault in (signal.SIGKILL, signal.SIGSTOP):
+            took = bench_takeover(b, fault)
+            print(f"takeover after {fault.name}: {took:.2f} s (job lease {args.lease} s, "
+                  f"zenoh lease {args.zenoh_lease_ms} ms)")
+    finally:
+        b.close()
+
+
+if __name__ == "__main__":
+    threading.current_thread().name = "bench"
+    main()

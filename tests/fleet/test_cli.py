@@ -1,0 +1,77 @@
+"""The commands as a user runs them: ``pool`` (router + workers), ``upload``, ``status``, help."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+from pathlib import Path
+
+import fleet_helpers as fh
+import pytest
+from typer.testing import CliRunner
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _pool_settings(tmp: Path) -> tuple[Path, Path, str]:
+    endpoint = f"tcp/127.0.0.1:{fh.free_port()}"
+    files = fh.zenoh_files(tmp, endpoint)
+    worker = files["worker"].read_text().split("\n", 1)[1]
+    pool = tmp / "pool.toml"  # the router's dictionary plus the credentials its workers use
+    pool.write_text(files["router"].read_text() + "".join(l + "\n" for l in worker.splitlines()
+                                                            if l.startswith(("user", "password_file"))))
+    return pool, files["uploader"], endpoint
+
+
+def test_pool_upload_status_and_graceful_stop(tmp_path: Path) -> None:
+    pool_cfg, uploader_cfg, endpoint = _pool_settings(tmp_path)
+    ledger, store = f"sqlite://{tmp_path / 'ledger.db'}", str(tmp_path / "store")
+    env = fh.subprocess_env({})
+    log = open(tmp_path / "pool.log", "wb")  # noqa: SIM115
+    pool = subprocess.Popen(fh.fleet_cmd("pool", "--ledger", ledger, "--store", store, "--workers", "2",
+                                         "--zenoh", str(pool_cfg), "--processor", "checksum", "--lease", "2",
+                                         "--poll", "0.5"), stdout=log, stderr=subprocess.STDOUT, env=env)
+    try:
+        from fleetmine.fleet.transport import Transport, load_settings
+
+        monitor = Transport(load_settings(tmp_path / "monitor.toml"), retry_s=0.2)
+        fh.wait_until(monitor.ensure, 60, "the pool's router")
+        fh.wait_until(lambda: len(monitor.get_live("fleet/workers/*", 0.5)) == 2, 60, "the pool's workers")
+        good = fh.write_mcap(tmp_path / "a.mcap", 1)
+        bad = fh.write_truncated(tmp_path / "b.mcap", 2)
+        for path in (good, good, bad):
+            out = subprocess.run(fh.fleet_cmd("upload", str(path), "--vehicle", "car7", "--ledger", ledger,
+                                              "--store", store, "--zenoh", str(uploader_cfg), "--processor", "checksum"),
+                                 capture_output=True, env=env, timeout=60, check=True).stdout.decode()
+            assert "announced" in out
+        def status() -> dict:  # type: ignore[type-arg]
+            out = subprocess.run(fh.fleet_cmd("status", "--ledger", ledger, "--json"), capture_output=True,
+                                 env=env, timeout=60, check=True)
+            return json.loads(out.stdout)
+        fh.wait_until(lambda: status()["counts"]["done"] == 1 and status()["counts"]["failed"] == 1, 60, "results")
+        assert "truncated" in status()["failures"][0]["error"]
+        monitor.close()
+    finally:
+        pool.send_signal(signal.SIGTERM)
+        rc = pool.wait(30)
+        log.close()
+    assert rc == 0, (tmp_path / "pool.log").read_text()[-3000:]
+
+
+def test_help_of_every_command() -> None:
+    from fleetmine.fleet.cli import standalone
+
+    runner = CliRunner()
+    for command in ("upload", "worker", "status", "pool"):
+        result = runner.invoke(standalone(), [command, "--help"])
+        assert result.exit_code == 0 and "--ledger" in result.output, result.output
+
+
+def test_upload_of_a_missing_ledger_folder_is_a_clear_error(tmp_path: Path) -> None:
+    from fleetmine.fleet.cli import standalone
+
+    log = fh.write_mcap(tmp_path / "a.mcap", 1)
+    result = CliRunner().invoke(standalone(), ["upload", str(log), "--vehicle", "v", "--no-zenoh",
+                                               "--ledger", f"sqlite://{tmp_path}/no/ledger.db", "--store", str(tmp_path / "s")])
+    assert result.exit_code == 1 and "does not exist" in result.stderr
