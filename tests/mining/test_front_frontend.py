@@ -80,3 +80,22 @@ def test_config_from_mapping():
         FrontEndConfig(egomotion="gps")
     with pytest.raises(MiningError, match="needs a pose source"):
         FrontEnd(FrontEndConfig(egomotion="tf"))
+
+
+def test_rgbd_frames_from_the_synthetic_airport():
+    samples = pytest.importorskip("fleetmine.samples")
+    from fleetmine.core.frames import Image, RGBDFrame
+
+    drive = samples.generate(kind="rgbd", frames=2, seed=3, size="small")
+    fe = FrontEnd(FrontEndConfig(egomotion="vo", classifier="uniform"), calibration=drive.calibration)
+    for i, f in enumerate(drive.frames()):
+        t = f.timestamp_ns
+        frame = RGBDFrame(log_time_ns=t, calibration=drive.calibration,
+                          color=Image.from_array(f.left, camera="rgbd_front", log_time_ns=t, encoding="rgb8"),
+                          depth=Image.from_array(f.depth_m, camera="rgbd_front", log_time_ns=t, encoding="32FC1"))
+        data, obs = fe.process(frame, i)
+        normal, offset = f.ground_plane
+        assert data.baseline == 0.0 and data.disparity_sigma_px == 0.0
+        assert data.ground is not None and abs(data.ground.offset - offset) < 0.05
+        assert len(obs) > 0 and all(np.isfinite(o.covariance).all() for o in obs)
+    assert np.linalg.norm(data.pose[:3, 3]) < 1.0  # a walking-speed camera moves centimetres per frame
