@@ -81,6 +81,14 @@ def _prepare_chunk(pending: list[_Pending], prefix: bytes) -> _Chunk:
     return _Chunk(header=header, fixed_len=9 + len(body), records_len=pos, start=start, end=end, offsets=offsets)
 
 
+def _write_all(fd: int, parts: list[bytes]) -> None:
+    """writev, finishing a short write (possible when a signal or a full disk interrupts it)."""
+    done = os.writev(fd, parts)
+    data = b"".join(parts)
+    while done < len(data):
+        done += os.write(fd, data[done:])
+
+
 def _close_all(pending: list[_Pending]) -> None:
     for p in pending:
         os.close(p.fd)
@@ -104,7 +112,7 @@ def _copy_file(out: int, p: _Pending) -> None:
             block = os.pread(p.fd, min(p.size - sent, 1 << 20), sent)
             n = len(block)
             if n:
-                os.write(out, block)  # regular files: a full write
+                _write_all(out, [block])
         if n == 0:
             raise IngestError(f"{p.path!r} shrank while it was being written ({sent} of {p.size} bytes).")
         sent += n
@@ -122,7 +130,7 @@ def _send_chunk(fd: int, chunk: _Chunk, pending: list[_Pending]) -> Any:
         heads = [chunk.header]
         for p in pending:
             heads.append(p.head)
-            os.writev(fd, heads)
+            _write_all(fd, heads)
             heads = []
             _copy_file(fd, p)
     finally:
@@ -134,7 +142,7 @@ def _send_chunk(fd: int, chunk: _Chunk, pending: list[_Pending]) -> Any:
         index_offsets[cid] = index_offset + builder.count
         MessageIndex(channel_id=cid, records=records).write(builder)
     index_bytes = builder.end()
-    os.write(fd, index_bytes)
+    _write_all(fd, [index_bytes])
     return ChunkIndex(message_start_time=chunk.start, message_end_time=chunk.end, chunk_start_offset=chunk_offset,
                       chunk_length=chunk_length, message_index_offsets=index_offsets,
                       message_index_length=len(index_bytes), compression="", compressed_size=chunk.records_len,
