@@ -16,6 +16,22 @@ from rich.table import Table
 from fleetmine.core.check import validate
 
 
+_DEMO_OUTPUTS = ("kitti_raw", "ground_truth", "drive.mcap", "mined")
+
+
+def _clear_previous_run(out: Path) -> None:
+    """Remove what an earlier demo wrote into ``out`` (only those names), so the demo re-runs."""
+    import shutil
+
+    out.mkdir(parents=True, exist_ok=True)
+    for name in _DEMO_OUTPUTS:
+        path = out / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
+
+
 def _step(console: Console, title: str) -> float:
     console.rule(f"[bold]{title}")
     return time.perf_counter()
@@ -29,22 +45,20 @@ def demo(
 ) -> None:
     """Generate a seeded synthetic KITTI-like drive and run ingest, check and mining on it."""
     from fleetmine.ingest import ingest_path
-    from fleetmine.samples import generate, write_ground_truth, write_kitti_raw
+    from fleetmine.samples import GroundTruthSink, KittiRawSink, feed, generate
 
     console = Console()
-    out.mkdir(parents=True, exist_ok=True)
+    _clear_previous_run(out)
     outputs: list[tuple[str, Path]] = []
 
     t0 = _step(console, f"1. synthetic world: {frames} {size} frames, seed {seed}")
     drive = generate(kind="kitti", frames=frames, seed=seed, size=size)
-    drive_dir = write_kitti_raw(drive, out / "kitti_raw")
-    gt_dir = write_ground_truth(drive, out / "ground_truth")
+    drive_dir, gt_dir = feed(drive, [KittiRawSink(drive, out / "kitti_raw"), GroundTruthSink(drive, out / "ground_truth")])
     outputs += [("KITTI Raw drive", drive_dir), ("ground truth", gt_dir)]
     console.print(f"rendered and written in {time.perf_counter() - t0:.1f} s")
 
     t0 = _step(console, "2. ingest KITTI Raw -> unified MCAP")
     mcap_path = out / "drive.mcap"
-    mcap_path.unlink(missing_ok=True)
     summary = ingest_path(drive_dir, mcap_path, vehicle="demo-car")
     outputs.append(("unified MCAP", mcap_path))
     console.print(f"{sum(summary.frames.values())} messages in {time.perf_counter() - t0:.1f} s")
