@@ -98,7 +98,8 @@ class CropCNNClassifier:
 
     name = "crop_cnn"
 
-    def __init__(self, weights: str | Path | None = None, *, batch_size: int = 128, top_k: int | None = 100) -> None:
+    def __init__(self, weights: str | Path | None = None, *, batch_size: int = 128, top_k: int | None = 100,
+                 threads: int | None = 1) -> None:
         import torch
 
         path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
@@ -117,6 +118,7 @@ class CropCNNClassifier:
         self.std = torch.tensor(data.get("std", [0.25, 0.25, 0.25]), dtype=torch.float32).view(1, 3, 1, 1)
         self.batch_size = batch_size
         self.top_k = top_k
+        self.threads = threads
         self.accuracy = data.get("accuracy")
 
     def predict_crops(self, crops: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64]:
@@ -126,10 +128,16 @@ class CropCNNClassifier:
         if len(crops) == 0:
             return np.zeros((0, len(self.classes) + 1))
         outs = []
-        with torch.inference_mode():
-            for i in range(0, len(crops), self.batch_size):
-                x = torch.from_numpy(crops[i:i + self.batch_size]).permute(0, 3, 1, 2).float().div_(255.0)
-                outs.append(torch.softmax(self.model((x - self.mean) / self.std), dim=1).numpy())
+        previous = torch.get_num_threads()
+        if self.threads is not None:  # small convolutions run fastest on one thread (measured 5x on 2 busy cores)
+            torch.set_num_threads(self.threads)
+        try:
+            with torch.inference_mode():
+                for i in range(0, len(crops), self.batch_size):
+                    x = torch.from_numpy(crops[i:i + self.batch_size]).permute(0, 3, 1, 2).float().div_(255.0)
+                    outs.append(torch.softmax(self.model((x - self.mean) / self.std), dim=1).numpy())
+        finally:
+            torch.set_num_threads(previous)
         return np.concatenate(outs).astype(np.float64)
 
     def classify(self, frame: FrameData, observations: Sequence[Observation]) -> npt.NDArray[np.float64]:

@@ -14,7 +14,7 @@ from typing import Any
 from fleetmine.core.errors import MiningError
 from fleetmine.mining.classify import load_checkpoint
 
-__all__ = ["COCO_CATEGORIES", "load_detection_model"]
+__all__ = ["load_detection_model"]
 
 DETECTION_ARCHS = {
     "maskrcnn_resnet50_fpn", "maskrcnn_resnet50_fpn_v2", "fasterrcnn_resnet50_fpn", "fasterrcnn_resnet50_fpn_v2",
@@ -27,9 +27,6 @@ def _coco_categories() -> tuple[str, ...]:
     from torchvision.models.detection import FasterRCNN_ResNet50_FPN_Weights
 
     return tuple(FasterRCNN_ResNet50_FPN_Weights.COCO_V1.meta["categories"])
-
-
-COCO_CATEGORIES: tuple[str, ...] = ()  # filled lazily by categories_for (torchvision import is heavy)
 
 
 def _state_dict(data: Mapping[str, Any], path: Path) -> Mapping[str, Any]:
