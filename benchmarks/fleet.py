@@ -12,8 +12,9 @@ Everything runs on 127.0.0.1: a Python zenoh router (this process), worker subpr
 2. Latency: a small raw KITTI drive (4 synthetic frames) uploaded to a warm ``mine`` worker,
    timed from the upload call to the ``done`` event on zenoh (median of 3); skipped with a
    message when fleetmine.mining cannot be imported.
-3. Scaling: ``--cpu-jobs`` CPU-bound ``spin`` jobs with 1 worker, then with 2; the throughput
-   ratio (target >= 1.7x on 2 cores).
+3. Scaling: ``--cpu-jobs`` CPU-bound ``spin`` jobs with 1 worker, then with 2; the steady-state
+   throughput ratio (target >= 1.7x on 2 cores). Baseline, same run: the same work in 1 vs 2
+   bare processes, which shows what the cores give at that moment on a shared machine.
 4. Takeover: a 20 s ``sleep`` job's worker is SIGKILLed (then, separately, SIGSTOPped); the time
    until a second worker holds the job (epoch 2), with the configured job and zenoh leases.
 """
@@ -195,19 +196,40 @@ def bench_latency(b: Bench) -> list[float] | str:
     return times
 
 
+def _spin(rounds: int) -> None:
+    acc = 0
+    for _ in range(rounds):
+        for i in range(100_000):
+            acc = (acc * 31 + i) & 0xFFFFFFFF
+
+
+def machine_scaling(jobs: int, rounds: int) -> float:
+    """Baseline, same run: the same spin work in 1 vs 2 bare processes (what the cores allow now)."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    rates = []
+    for procs in (1, 2):
+        with ctx.Pool(procs) as pool:
+            pool.map(_spin, [1] * procs, chunksize=1)  # started and warm before the clock runs
+            t0 = time.monotonic()
+            pool.map(_spin, [rounds] * jobs, chunksize=1)
+            rates.append(jobs / (time.monotonic() - t0))
+    return rates[1] / rates[0]
+
+
 def bench_scaling(b: Bench, jobs: int, rounds: int) -> tuple[float, float]:
+    """Steady-state throughput, (jobs - 1) / (last finish - first finish), with 1 then 2 workers."""
     rates = []
     for workers in (1, 2):
         ledger, url, store = b.fresh()
         for _ in range(workers):
             b.worker(url, store, "spin", "--option", f"rounds={rounds}")
         b.wait_live(workers)
-        t0 = time.monotonic()
         _fake_jobs(ledger, store, jobs, "spin", f"s{workers}")
         _wait_settled(ledger, jobs, 600)
-        rates.append(jobs / (time.monotonic() - t0))
-        self_load = os.getloadavg()[0]
-        print(f"  spin with {workers} worker(s): {rates[-1]:.2f} jobs/s (load average {self_load:.1f})")
+        rates.append((jobs - 1) / _span(ledger))
+        print(f"  spin with {workers} worker(s): {rates[-1]:.2f} jobs/s (load average {os.getloadavg()[0]:.1f})")
         b.stop_workers()
     return rates[0], rates[1]
 
@@ -233,35 +255,54 @@ def bench_takeover(b: Bench, fault: signal.Signals) -> float:
     return took
 
 
+def _print_dispatch(b: Bench, root: Path, args: argparse.Namespace) -> None:
+    base = bench_baseline(root, 500)
+    rate = bench_dispatch(b, args.jobs)
+    print(f"dispatch (no-op jobs, 1 worker, SQLite): {rate:.1f} jobs/s; bare ledger claim+commit "
+          f"{base:.0f}/s in-process; ratio {rate / base:.3f}")
+
+
+def _print_latency(b: Bench) -> None:
+    lat = bench_latency(b)
+    if isinstance(lat, str):
+        print(f"upload-to-result latency (mine, 4-frame raw KITTI): {lat}")
+    else:
+        print(f"upload-to-result latency (mine, 4-frame raw KITTI, warm worker): median "
+              f"{statistics.median(lat):.2f} s over {len(lat)} ({', '.join(f'{x:.2f}' for x in lat)})")
+
+
+def _print_scaling(b: Bench, args: argparse.Namespace) -> None:
+    one, two = bench_scaling(b, args.cpu_jobs, args.spin_rounds)
+    bare = machine_scaling(args.cpu_jobs, args.spin_rounds)
+    print(f"CPU-bound spin jobs: 1 worker {one:.2f} jobs/s, 2 workers {two:.2f} jobs/s; ratio {two / one:.2f}x "
+          f"(target >= 1.7x on {os.cpu_count()} cores); bare processes 1 vs 2 right now: {bare:.2f}x, "
+          f"so the pool keeps {two / one / bare:.0%} of what the cores give")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jobs", type=int, default=300)
-    parser.add_argument("--cpu-jobs", type=int, default=12)
-    parser.add_argument("--spin-rounds", type=int, default=40)
+    parser.add_argument("--cpu-jobs", type=int, default=24)
+    parser.add_argument("--spin-rounds", type=int, default=60)
     parser.add_argument("--lease", type=float, default=2.0, help="job lease, s")
     parser.add_argument("--zenoh-lease-ms", type=int, default=1000)
     parser.add_argument("--workdir", type=Path, default=None)
+    parser.add_argument("--only", choices=["dispatch", "latency", "scaling", "takeover"], default=None)
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="fleet-bench-", dir=args.workdir))
     b = Bench(root, args)
     try:
-        base = bench_baseline(root, 500)
-        rate = bench_dispatch(b, args.jobs)
-        print(f"dispatch (no-op jobs, 1 worker, SQLite): {rate:.1f} jobs/s; bare ledger claim+commit "
-              f"{base:.0f}/s in-process; ratio {rate / base:.3f}")
-        lat = bench_latency(b)
-        if isinstance(lat, str):
-            print(f"upload-to-result latency (mine, 4-frame raw KITTI): {lat}")
-        else:
-            print(f"upload-to-result latency (mine, 4-frame raw KITTI, warm worker): median "
-                  f"{statistics.median(lat):.2f} s over {len(lat)} ({', '.join(f'{x:.2f}' for x in lat)})")
-        one, two = bench_scaling(b, args.cpu_jobs, args.spin_rounds)
-        print(f"CPU-bound spin jobs: 1 worker {one:.2f} jobs/s, 2 workers {two:.2f} jobs/s; "
-              f"ratio {two / one:.2f}x (target >= 1.7x on {os.cpu_count()} cores)")
-        for fault in (signal.SIGKILL, signal.SIGSTOP):
-            took = bench_takeover(b, fault)
-            print(f"takeover after {fault.name}: {took:.2f} s (job lease {args.lease} s, "
-                  f"zenoh lease {args.zenoh_lease_ms} ms)")
+        if args.only in (None, "dispatch"):
+            _print_dispatch(b, root, args)
+        if args.only in (None, "latency"):
+            _print_latency(b)
+        if args.only in (None, "scaling"):
+            _print_scaling(b, args)
+        if args.only in (None, "takeover"):
+            for fault in (signal.SIGKILL, signal.SIGSTOP):
+                took = bench_takeover(b, fault)
+                print(f"takeover after {fault.name}: {took:.2f} s (job lease {args.lease} s, "
+                      f"zenoh lease {args.zenoh_lease_ms} ms)")
     finally:
         b.close()
 
