@@ -23,7 +23,7 @@ from fleetmine.core.frames import RGBDFrame, StereoFrame
 from fleetmine.mining.classify import DEFAULT_WEIGHTS, UniformClassifier, make_classifier
 from fleetmine.mining.depth import DepthConfig, StereoDepth, depth_from_rgbd, point_cloud, to_grey
 from fleetmine.mining.egomotion import OdometryConfig, PoseSource, VisualOdometry
-from fleetmine.mining.ground import GroundConfig, GroundEstimator
+from fleetmine.mining.ground import GroundConfig, GroundEstimator, vdisparity_pitch_height
 from fleetmine.mining.observations import GeometryFilter
 from fleetmine.mining.proposals import ProposalConfig, make_proposal_generator, options_into
 from fleetmine.mining.types import Classifier, FrameData, Observation, ProposalGenerator
@@ -135,6 +135,7 @@ class FrontEnd:
         self.classifier = _make_classifier(self.config)
         self._vo: VisualOdometry | None = None
         self.timings: dict[str, float] = dict.fromkeys(STEPS, 0.0)
+        self._reference_height: float | None = None
         self.frames = 0
 
     @contextmanager
@@ -157,6 +158,7 @@ class FrontEnd:
             with self._timed("depth"):
                 disparity = self.stereo.disparity(left, right, focal_baseline=rig.focal_baseline)
                 depth = self.stereo.depth_from_disparity(disparity, rig.focal_baseline)
+            self._reference_height = self._vdisparity_height(disparity, rig)
             return left, depth, rig.left, frame.left.camera, rig.baseline
         if isinstance(frame, RGBDFrame):
             with self._timed("decode"):
@@ -168,8 +170,16 @@ class FrontEnd:
                 c = self.config.depth
                 depth = depth_from_rgbd(frame, min_depth_m=c.min_depth_m, max_depth_m=c.max_depth_m)
             calibration = self.calibration or frame.calibration
+            self._reference_height = None
             return image, depth, calibration, frame.color.camera, 0.0
         raise MiningError(f"the front end takes StereoFrame or RGBDFrame, not {type(frame).__name__}.")
+
+    def _vdisparity_height(self, disparity: np.ndarray, rig: StereoRig) -> float | None:
+        if not self.config.ground.vdisparity_check:
+            return None
+        found = vdisparity_pitch_height(disparity, fy=rig.left.fy, cy=rig.left.cy, baseline=rig.baseline,
+                                        max_disparity=self.stereo.num_disparities(rig.focal_baseline))
+        return None if found is None else found[1]
 
     def _pose(self, timestamp_ns: int, image: np.ndarray, depth: np.ndarray, calibration: CameraCalibration) -> np.ndarray:
         if self.pose_source is not None:
@@ -185,7 +195,7 @@ class FrontEnd:
         image, depth, calibration, camera, baseline = self._depth(frame)
         with self._timed("ground"):
             points = point_cloud(depth, calibration)
-            plane = self.ground.update(points)
+            plane = self.ground.update(points, reference_height_m=self._reference_height)
         with self._timed("egomotion"):
             pose = self._pose(frame.log_time_ns, image, depth, calibration)
         data = FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,

@@ -41,6 +41,8 @@ class GroundConfig:
     max_tilt_deg: float = 20.0
     max_jump_deg: float = 5.0
     smoothing: float = 0.5  # weight of the new plane in the running plane (1 = no smoothing)
+    vdisparity_check: bool = False  # stereo only: reject planes whose height disagrees with v-disparity
+    vdisparity_tolerance_m: float = 0.3
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -111,14 +113,22 @@ class GroundEstimator:
             cand = cand[self._rng.integers(0, len(cand), size=c.max_samples)]
         return cand.astype(np.float64)
 
-    def update(self, points: npt.NDArray[np.float32]) -> GroundPlane | None:
-        """Fit the plane of one frame's (H, W, 3) cloud; returns the smoothed plane (or the previous)."""
+    def update(self, points: npt.NDArray[np.float32], *, reference_height_m: float | None = None) -> GroundPlane | None:
+        """Fit the plane of one frame's (H, W, 3) cloud; returns the smoothed plane (or the previous).
+
+        ``reference_height_m`` (e.g. from ``vdisparity_pitch_height``) rejects a fit whose camera
+        height differs from it by more than ``vdisparity_tolerance_m``.
+        """
         cand = self.candidates(points)
         if len(cand) < self.config.min_candidates:
             log.debug("ground: %d candidates < %d, keeping the previous plane", len(cand), self.config.min_candidates)
             return self.plane
         fitted = fit_plane_ransac(cand, self.config, self._rng)
         if fitted is None:
+            return self.plane
+        if reference_height_m is not None and abs(fitted.offset - reference_height_m) > self.config.vdisparity_tolerance_m:
+            log.debug("ground: plane height %.2f m disagrees with v-disparity %.2f m, keeping the previous plane",
+                      fitted.offset, reference_height_m)
             return self.plane
         if self.plane is not None and plane_angle_deg(fitted.normal, self.plane.normal) > self.config.max_jump_deg:
             log.debug("ground: normal jumped %.1f deg, keeping the previous plane",

@@ -112,3 +112,11 @@ def test_vdisparity_gives_camera_height(street):
     _, disparity = StereoDepth().compute(frame)
     pitch, height = vdisparity_pitch_height(disparity, fy=rig.left.fy, cy=rig.left.cy, baseline=rig.baseline)
     assert abs(height - 1.65) < 0.15 and abs(pitch) < np.radians(2)
+
+
+def test_vdisparity_check_rejects_a_disagreeing_plane(street):
+    rig, frame, _, _ = street
+    depth, _ = StereoDepth().compute(frame)
+    est = GroundEstimator(GroundConfig(vdisparity_check=True))
+    assert est.update(point_cloud(depth, rig.left), reference_height_m=1.0) is None  # 1.65 m fit vs 1.0 m
+    assert est.update(point_cloud(depth, rig.left), reference_height_m=1.62) is not None

@@ -35,7 +35,8 @@ def street():
 
 def test_process_gives_frame_data_and_classified_observations(street):
     rig, frame, ids = street
-    fe = FrontEnd(FrontEndConfig(egomotion="none"), rig=rig)
+    fe = FrontEnd(FrontEndConfig.from_mapping({"egomotion": {"source": "none"}, "ground": {"vdisparity_check": True}}),
+                  rig=rig)
     data, observations = fe.process(frame, 0)
     assert isinstance(data, FrameData) and data.index == 0 and data.timestamp_ns == 1000
     assert data.ground is not None and data.baseline == pytest.approx(0.54)
