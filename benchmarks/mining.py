@@ -120,12 +120,13 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
     baseline = decode_baseline(mcap)
     out = Path(args.work) / f"{kind}_{args.size}_{args.frames}f_s{args.seed}" / "mined"
     config = load_config(args.config)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     result = mine_recording(mcap, out, config=config, overwrite=True, keep_proposals=True)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     frames = result.statistics.frames
     console.print(timing_table(result.seconds, frames))
-    console.print(f"[bold]{frames / wall:.2f} frames/s overall[/bold] ({wall:.1f} s); decode baseline "
+    console.print(f"[bold]{frames / wall:.2f} frames/s overall[/bold] ({wall:.1f} s wall, {cpu:.1f} s CPU of this "
+                  f"process, load average {os.getloadavg()[0]:.1f}); decode baseline "
                   f"{frames / baseline:.1f} frames/s -> mining costs {wall / baseline:.1f}x reading the images")
     console.print(statistics_table(result.statistics))
     report = evaluate_tracking(result.sidecar, gt, proposals=_proposals(result))

@@ -74,6 +74,7 @@ class FrameContext:
     _box_wh: FloatArray = field(init=False)
     _overlap: dict[tuple[int, int], float] = field(init=False, default_factory=dict)
     _points_world: dict[int, FloatArray] = field(init=False, default_factory=dict)
+    _spacing: dict[int, PointSpacing] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         obs, pose = self.observations, np.asarray(self.frame.pose, dtype=np.float64)
@@ -137,6 +138,17 @@ class FrameContext:
             if idx[a] != idx[b]:
                 out[a, b] = out[b, a] = self.mask_iou(int(idx[a]), int(idx[b]))
         return out if k else np.zeros((0, 0))
+
+    def spacing(self, i: int) -> PointSpacing:
+        """How densely observation i's prediction points (``points_world``) cover its mask."""
+        cached = self._spacing.get(i)
+        if cached is None:
+            o = self.observations[i]
+            pts = np.asarray(o.points, dtype=np.float64).reshape(-1, 3)
+            finite = pts[np.isfinite(pts[:, 2]), 2]
+            depth = float(finite.mean()) if len(finite) else float(o.position[2])
+            cached = self._spacing[i] = PointSpacing.of(o.mask, len(self.points_world(i)), depth)
+        return cached
 
     def points_world(self, i: int) -> FloatArray:
         """Observation i's 3D points in the world frame: at most ``max_points`` (evenly strided),

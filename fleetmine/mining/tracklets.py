@@ -93,12 +93,6 @@ def _fold_posterior(p: FloatArray | None, obs_p: FloatArray | None) -> FloatArra
     return None if p is None else (p + 1.0 / len(p)) / 2.0
 
 
-def _spacing(obs: Observation, n_points: int) -> PointSpacing:
-    pts = np.asarray(obs.points, dtype=np.float64).reshape(-1, 3)
-    depth = float(np.nanmean(pts[:, 2])) if len(pts) else float(obs.position[2])
-    return PointSpacing.of(obs.mask, n_points, depth)
-
-
 class TrackletTracker:
     """Grows tracklet hypotheses frame by frame.
 
@@ -226,7 +220,7 @@ class TrackletTracker:
         obs = ctx.observations[assoc.obs]
         kf = self.kalman.update(kf, ctx.foot_world[assoc.obs], ctx.cov_world[assoc.obs], obs.extent)
         points = ctx.points_world(assoc.obs)
-        tracklet.points, tracklet.spacing = points, _spacing(obs, len(points))
+        tracklet.points, tracklet.spacing = points, ctx.spacing(assoc.obs)
         return kf, self._observed_frame(ctx, assoc.obs, assoc.score), assoc.obs
 
     def _observed_frame(self, ctx: FrameContext, i: int, association: float) -> TrackletFrame:
@@ -289,7 +283,7 @@ class TrackletTracker:
         points = ctx.points_world(i)
         probe = Tracklet(id=0, created=ctx.index, frames={ctx.index: self._observed_frame(ctx, i, 0.0)},
                          kf=self.kalman.initiate(ctx.foot_world[i], ctx.cov_world[i], o.extent),
-                         points=points, spacing=_spacing(o, len(points)), posterior=None,
+                         points=points, spacing=ctx.spacing(i), posterior=None,
                          last_inlier=ctx.index, n_inliers=1)
         later = ctx
         for k, past in enumerate(reversed(self.history), start=1):
@@ -335,7 +329,7 @@ class TrackletTracker:
         seed_obs = frames[ctx.index].obs
         points = ctx.points_world(seed_obs)
         tracklet = Tracklet(id=self._next_id, created=ctx.index, frames=frames, kf=kf, points=points,
-                            spacing=_spacing(ctx.observations[seed_obs], len(points)), posterior=posterior,
+                            spacing=ctx.spacing(seed_obs), posterior=posterior,
                             last_inlier=ctx.index, n_inliers=len(inlier_frames))
         self._next_id += 1
         return tracklet
