@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from fleetmine.mining.config import MergeConfig
 from fleetmine.mining.kalman import KalmanState
@@ -56,7 +57,7 @@ def test_merging_is_transitive_and_ids_follow_first_frame() -> None:
     tracks = merge_tracklets([a, b, c, d], MergeConfig())
     assert [t.members for t in tracks] == [(3, 5, 9), (1,)]
     assert [t.id for t in tracks] == [1, 2]
-    assert tracks[1].posterior is not None and tracks[1].posterior[0] == 0.8
+    assert tracks[1].posterior is not None and tracks[1].posterior[0] == pytest.approx(0.8)
 
 
 def test_higher_unary_member_gives_the_mask() -> None:
