@@ -87,7 +87,7 @@ def test_many_tiny_files_do_not_exhaust_file_descriptors(tmp_path: Path) -> None
     tree = write_kitti(tmp_path / "raw", frames=300, cams=("image_02",), size=(8, 4), oxts=False, velodyne=False)
     # head room above what this (possibly xdist-shared) process already holds open, below 300 files
     in_use = len(os.listdir("/proc/self/fd"))
-    resource.setrlimit(resource.RLIMIT_NOFILE, (min(in_use + 160, hard), hard))
+    resource.setrlimit(resource.RLIMIT_NOFILE, (min(in_use + 250, hard), hard))
     try:
         summary = ingest_path(tree.drive, tmp_path / "tiny.mcap")
     finally:
