@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/mining_frontend.py --frames 30 --seed 0 --size full
 
 Prints, for the default front end with full- and half-resolution SGBM: per-step ms/frame
-(decode, depth, ground, ego-motion (stereo VO), proposals, classify), proposals per frame,
+(decode, depth, ground, ego-motion (stereo VO), proposals, classify) as wall time and as process CPU
+time (less sensitive to other load on a shared machine; SGBM's threads add up in CPU time), proposals per frame,
 proposal recall at IoU 0.5 vs the number of proposals per frame for known / unknown ground truth
 (visible >= 50 %) nearer / farther than 30 m, VO drift against the true poses, and each figure's
 ratio to the full-resolution run (the baseline measured in the same run; absolute times are not
@@ -51,38 +52,41 @@ def group(obj) -> str | None:
     return f"{'known' if obj.known else 'unknown'} {'<30 m' if obj.distance < 30 else '>=30 m'}"
 
 
-def run(config: FrontEndConfig, frames: list[Rendered], rig) -> dict:
-    fe = FrontEnd(config, rig=rig)
-    recall = RecallCounter(budgets=(10, 25, 50, 100, 200, 300))
-    counts, drift = [], []
+def run(configs: dict[str, FrontEndConfig], frames: list[Rendered], rig) -> dict[str, dict]:
+    """Run every configuration frame by frame, interleaved, so that load changes hit them alike."""
+    ends = {name: FrontEnd(config, rig=rig) for name, config in configs.items()}
+    recall = {name: RecallCounter(budgets=(10, 25, 50, 100, 200, 300)) for name in configs}
+    counts: dict[str, list[int]] = {name: [] for name in configs}
+    last_pose: dict[str, np.ndarray] = {}
     first_inv = np.linalg.inv(frames[0].pose)
-    start = time.perf_counter()
     for i, r in enumerate(frames):
-        data, obs = fe.process(r.frame, i)
-        counts.append(len(obs))
-        boxes = np.array([o.box for o in obs], float).reshape(-1, 4)
-        for name in GROUPS:
-            recall.add(name, [o.box2d for o in r.objects if group(o) == name], boxes)
-        truth = first_inv @ r.pose
-        drift.append(float(np.linalg.norm(data.pose[:3, 3] - truth[:3, 3])))
-    wall = time.perf_counter() - start
-    travelled = float(np.linalg.norm((first_inv @ frames[-1].pose)[:3, 3]))
-    return {"ms": fe.ms_per_frame(), "proposals": float(np.mean(counts)), "recall": recall, "wall_fps": len(frames) / wall,
-            "drift_m": drift[-1], "travelled_m": travelled, "classifier": fe.classifier.name}
+        for name, fe in ends.items():
+            data, obs = fe.process(r.frame, i)
+            counts[name].append(len(obs))
+            last_pose[name] = data.pose
+            boxes = np.array([o.box for o in obs], float).reshape(-1, 4)
+            for g in GROUPS:
+                recall[name].add(g, [o.box2d for o in r.objects if group(o) == g], boxes)
+    truth = first_inv @ frames[-1].pose
+    return {name: {"ms": fe.ms_per_frame(), "cpu_ms": fe.ms_per_frame(cpu=True),
+                   "proposals": float(np.mean(counts[name])), "recall": recall[name],
+                   "drift_m": float(np.linalg.norm(last_pose[name][:3, 3] - truth[:3, 3])),
+                   "travelled_m": float(np.linalg.norm(truth[:3, 3])), "classifier": fe.classifier.name}
+            for name, fe in ends.items()}
 
 
 def print_report(results: dict[str, dict], n_frames: int) -> None:
     base = results["full-res depth"]
-    print(f"\n## per-step ms/frame ({n_frames} frames; ratio to full-res depth in brackets)")
-    steps = list(base["ms"])
-    print(f"{'step':<12}" + "".join(f"{name:>26}" for name in results))
-    for step in steps:
-        row = f"{step:<12}"
-        for res in results.values():
-            v, b = res["ms"][step], base["ms"][step]
-            row += f"{v:>17.1f} ({v / b if b > 0 else float('nan'):>5.2f}x)"
-        print(row)
-    print(f"{'frames/s':<12}" + "".join(f"{1000 / r['ms']['total']:>26.2f}" for r in results.values()))
+    for key, label in (("ms", "wall"), ("cpu_ms", "process CPU (all threads)")):
+        print(f"\n## per-step {label} ms/frame ({n_frames} frames; ratio to full-res depth in brackets)")
+        print(f"{'step':<12}" + "".join(f"{name:>26}" for name in results))
+        for step in base[key]:
+            row = f"{step:<12}"
+            for res in results.values():
+                v, b = res[key][step], base[key][step]
+                row += f"{v:>17.1f} ({v / b if b > 0 else float('nan'):>5.2f}x)"
+            print(row)
+        print(f"{'frames/s':<12}" + "".join(f"{1000 / r[key]['total']:>26.2f}" for r in results.values()))
     print(f"{'proposals':<12}" + "".join(f"{r['proposals']:>26.1f}" for r in results.values()))
     print(f"{'VO drift':<12}" + "".join(f"{r['drift_m']:>18.2f} m /{r['travelled_m']:>4.0f} m" for r in results.values()))
     for name, res in results.items():
@@ -107,7 +111,7 @@ def main() -> None:
           f"{rig.left.width}x{rig.left.height}, f = {rig.left.fx:.1f} px, b = {rig.baseline:.3f} m")
     full = FrontEndConfig.from_mapping({"classifier": {"name": args.classifier}, "egomotion": {"source": "vo"}})
     half = replace(full, depth=replace(full.depth, half_resolution=True))
-    results = {"full-res depth": run(full, frames, rig), "half-res depth": run(half, frames, rig)}
+    results = run({"full-res depth": full, "half-res depth": half}, frames, rig)
     print_report(results, len(frames))
 
 

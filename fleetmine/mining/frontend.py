@@ -119,7 +119,8 @@ def _make_classifier(config: FrontEndConfig) -> Classifier:
 
 
 class FrontEnd:
-    """Per-frame front end. ``timings`` sums seconds per step over all processed frames."""
+    """Per-frame front end. ``timings`` sums wall seconds per step over all processed frames,
+    ``cpu_timings`` the process CPU seconds (robust to other load on the machine)."""
 
     def __init__(self, config: FrontEndConfig | None = None, *, calibration: CameraCalibration | None = None,
                  rig: StereoRig | None = None, pose_source: PoseSource | None = None) -> None:
@@ -135,16 +136,18 @@ class FrontEnd:
         self.classifier = _make_classifier(self.config)
         self._vo: VisualOdometry | None = None
         self.timings: dict[str, float] = dict.fromkeys(STEPS, 0.0)
+        self.cpu_timings: dict[str, float] = dict.fromkeys(STEPS, 0.0)  # process CPU seconds (all threads)
         self._reference_height: float | None = None
         self.frames = 0
 
     @contextmanager
     def _timed(self, step: str) -> Iterator[None]:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         try:
             yield
         finally:
             self.timings[step] = self.timings.get(step, 0.0) + time.perf_counter() - start
+            self.cpu_timings[step] = self.cpu_timings.get(step, 0.0) + time.process_time() - cpu
 
     def _depth(self, frame: StereoFrame | RGBDFrame):
         """(image, depth, calibration, camera, baseline) of a frame."""
@@ -211,9 +214,9 @@ class FrontEnd:
         self.frames += 1
         return data, observations
 
-    def ms_per_frame(self) -> dict[str, float]:
-        """Mean milliseconds per frame of each step (and ``total``)."""
+    def ms_per_frame(self, *, cpu: bool = False) -> dict[str, float]:
+        """Mean wall (or process CPU) milliseconds per frame of each step (and ``total``)."""
         n = max(self.frames, 1)
-        out = {k: 1000.0 * v / n for k, v in self.timings.items()}
+        out = {k: 1000.0 * v / n for k, v in (self.cpu_timings if cpu else self.timings).items()}
         out["total"] = sum(out.values())
         return out
