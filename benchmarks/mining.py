@@ -124,7 +124,7 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
     result = mine_recording(mcap, out, config=config, overwrite=True, keep_proposals=True)
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     frames = result.statistics.frames
-    console.print(timing_table(result.seconds, frames))
+    console.print(timing_table(result.seconds, frames, result.cpu_seconds))
     console.print(f"[bold]{frames / wall:.2f} frames/s overall[/bold] ({wall:.1f} s wall, {cpu:.1f} s CPU of this "
                   f"process, load average {os.getloadavg()[0]:.1f}); decode baseline "
                   f"{frames / baseline:.1f} frames/s -> mining costs {wall / baseline:.1f}x reading the images")

@@ -33,13 +33,17 @@ def statistics_table(stats: Any, title: str = "mining statistics (Table 1)") -> 
     return table
 
 
-def timing_table(seconds: dict[str, float], frames: int) -> Table:
-    """Per-stage seconds, ms per frame and frames/s."""
-    table = Table("stage", "seconds", "ms / frame", "frames / s", title="time per stage")
+def timing_table(seconds: dict[str, float], frames: int, cpu: dict[str, float] | None = None) -> Table:
+    """Per-stage wall seconds, ms per frame and frames/s (and CPU ms per frame when given)."""
+    columns = ["stage", "seconds", "ms / frame", "frames / s"] + (["CPU ms / frame"] if cpu else [])
+    table = Table(*columns, title="time per stage (wall; CPU = this process, all threads)")
     for name, value in seconds.items():
         per = 1000.0 * value / max(frames, 1)
         fps = frames / value if value > 0 else float("inf")
-        table.add_row(name, f"{value:.2f}", f"{per:.1f}", f"{fps:.1f}")
+        row = [name, f"{value:.2f}", f"{per:.1f}", f"{fps:.1f}"]
+        if cpu:
+            row.append(f"{1000.0 * cpu[name] / max(frames, 1):.1f}" if name in cpu else "")
+        table.add_row(*row)
     return table
 
 
@@ -81,7 +85,7 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
                                     progress=lambda done, total: bar.update(task, completed=done, total=total or None))
     except (FleetmineError, OSError) as err:
         raise _fail(err) from err
-    console.print(timing_table(result.seconds, result.statistics.frames))
+    console.print(timing_table(result.seconds, result.statistics.frames, result.cpu_seconds))
     console.print(statistics_table(result.statistics))
     console.print(f"sidecar    {result.sidecar}\ncollection {result.collection}  (recording={result.recording})\n"
                   f"{result.frames_per_second:.2f} frames/s overall; config {result.config_digest}")

@@ -47,7 +47,8 @@ class MiningResult:
     """Where the outputs are and what the run counted and cost.
 
     ``seconds`` holds wall seconds per stage (front-end steps, tracklets, selection, merging,
-    write-back, total); ``statistics`` the counts of the paper's Table 1.
+    write-back, total), ``cpu_seconds`` the process CPU seconds of the same stages (robust to other
+    load on the machine; all threads counted); ``statistics`` the counts of the paper's Table 1.
     """
 
     sidecar: Path
@@ -56,6 +57,7 @@ class MiningResult:
     statistics: Statistics
     seconds: dict[str, float]
     config_digest: str
+    cpu_seconds: dict[str, float] = field(default_factory=dict)
     classes: tuple[str, ...] = ()
     sensors: SensorSetup | None = None
     proposal_boxes: dict[int, list[tuple[float, float, float, float]]] = field(default_factory=dict, repr=False)
@@ -113,7 +115,7 @@ def _recording_id(path: Path) -> str:
 
 
 def _frame_stream(reader: RecordingReader, setup: SensorSetup, config: MiningConfig,
-                  timings: dict[str, float], classes_out: list[str]) -> Iterator[tuple[FrameData, list[Observation]]]:
+                  timings: dict[str, float], cpu_timings: dict[str, float], classes_out: list[str]) -> Iterator[tuple[FrameData, list[Observation]]]:
     from fleetmine.mining.frontend import FrontEnd, FrontEndConfig
 
     fe_config = FrontEndConfig.from_mapping(config.frontend)
@@ -131,12 +133,14 @@ def _frame_stream(reader: RecordingReader, setup: SensorSetup, config: MiningCon
             yield frontend.process(frame, index)
     finally:
         timings.update({f"frontend.{k}": v for k, v in frontend.timings.items()})
+        cpu_timings.update({f"frontend.{k}": v for k, v in getattr(frontend, "cpu_timings", {}).items()})
 
 
 def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_dir: str | os.PathLike[str], *,
                 recording: str, source: str, config: MiningConfig | None = None, classes: Sequence[str] = (),
                 progress: ProgressCallback | None = None, total: int = 0, overwrite: bool = False,
-                extra_seconds: dict[str, float] | None = None, keep_proposals: bool = False) -> MiningResult:
+                extra_seconds: dict[str, float] | None = None, keep_proposals: bool = False,
+                extra_cpu_seconds: dict[str, float] | None = None) -> MiningResult:
     """The back end and write-back over any stream of (FrameData, observations), e.g. oracle ones.
 
     ``classes`` may be a list that the stream fills while it starts (the front end's classes);
@@ -148,7 +152,7 @@ def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_d
     sidecar = out / f"{recording}.tracks.mcap"
     if sidecar.exists() and not overwrite:
         raise FileExistsError(f"{str(sidecar)!r} exists; refusing to overwrite it")
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     session = MiningSession(config)
     proposal_boxes: dict[int, list[tuple[float, float, float, float]]] = {}
     for done, (frame, observations) in enumerate(frames, start=1):
@@ -161,15 +165,16 @@ def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_d
     if not result.frames:
         raise MiningError(f"recording {source!r} gave no frames to mine.")
     return _write_outputs(result, out, sidecar, recording=recording, source=source, config=config,
-                          classes=tuple(classes), start=start, overwrite=overwrite,
+                          classes=tuple(classes), start=(start, cpu), overwrite=overwrite,
                           extra_seconds=extra_seconds if extra_seconds is not None else {},
+                          extra_cpu=extra_cpu_seconds if extra_cpu_seconds is not None else {},
                           proposal_boxes=proposal_boxes)
 
 
 def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording: str, source: str,
-                   config: MiningConfig, classes: tuple[str, ...], start: float, overwrite: bool,
-                   extra_seconds: dict[str, float], proposal_boxes: dict) -> MiningResult:
-    t0 = time.perf_counter()
+                   config: MiningConfig, classes: tuple[str, ...], start: tuple[float, float], overwrite: bool,
+                   extra_seconds: dict[str, float], extra_cpu: dict[str, float], proposal_boxes: dict) -> MiningResult:
+    t0, c0 = time.perf_counter(), time.process_time()
     records = build_records(result, classes, config.output)
     known = sum(1 for s in records.summaries if s.known)
     stats = Statistics(frames=len(result.frames), proposals=sum(result.proposals_per_frame.values()),
@@ -179,13 +184,15 @@ def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording
                   metadata={"config_digest": config.digest(), "recording": recording, "classes": ",".join(classes)})
     collection = out / "collection"
     write_collection(collection, recording, result, records, stats)
-    end = time.perf_counter()
+    end, cpu_end = time.perf_counter(), time.process_time()
     seconds = {**extra_seconds, **result.seconds, "writeback": end - t0}
-    back_end = sum(v for k, v in seconds.items() if not k.startswith("frontend."))
-    seconds["total"] = end - start
-    seconds["backend"] = back_end
+    cpu = {**extra_cpu, **result.cpu_seconds, "writeback": cpu_end - c0}
+    for table, total in ((seconds, end - start[0]), (cpu, cpu_end - start[1])):
+        table["backend"] = sum(v for k, v in table.items() if not k.startswith("frontend."))
+        table["total"] = total
     return MiningResult(sidecar=sidecar, collection=collection, recording=recording, statistics=stats,
-                        seconds=seconds, config_digest=config.digest(), classes=classes, proposal_boxes=proposal_boxes)
+                        seconds=seconds, config_digest=config.digest(), classes=classes, proposal_boxes=proposal_boxes,
+                        cpu_seconds=cpu)
 
 
 def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
@@ -202,17 +209,19 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
         image_topic = c.image_topic(setup.camera)
         total = reader.message_counts().get(image_topic, 0)
         timings: dict[str, float] = {}
+        cpu_timings: dict[str, float] = {}
         classes: list[str] = []
-        stream = _frame_stream(reader, setup, config, timings, classes)
-        start = time.perf_counter()
+        stream = _frame_stream(reader, setup, config, timings, cpu_timings, classes)
+        start, cpu = time.perf_counter(), time.process_time()
         try:
             result = mine_frames(stream, out_dir, recording=_recording_id(path), source=str(path), config=config,
                                  classes=classes, progress=progress, total=total, overwrite=overwrite,
-                                 extra_seconds=timings, keep_proposals=keep_proposals)
+                                 extra_seconds=timings, keep_proposals=keep_proposals, extra_cpu_seconds=cpu_timings)
         finally:
             stream.close()
-    seconds = dict(result.seconds)
-    seconds["total"] = time.perf_counter() - start
+    seconds, cpu_seconds = dict(result.seconds), dict(result.cpu_seconds)
+    seconds["total"], cpu_seconds["total"] = time.perf_counter() - start, time.process_time() - cpu
     return MiningResult(sidecar=result.sidecar, collection=result.collection, recording=result.recording,
                         statistics=result.statistics, seconds=seconds, config_digest=result.config_digest,
-                        classes=result.classes, sensors=setup, proposal_boxes=result.proposal_boxes)
+                        classes=result.classes, sensors=setup, proposal_boxes=result.proposal_boxes,
+                        cpu_seconds=cpu_seconds)

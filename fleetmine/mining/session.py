@@ -60,6 +60,7 @@ class SessionResult:
     tracklets: int
     selected: int
     seconds: dict[str, float] = field(default_factory=dict)
+    cpu_seconds: dict[str, float] = field(default_factory=dict)
 
 
 class MiningSession:
@@ -76,11 +77,12 @@ class MiningSession:
         self._next_select = 0
         self._finished = False
         self.seconds = {"tracklets": 0.0, "selection": 0.0, "merging": 0.0}
+        self.cpu_seconds = dict.fromkeys(self.seconds, 0.0)  # process CPU time (robust to machine load)
 
     def update(self, frame: FrameData, observations: Sequence[Observation]) -> None:
         if self._finished:
             raise MiningError("MiningSession.update was called after finish().")
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         self.frames[frame.index] = FrameInfo(index=frame.index, timestamp_ns=frame.timestamp_ns,
                                              camera=frame.camera, calibration=frame.calibration)
         self.proposals[frame.index] = len(observations)
@@ -88,13 +90,14 @@ class MiningSession:
         for tracklet in self.tracker.update(frame, observations):
             self._pool[tracklet.id] = tracklet
         self.seconds["tracklets"] += time.perf_counter() - start
+        self.cpu_seconds["tracklets"] += time.process_time() - cpu
         half = self.config.selection.window // 2
         while self._next_select < len(self._order) - half:
             self._select(self._order[self._next_select])
             self._next_select += 1
 
     def _select(self, t: int) -> None:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         candidates = [tr for tr in (*self.tracker.active, *self._pool.values()) if t in tr.frames]
         chosen, unary = select_frame(candidates, t, self.tracker, self.config.selection)
         by_id = {c.id: u for c, u in zip(candidates, unary, strict=True)}
@@ -107,6 +110,7 @@ class MiningSession:
             del self._pool[tid]
         self.tracker.release_before(t + 1 - self.config.selection.window // 2)
         self.seconds["selection"] += time.perf_counter() - start
+        self.cpu_seconds["selection"] += time.process_time() - cpu
 
     def finish(self) -> SessionResult:
         """Flush the selection of the last W/2 frames, merge, and return the result."""
@@ -118,9 +122,10 @@ class MiningSession:
         while self._next_select < len(self._order):
             self._select(self._order[self._next_select])
             self._next_select += 1
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         tracks = merge_tracklets(list(self._selected.values()), self.config.merging)
         self.seconds["merging"] += time.perf_counter() - start
+        self.cpu_seconds["merging"] += time.process_time() - cpu
         return SessionResult(tracks=tracks, frames=dict(self.frames), proposals_per_frame=dict(self.proposals),
                              tracklets=self.tracker.exported, selected=len(self._selected),
-                             seconds=dict(self.seconds))
+                             seconds=dict(self.seconds), cpu_seconds=dict(self.cpu_seconds))
