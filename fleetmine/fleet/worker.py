@@ -159,6 +159,8 @@ class Worker:
         self._infra_delay = 0.0
         self._last_janitor = 0.0
         self._linked_since: float | None = None
+        self._distrust_until = 0.0
+        self._zenoh_lease_s = config.zenoh.lease_ms / 1000 if config.zenoh else 0.0
 
     def _transport(self, settings: ZenohSettings | None) -> Transport | None:
         if settings is None:
@@ -184,8 +186,11 @@ class Worker:
                     break
                 delay = self._step(stop)
                 if delay > 0:
+                    before = time.monotonic()
                     self.wake.wait(delay)
                     self.wake.clear()
+                    if time.monotonic() - before > delay + max(1.0, self._zenoh_lease_s / 2):
+                        self._distrust_until = time.monotonic() + _SETTLE_S + self._zenoh_lease_s  # we were frozen
         finally:
             self._heartbeat(current=None, quiet=True)
             if self.transport is not None:
@@ -210,6 +215,10 @@ class Worker:
         return self._after(outcome)
 
     def _after(self, outcome: AttemptOutcome) -> float:
+        if outcome.state == "fenced":
+            # We were probably frozen or cut off: the DELETEs our session saw meanwhile say nothing
+            # about the others. Steal nothing until the membership view has settled again.
+            self._distrust_until = time.monotonic() + _SETTLE_S + self._zenoh_lease_s
         if outcome.committed:
             self.jobs_done += 1
         if outcome.state in ("done", "failed"):
@@ -260,6 +269,10 @@ class Worker:
         if self.transport is None or not self.transport.linked():
             self._linked_since = None
             return {self.id}, _Gone({}, {self.id}, None)
+        if time.monotonic() < self._distrust_until:
+            self.members.forget_before(time.monotonic())
+            live = self.members.snapshot()[0] | {self.id}
+            return live, _Gone({}, live, None)
         if self._linked_since is None:
             self._linked_since = time.monotonic()
             self.members.forget_before(self._linked_since)
