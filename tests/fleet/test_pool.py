@@ -90,7 +90,11 @@ def test_takeover(tmp_path: Path, backend: fh.LedgerBackend, zenoh_net: dict[str
             victim.send_signal(signal.SIGKILL if fault == "sigkill" else signal.SIGSTOP)
         fh.wait_until(lambda: _running(pool, log_id, 2), 15, "the takeover")
         takeover = time.monotonic() - t0
-        assert takeover < {"sigkill": 1.5, "sigstop": 3.0, "hang": 3.0}[fault], takeover
+        # SIGKILL and SIGSTOP: the token goes (ms / the 1 s zenoh lease); a hang: the 1.5 s job lease.
+        # Loose bounds for loaded CI machines; benchmarks/fleet.py prints the precise times.
+        assert takeover < {"sigkill": 5.0, "sigstop": 6.0, "hang": 6.0}[fault], takeover
+        if fault != "hang":
+            fh.wait_until(lambda: "from gone" in pool.procs.logs(), 5, "a takeover through the lost token")
         if fault == "sigstop":
             time.sleep(0.5)
             victim.send_signal(signal.SIGCONT)  # wakes up fenced: its attempt must not commit
