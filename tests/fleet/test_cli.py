@@ -75,3 +75,38 @@ def test_upload_of_a_missing_ledger_folder_is_a_clear_error(tmp_path: Path) -> N
     result = CliRunner().invoke(standalone(), ["upload", str(log), "--vehicle", "v", "--no-zenoh",
                                                "--ledger", f"sqlite://{tmp_path}/no/ledger.db", "--store", str(tmp_path / "s")])
     assert result.exit_code == 1 and "does not exist" in result.stderr
+
+
+def test_worker_concurrency_runs_one_process_per_slot(tmp_path: Path) -> None:
+    from fleetmine.fleet.ledger import open_ledger
+    from fleetmine.fleet.model import JobState
+    from fleetmine.fleet.store import open_store
+    from fleetmine.fleet.transport import Transport, load_settings, open_router
+    from fleetmine.fleet.upload import upload
+
+    endpoint = f"tcp/127.0.0.1:{fh.free_port()}"
+    files = fh.zenoh_files(tmp_path, endpoint)
+    router = open_router(load_settings(files["router"]))
+    ledger_url, store_dir = f"sqlite://{tmp_path / 'ledger.db'}", tmp_path / "store"
+    log = open(tmp_path / "worker.log", "wb")  # noqa: SIM115
+    proc = subprocess.Popen(fh.fleet_cmd("worker", "--concurrency", "2", "--ledger", ledger_url, "--store",
+                                         str(store_dir), "--zenoh", str(files["worker"]), "--processor", "sleep",
+                                         "--option", "seconds=1", "--lease", "2", "--poll", "0.5", "--grace", "0.2"),
+                            stdout=log, stderr=subprocess.STDOUT, env=fh.subprocess_env({}))
+    monitor = Transport(load_settings(files["monitor"]))
+    try:
+        fh.wait_until(lambda: len(monitor.get_live("fleet/workers/*", 0.5)) == 2, 60, "two slots")
+        ledger, store = open_ledger(ledger_url), open_store(str(store_dir))
+        ids = [upload(fh.write_mcap(tmp_path / f"{i}.mcap", i), vehicle="v", store=store, ledger=ledger,
+                      transport=None, processor="sleep").announcement.log_id for i in range(4)]
+        fh.wait_until(lambda: len({j.owner for j in ledger.running()}) == 2, 20, "both slots busy at once")
+        fh.wait_until(lambda: ledger.counts()[JobState.DONE] == 4, 30, "four jobs")
+        assert {ledger.get(i).state for i in ids} == {JobState.DONE}
+        ledger.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(30)
+        monitor.close()
+        router.close()
+        log.close()
+    assert rc == 0, (tmp_path / "worker.log").read_text()[-3000:]
