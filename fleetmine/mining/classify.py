@@ -37,6 +37,8 @@ def crop_batch(image: npt.NDArray[np.uint8], boxes: Sequence[tuple[float, float,
                size: int = CROP_SIZE, pad: float = 0.1) -> npt.NDArray[np.uint8]:
     """(N, size, size, 3) uint8 crops of (x0, y0, x1, y1) boxes, padded by ``pad`` of their size,
     squared to the longer side and clamped to the image (the border is replicated)."""
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
     h, w = image.shape[:2]
     out = np.zeros((len(boxes), size, size, 3), np.uint8)
     for i, (x0, y0, x1, y1) in enumerate(boxes):

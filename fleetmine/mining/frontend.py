@@ -99,6 +99,17 @@ class FrontEndConfig:
         )
 
 
+def _as_rgb(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 RGB from grey (EuRoC, mono cameras), RGBA or RGB pixels."""
+    import cv2
+
+    if image.ndim == 2:
+        return cv2.cvtColor(np.ascontiguousarray(image, dtype=np.uint8), cv2.COLOR_GRAY2RGB)
+    if image.shape[2] == 4:
+        return np.ascontiguousarray(image[..., :3])
+    return image
+
+
 def _make_generator(config: FrontEndConfig) -> ProposalGenerator:
     if config.proposal_generator == "ground_grid":
         from fleetmine.mining.proposals import GroundGridProposals
@@ -162,7 +173,7 @@ class FrontEnd:
                 disparity = self.stereo.disparity(left, right, focal_baseline=rig.focal_baseline)
                 depth = self.stereo.depth_from_disparity(disparity, rig.focal_baseline)
             self._reference_height = self._vdisparity_height(disparity, rig)
-            return left, depth, rig.left, frame.left.camera, rig.baseline
+            return _as_rgb(left), depth, rig.left, frame.left.camera, rig.baseline
         if isinstance(frame, RGBDFrame):
             with self._timed("decode"):
                 try:
@@ -174,7 +185,7 @@ class FrontEnd:
                 depth = depth_from_rgbd(frame, min_depth_m=c.min_depth_m, max_depth_m=c.max_depth_m)
             calibration = self.calibration or frame.calibration
             self._reference_height = None
-            return image, depth, calibration, frame.color.camera, 0.0
+            return _as_rgb(image), depth, calibration, frame.color.camera, 0.0
         raise MiningError(f"the front end takes StereoFrame or RGBDFrame, not {type(frame).__name__}.")
 
     def _vdisparity_height(self, disparity: np.ndarray, rig: StereoRig) -> float | None:

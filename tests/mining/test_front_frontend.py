@@ -100,3 +100,16 @@ def test_rgbd_frames_from_the_synthetic_airport():
         assert data.ground is not None and abs(data.ground.offset - offset) < 0.05
         assert len(obs) > 0 and all(np.isfinite(o.covariance).all() for o in obs)
     assert np.linalg.norm(data.pose[:3, 3]) < 1.0  # a walking-speed camera moves centimetres per frame
+
+
+def test_grey_stereo_images_become_rgb(street):
+    from fleetmine.core.frames import Image, StereoFrame
+
+    rig, frame, _ = street
+    grey = {side: getattr(frame, side).to_array()[..., 1] for side in ("left", "right")}
+    mono = StereoFrame(log_time_ns=5, rig=rig,
+                       left=Image.from_array(grey["left"], camera="cam_left", log_time_ns=5, encoding="mono8"),
+                       right=Image.from_array(grey["right"], camera="cam_right", log_time_ns=5, encoding="mono8"))
+    data, obs = FrontEnd(FrontEndConfig(egomotion="none"), rig=rig).process(mono, 0)
+    assert data.image.shape == (rig.left.height, rig.left.width, 3) and len(obs) > 0
+    assert all(o.class_posterior is not None for o in obs)
