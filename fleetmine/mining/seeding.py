@@ -3,16 +3,19 @@
 Every unclaimed observation seeds a hypothesis that is tracked backwards and must associate in
 each of the first ``early_reject_frames`` previous frames. A seed starts with zero velocity, so its
 first backward prediction keeps its footpoint and its 3D points where they are: the exit-zone,
-mask-size and gate tests of that step (everything but mask IoU) are evaluated here for all seeds of
-a frame at once, exactly as ``TrackletTracker._step`` would, and seeds that fail are dropped before
-any mask is rasterised. The survivors go through the per-seed path unchanged.
+mask-size and gate tests of that step are evaluated here for all seeds of a frame at once, then
+masks are rasterised and compared only for the seeds with gated candidates, exactly as
+``TrackletTracker._step`` would decide. Seeds whose first step does not associate are dropped
+(early reject); the survivors go through the per-seed path unchanged.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from fleetmine.mining.association import FrameContext, box_iou_matrix
+from dataclasses import dataclass
+
+from fleetmine.mining.association import Candidates, FrameContext, Projection, associate, box_iou_matrix, rasterise
 from fleetmine.mining.config import TrackletConfig
 
 __all__ = ["first_step_survivors"]
@@ -26,38 +29,49 @@ def _outside(ctx_prev: FrameContext, feet_world: np.ndarray, config: TrackletCon
     return (z < config.exit_rear) | (z > config.exit_far) | (x < left - config.exit_lateral) | (x > right + config.exit_lateral)
 
 
-def _projected_boxes(ctx: FrameContext, ctx_prev: FrameContext, seeds: list[int]) -> np.ndarray:
-    """(S, 4) boxes of the seeds' points projected into ``ctx_prev`` (NaN rows: nothing inside)."""
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Projected:
+    """All seeds' points projected into the previous frame at once."""
+
+    boxes: np.ndarray  # (S, 4); NaN rows where no point lands in the image
+    u: np.ndarray      # int pixel columns of the points inside the image, seed by seed
+    v: np.ndarray
+    bounds: np.ndarray  # (S + 1,) seed k's inside points are u[bounds[k]:bounds[k + 1]]
+    cam_z: np.ndarray  # camera depth of the inside points
+
+    def depth(self, k: int) -> float:
+        """Mean camera depth of seed k's inside points, strided exactly as ``project_points`` does."""
+        lo, hi = self.bounds[k], self.bounds[k + 1]
+        return float(self.cam_z[lo:hi][:: max(1, (hi - lo) // 50)].mean())
+
+
+def _project_all(ctx: FrameContext, ctx_prev: FrameContext, seeds: list[int]) -> _Projected:
     ctx.prepare_points(seeds)
     chunks = [ctx.points_world(i) for i in seeds]
     owner = np.concatenate([np.full(len(c), k) for k, c in enumerate(chunks)])
-    pts = np.concatenate(chunks) if chunks else np.zeros((0, 3))
+    pts = np.concatenate(chunks)
     homo = pts @ ctx_prev.projection[:, :3].T + ctx_prev.projection[:, 3]
     calib = ctx_prev.frame.calibration
     z = homo[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u, v = homo[:, 0] / z, homo[:, 1] / z
     inside = (z > 0.1) & (u >= 0) & (u < calib.width) & (v >= 0) & (v < calib.height)
+    owner, u, v = owner[inside], u[inside].astype(np.int64), v[inside].astype(np.int64)
+    cam_z = pts[inside] @ ctx_prev.pose_inv[2, :3] + ctx_prev.pose_inv[2, 3]
+    bounds = np.searchsorted(owner, np.arange(len(seeds) + 1))
     boxes = np.full((len(seeds), 4), np.nan)
-    if not inside.any():
-        return boxes
-    starts = np.searchsorted(owner, np.arange(len(seeds)))
-    nonempty = np.diff(np.append(starts, len(owner))) > 0
-    starts = starts[nonempty]
-    inf = np.float64(np.inf)
-    uu, vv = np.where(inside, np.floor(u), inf), np.where(inside, np.floor(v), inf)
-    x1, y1 = np.minimum.reduceat(uu, starts), np.minimum.reduceat(vv, starts)
-    uu, vv = np.where(inside, np.floor(u), -inf), np.where(inside, np.floor(v), -inf)
-    x2, y2 = np.maximum.reduceat(uu, starts), np.maximum.reduceat(vv, starts)
-    rows = np.flatnonzero(nonempty)
-    hit = np.isfinite(x1)
-    boxes[rows[hit]] = np.stack([x1[hit], y1[hit], x2[hit] + 1, y2[hit] + 1], axis=1)
-    return boxes
+    rows = np.flatnonzero(np.diff(bounds) > 0)
+    if len(rows):
+        starts = bounds[rows]
+        boxes[rows] = np.stack([np.minimum.reduceat(u, starts), np.minimum.reduceat(v, starts),
+                                np.maximum.reduceat(u, starts) + 1, np.maximum.reduceat(v, starts) + 1], axis=1)
+    return _Projected(boxes=boxes, u=u, v=v, bounds=bounds, cam_z=cam_z)
 
 
 def first_step_survivors(ctx: FrameContext, ctx_prev: FrameContext, seeds: list[int], config: TrackletConfig,
                          min_pixels: float) -> list[int]:
-    """The seeds whose first backward step into ``ctx_prev`` has at least one gated candidate."""
+    """The seeds whose first backward step into ``ctx_prev`` associates (exactly as the per-seed
+    path would decide it); the others would be rejected early."""
     if not seeds or config.gate_prediction_covariance or config.early_reject_frames < 1:
         return seeds
     if len(ctx_prev.observations) == 0:
@@ -65,7 +79,8 @@ def first_step_survivors(ctx: FrameContext, ctx_prev: FrameContext, seeds: list[
     idx = np.asarray(seeds)
     feet = ctx.foot_world[idx]
     alive = ~_outside(ctx_prev, feet, config)
-    boxes = _projected_boxes(ctx, ctx_prev, seeds)
+    proj = _project_all(ctx, ctx_prev, seeds)
+    boxes = proj.boxes
     alive &= np.isfinite(boxes[:, 0])
     area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
     alive &= np.nan_to_num(area, nan=0.0) > min_pixels
@@ -76,11 +91,26 @@ def first_step_survivors(ctx: FrameContext, ctx_prev: FrameContext, seeds: list[
     dz = ctx_prev.ground_xz[1][None, :] - feet[live, 2][:, None]
     a, b2, c = ctx_prev._inv_terms
     d2 = a[None] * dx * dx + b2[None] * dx * dz + c[None] * dz * dz
-    ok = (d2 < config.gate_mahalanobis ** 2) & (np.exp(-0.5 * d2) * ctx_prev.ground_norm[None] > config.min_association_score)
+    likelihood = np.exp(-0.5 * d2) * ctx_prev.ground_norm[None]
+    ok = (d2 < config.gate_mahalanobis ** 2) & (likelihood > config.min_association_score)
     ok &= box_iou_matrix(boxes[live], ctx_prev.boxes) > config.gate_box_iou
     own = ctx.boxes[idx[live]]
     w0, h0 = (own[:, 2] - own[:, 0])[:, None], (own[:, 3] - own[:, 1])[:, None]
     w, h = ctx_prev._box_wh[0][None], ctx_prev._box_wh[1][None]
     size = 1.0 - np.abs(h - h0) / (2 * (h + h0) + 1e-9) - np.abs(w - w0) / (2 * (w + w0) + 1e-9)
     ok &= size > config.gate_size_similarity
-    return [seeds[k] for k in live[ok.any(axis=1)]]
+    survivors = []
+    for row in np.flatnonzero(ok.any(axis=1)):
+        k = int(live[row])
+        lo, hi = proj.bounds[k], proj.bounds[k + 1]
+        projection = Projection(u=proj.u[lo:hi], v=proj.v[lo:hi], box=boxes[k],
+                                mean_camera=np.array([0.0, 0.0, proj.depth(k)]))
+        mask = rasterise(projection, ctx_prev, kernel=config.closing_kernel,
+                         spacing=ctx.spacing(seeds[k]) if config.adaptive_closing else None)
+        if mask.area <= min_pixels:
+            continue
+        cand = np.flatnonzero(ok[row])
+        candidates = Candidates(index=cand, mahalanobis_sq=d2[row, cand], likelihood=likelihood[row, cand])
+        if associate(mask, candidates, ctx_prev, config) is not None:
+            survivors.append(seeds[k])
+    return survivors
