@@ -13,7 +13,8 @@ Ground-grid clustering, after Osep et al. ICRA 2016 (tracking.md section 3 and 4
 4. every component and mode is a cluster: its points -> 2D box, kept if it has enough points and
    points / box area > ``min_box_density``;
 5. clusters of all passes are merged when both ground-box and image-box IoU exceed ``merge_iou``;
-   the number of passes a proposal survives (scale persistence) is its objectness;
+   the number of passes a proposal survives (scale persistence) gives its objectness
+   ``1 - exp(-persistence / persistence_scale)``, damped for clusters longer than ``max_object_m``;
 6. mask = the cluster's pixels (organised cloud), closed morphologically; geometric checks;
    at most ``max_proposals`` by objectness.
 """
@@ -45,7 +46,8 @@ F_REF = 721.5377  # KITTI focal length the density constants were tuned for
 class ProposalConfig:
     """Ground-grid proposal parameters (ciwt defaults unless noted; lengths in metres)."""
 
-    height_band: tuple[float, float] = (0.1, 6.0)  # ciwt: 3.0; poles and signs reach 4-6 m
+    height_band: tuple[float, float] = (0.1, 6.0)  # ciwt: 3.0; street poles and signs reach 4-6 m
+    indoor_height_band: tuple[float, float] = (0.1, 2.6)  # sensor-depth (RGB-D) frames: stay below the ceiling
     lateral_range_m: float = 40.0
     depth_range_m: float = 60.0
     cell_m: float = 0.1
@@ -60,6 +62,7 @@ class ProposalConfig:
     min_points: int = 100  # at KITTI focal length; scaled by (fx / 721.5)^2, floor 15
     min_box_density: float = 0.2
     merge_iou: float = 0.7  # ciwt: 0.8; 0.7 merges more near-duplicates, raising persistence of stable clusters
+    persistence_scale: float = 2.0  # objectness = 1 - exp(-passes survived / persistence_scale)
     merge_union: bool = False  # ciwt unions the merged clusters' points; the finest member gives tighter boxes
     max_proposals: int = 300
     max_object_m: float = 12.0  # objectness decays for clusters longer than this (walls, hedges)
@@ -68,9 +71,9 @@ class ProposalConfig:
     stride: int = 1  # use every stride-th pixel row/column of the cloud
 
     def __post_init__(self) -> None:
-        lo, hi = self.height_band
-        if not 0 <= lo < hi:
-            raise MiningError(f"height_band {self.height_band} must be increasing and non-negative.")
+        for band in (self.height_band, self.indoor_height_band):
+            if not 0 <= band[0] < band[1]:
+                raise MiningError(f"height band {band} must be increasing and non-negative.")
         if self.cell_m <= 0 or self.lateral_range_m <= 0 or self.depth_range_m <= 0:
             raise MiningError("the ground grid needs positive cell size and ranges.")
         if not self.scales or min(self.scales) <= 0:
@@ -146,7 +149,8 @@ class GroundGridProposals:
             flat_px = (np.arange(0, h, c.stride)[:, None] * w + np.arange(0, w, c.stride)[None, :]).reshape(-1)
         with np.errstate(invalid="ignore"):
             height = pts @ ground.normal.astype(np.float32) + np.float32(ground.offset)
-            keep = (height > c.height_band[0]) & (height < c.height_band[1])
+            lo, hi = c.height_band if frame.baseline > 0 else c.indoor_height_band
+            keep = (height > lo) & (height < hi)
         pts, flat_px = pts[keep], flat_px[keep]
         lateral_axis, forward_axis = ground_axes(ground)
         lat = pts @ lateral_axis.astype(np.float32)
@@ -215,7 +219,10 @@ class GroundGridProposals:
             if new_bev:
                 acc_bev = np.vstack([acc_bev, new_bev])
                 acc_img = np.vstack([acc_img, new_img])
-        scores = np.asarray(persistence, np.float64) / len(passes) * self._size_prior(frame, grid, acc_bev)
+        # objectness: scale persistence, saturating (1 pass 0.39, 3 passes 0.78, 6 passes 0.95), so
+        # that stable clusters score near 1 as detector scores do (CAMOT's unary offsets expect that)
+        persist = np.asarray(persistence, np.float64)
+        scores = (1.0 - np.exp(-persist / self.config.persistence_scale)) * self._size_prior(frame, grid, acc_bev)
         return self._observations(frame, grid, merged, scores)
 
     def _size_prior(self, frame: FrameData, grid: _Grid, bev: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:

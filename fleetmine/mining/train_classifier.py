@@ -51,7 +51,7 @@ class TrainConfig:
     min_box_px: float = 10.0
     backgrounds_per_frame: int = 4
     jitter: float = 0.12
-    threads: int = 2
+    threads: int = 1  # one thread: 3-6x faster than two for these small convolutions on a busy 2-core machine
     crops_cache: Path | None = None  # optional .npz to reuse generated crops between runs
 
 

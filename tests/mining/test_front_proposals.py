@@ -79,5 +79,23 @@ def test_registry_and_options():
         make_proposal_generator("sharpmask")
     with pytest.raises(MiningError, match="no option"):
         make_proposal_generator("ground_grid", radius=3)
-    with pytest.raises(MiningError, match="height_band"):
+    with pytest.raises(MiningError, match="height band"):
         make_proposal_generator("ground_grid", height_band=(2.0, 1.0))
+
+
+def test_recall_on_the_rgbd_airport():
+    from fleetmine.core.frames import RGBDFrame
+
+    drive = samples.generate(kind="rgbd", frames=3, seed=1, size="full")
+    fe = FrontEnd(FrontEndConfig(egomotion="none", classifier="uniform"), calibration=drive.calibration)
+    rc = RecallCounter(budgets=(50, 300))
+    for i, f in enumerate(drive.frames()):
+        t = f.timestamp_ns
+        frame = RGBDFrame(log_time_ns=t, calibration=drive.calibration,
+                          color=Image.from_array(f.left, camera="rgbd_front", log_time_ns=t, encoding="rgb8"),
+                          depth=Image.from_array(f.depth_m, camera="rgbd_front", log_time_ns=t, encoding="32FC1"))
+        _, obs = fe.process(frame, i)
+        rc.add("all", [o.box2d for o in f.objects if o.visible_fraction >= 0.5],
+               np.array([o.box for o in obs], float).reshape(-1, 4))
+    assert rc.totals["all"] >= 30
+    assert rc.recall("all")[300] >= 0.85  # measured 0.94 (0.86 at 50 proposals) with the indoor height band
