@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from fleetmine.core.errors import FleetError
 from fleetmine.fleet.ledger import Ledger, LedgerUnavailable
 from fleetmine.fleet.model import Claim, JobEvent, JobState, LogKind, Progress
 from fleetmine.fleet.packing import sha256_file
@@ -118,7 +119,10 @@ def _fetch(claim: Claim, store: BlobStore, tmp: Path) -> JobInput:
     job = claim.job
     kind = LogKind(job.kind)
     local = tmp / ("log.mcap" if kind is LogKind.MCAP else "log.tar")
-    key = store.key_of(job.uri)
+    try:
+        key = store.key_of(job.uri)
+    except FleetError as err:
+        raise PermanentJobError(str(err)) from err
     if not store.exists(key):
         raise PermanentJobError(f"The uploaded log {job.uri!r} is missing from the store {store.url!r}.")
     store.fetch(key, local)
@@ -203,6 +207,7 @@ def run_attempt(claim: Claim, *, processor: Processor, ledger: Ledger, store: Bl
     try:
         beats.publish(0.0, "claimed")
         job = _fetch(claim, store, tmp)
+        beats(0.0, "fetched")  # renews the lease if the fetch took a third of it
         out = tmp / "out"
         out.mkdir()
         processor.process(job, out, beats)

@@ -76,7 +76,7 @@ def upload_cmd(
         led = open_ledger(ledger)
         result = upload(log_path, vehicle=vehicle, store=open_store(store), ledger=led, transport=transport,
                         processor=processor)
-    except FleetmineError as err:
+    except (FleetmineError, OSError) as err:
         raise _fail(err) from err
     finally:
         if led is not None:
@@ -125,7 +125,7 @@ def worker_cmd(
                 run_worker(config, stop)
             else:
                 run_slots(slot_configs(config, concurrency), stop)
-    except FleetmineError as err:
+    except (FleetmineError, OSError) as err:
         raise _fail(err) from err
 
 
@@ -150,7 +150,7 @@ def pool_cmd(
         with stop_on_signals(stop):
             run_pool(router, config, workers=workers, stop=stop,
                      on_ready=lambda locs: typer.echo(f"router on {', '.join(locs)}; {workers} workers", err=True))
-    except FleetmineError as err:
+    except (FleetmineError, OSError) as err:
         raise _fail(err) from err
 
 
@@ -193,7 +193,7 @@ def status_cmd(
         transport = Transport(_settings(zenoh_file, connect)) if (zenoh_file or connect) else None
         led = open_ledger(ledger)
         status = collect_status(led, transport=transport, alive_within_s=alive_within)
-    except FleetmineError as err:
+    except (FleetmineError, OSError) as err:
         raise _fail(err) from err
     finally:
         if led is not None:

@@ -13,6 +13,7 @@ import hashlib
 import logging
 import os
 import queue
+import re
 import socket
 import threading
 import time
@@ -82,6 +83,7 @@ def preferred_owner(log_id: str, workers: set[str]) -> str:
     return max(sorted(workers), key=lambda w: _score(w, log_id))
 
 
+_SHA256 = re.compile(r"^[0-9a-f]{64}$")
 _SETTLE_S = 1.0  # after this long connected, an owner without a token counts as gone
 
 
@@ -247,8 +249,12 @@ class Worker:
                 ann = self.hints.get_nowait()
             except queue.Empty:
                 return
-            if ann.processor == self.kind:
-                self.ledger.add_job(ann)
+            if ann.processor != self.kind:
+                continue
+            if not _SHA256.match(ann.log_id) or ann.sha256 != ann.log_id:
+                log.warning("ignoring an announcement whose log_id is not its SHA-256: %r", ann)
+                continue
+            self.ledger.add_job(ann)
 
     def _housekeeping(self) -> None:
         now = time.monotonic()
