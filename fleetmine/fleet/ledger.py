@@ -28,7 +28,8 @@ class LedgerUnavailable(FleetError):
 class Ledger(Protocol):
     """The job table. Every method is one atomic statement (or transaction) on the backend."""
 
-    url: str
+    @property
+    def url(self) -> str: ...
 
     def now(self) -> float:
         """The ledger's clock, seconds since the Unix epoch (leases use it, not the caller's)."""

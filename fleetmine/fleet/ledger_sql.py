@@ -95,7 +95,7 @@ class _SqlLedger:
         if conn is not None:
             try:
                 conn.close()
-            except Exception:  # noqa: BLE001 - the connection is already broken
+            except Exception:  # the connection is already broken
                 log.debug("closing a broken ledger connection failed", exc_info=True)
 
     def _safe_url(self) -> str:

@@ -53,7 +53,7 @@ def slot_configs(config: WorkerConfig, concurrency: int) -> list[WorkerConfig]:
     if concurrency < 1:
         raise FleetError(f"The concurrency must be at least 1, not {concurrency}.")
     base = config.worker_id or default_worker_id()
-    base = base[:-2] if base.endswith("-0") else base
+    base = base.removesuffix("-0")
     return [replace(config, worker_id=f"{base}-{i}") for i in range(concurrency)]
 
 

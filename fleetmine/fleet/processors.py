@@ -63,8 +63,11 @@ class JobInput:
 class Processor(Protocol):
     """Turns one log into the files of its result; ``version`` goes into the result's key."""
 
-    name: str
-    version: str
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def version(self) -> str: ...
 
     def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None: ...
 
@@ -101,7 +104,7 @@ def check_mcap(path: Path) -> None:
         fh.seek(0)
         try:
             summary = make_reader(fh).get_summary()
-        except Exception as err:  # noqa: BLE001 - mcap raises many kinds for corrupt files
+        except Exception as err:  # mcap raises many kinds for corrupt files
             raise PermanentJobError(f"The MCAP log {str(path)!r} is corrupt: {err}.") from err
     if summary is None:
         raise PermanentJobError(f"The MCAP log {str(path)!r} has no summary section.")

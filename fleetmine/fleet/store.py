@@ -26,7 +26,8 @@ log = logging.getLogger(__name__)
 class BlobStore(Protocol):
     """A content store addressed by relative keys."""
 
-    url: str
+    @property
+    def url(self) -> str: ...
 
     def uri(self, key: str) -> str:
         """The full URI of ``key`` (what announcements and the ledger carry)."""
@@ -76,7 +77,7 @@ class DirectoryStore:
     """A folder on a local or shared filesystem (the default)."""
 
     def __init__(self, url: str) -> None:
-        root = url[len("file://"):] if url.startswith("file://") else url
+        root = url.removeprefix("file://")
         self.root = Path(root).resolve()
         self.url = str(self.root)
         self.root.mkdir(parents=True, exist_ok=True)
@@ -88,7 +89,7 @@ class DirectoryStore:
         return str(self._path(key))
 
     def key_of(self, uri: str) -> str:
-        path = Path(uri[len("file://"):] if uri.startswith("file://") else uri)
+        path = Path(uri.removeprefix("file://"))
         try:
             return path.resolve().relative_to(self.root).as_posix()
         except ValueError:

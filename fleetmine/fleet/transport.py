@@ -241,7 +241,7 @@ class Transport:
             self._handles.append(session.declare_subscriber(key, _sample_callback(callback)))
         if self._on_liveliness is not None:
             on_live = self._on_liveliness
-            handler = lambda s: on_live(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)  # noqa: E731
+            handler = lambda s: on_live(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)
             self._handles.append(session.liveliness().declare_subscriber(self.keys.workers, handler, history=True))
         if self._token_key is not None:
             self._handles.append(session.liveliness().declare_token(self._token_key))
@@ -279,7 +279,7 @@ class Transport:
         for handle in reversed(handles):
             try:
                 handle.undeclare()
-            except Exception:  # noqa: BLE001 - the session may already be gone
+            except Exception:  # the session may already be gone
                 log.debug("undeclaring a zenoh entity failed", exc_info=True)
         session, self._session = self._session, None
         if session is not None:
@@ -290,6 +290,6 @@ def _sample_callback(callback: Callback) -> Callable[[Any], None]:
     def on_sample(sample: Any) -> None:
         try:
             callback(str(sample.key_expr), sample.payload.to_bytes())
-        except Exception:  # noqa: BLE001 - never let a bad message kill zenoh's thread
+        except Exception:  # never let a bad message kill zenoh's thread
             log.exception("a zenoh callback failed on %s", sample.key_expr)
     return on_sample

@@ -30,7 +30,7 @@ from fleetmine.fleet.processors import Processor, make_processor
 from fleetmine.fleet.store import BlobStore, open_store
 from fleetmine.fleet.transport import Transport, ZenohSettings
 
-__all__ = ["WorkerConfig", "Worker", "default_worker_id", "preferred_owner", "run_worker"]
+__all__ = ["Worker", "WorkerConfig", "default_worker_id", "preferred_owner", "run_worker"]
 
 log = logging.getLogger(__name__)
 
@@ -119,7 +119,7 @@ class _Membership:
         self.gone: dict[str, float] = {}
 
     def update(self, key: str, alive: bool) -> None:
-        worker = key[len(self._prefix):] if key.startswith(self._prefix) else key
+        worker = key.removeprefix(self._prefix)
         log.debug("worker %s is %s", worker, "alive" if alive else "gone")
         with self._lock:
             if alive:

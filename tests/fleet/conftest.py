@@ -26,7 +26,7 @@ def _register(name: str, path: Path) -> None:
 _register("fleet_helpers", HERE / "fleet_helpers.py")
 _register("fleet_plugins", HERE / "fleet_plugins.py")
 
-import fleet_helpers as fh  # noqa: E402
+import fleet_helpers as fh
 
 
 @pytest.fixture(scope="session")
