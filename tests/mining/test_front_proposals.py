@@ -14,8 +14,9 @@ from fleetmine.mining.proposals import PROPOSAL_GENERATORS, GroundGridProposals,
 
 samples = pytest.importorskip("fleetmine.samples")
 
-# Floors are a little below the figures measured when they were set (known 0.85, unknown 0.82 at
-# 300 proposals on 20 full-size frames of seeds 1-6; here 6 frames of 2 drives).
+# Floors are a little below the figures measured when they were set: known 0.89, unknown 0.82 at 300
+# proposals on the 30-frame seed-0 drive of benchmarks/mining_frontend.py (0.84 / 0.83 on 26 frames of
+# seeds 1-6); here 6 frames of 2 other drives.
 RECALL_FLOOR = {"known": 0.8, "unknown": 0.8}
 
 
