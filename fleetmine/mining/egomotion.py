@@ -114,7 +114,7 @@ class TfPoseSource:
 class OdometryConfig:
     """Frame-to-frame visual odometry settings."""
 
-    max_corners: int = 1500
+    max_corners: int = 800  # 1500 costs 1.6x the time for no lower drift on the synthetic drive
     quality: float = 0.005
     min_distance_px: int = 7
     max_depth_m: float = 40.0

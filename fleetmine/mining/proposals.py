@@ -270,7 +270,7 @@ class GroundGridProposals:
 
     def _observations(self, frame: FrameData, grid: _Grid, merged: list[list[IntArray]],
                       scores: npt.NDArray[np.float64]) -> list[Observation]:
-        order = np.argsort(-scores, kind="stable")[:int(1.25 * self.config.max_proposals) + 10]
+        order = np.argsort(-scores, kind="stable")[:int(1.1 * self.config.max_proposals) + 10]  # ~5 % fail the checks
         if self.config.merge_union:
             pixel_sets = [_gather(grid, np.unique(np.concatenate(merged[j])) if len(merged[j]) > 1 else merged[j][0])
                           for j in order]
