@@ -272,8 +272,12 @@ def _print_latency(b: Bench) -> None:
 
 
 def _print_scaling(b: Bench, args: argparse.Namespace) -> None:
-    one, two = bench_scaling(b, args.cpu_jobs, args.spin_rounds)
-    bare = machine_scaling(args.cpu_jobs, args.spin_rounds)
+    """Best of ``--repeat`` alternating runs: on a shared machine other work only ever slows a run."""
+    runs = [(bench_scaling(b, args.cpu_jobs, args.spin_rounds), machine_scaling(args.cpu_jobs, args.spin_rounds))
+            for _ in range(args.repeat)]
+    one = max(r[0][0] for r in runs)
+    two = max(r[0][1] for r in runs)
+    bare = max(r[1] for r in runs)
     print(f"CPU-bound spin jobs: 1 worker {one:.2f} jobs/s, 2 workers {two:.2f} jobs/s; ratio {two / one:.2f}x "
           f"(target >= 1.7x on {os.cpu_count()} cores); bare processes 1 vs 2 right now: {bare:.2f}x, "
           f"so the pool keeps {two / one / bare:.0%} of what the cores give")
@@ -287,6 +291,7 @@ def main() -> None:
     parser.add_argument("--lease", type=float, default=2.0, help="job lease, s")
     parser.add_argument("--zenoh-lease-ms", type=int, default=1000)
     parser.add_argument("--workdir", type=Path, default=None)
+    parser.add_argument("--repeat", type=int, default=2, help="scaling runs (best of)")
     parser.add_argument("--only", choices=["dispatch", "latency", "scaling", "takeover"], default=None)
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="fleet-bench-", dir=args.workdir))
