@@ -98,6 +98,9 @@ def run_slots(configs: Sequence[WorkerConfig], stop: threading.Event) -> None:
 def run_pool(router: ZenohSettings, config: WorkerConfig, *, workers: int, stop: threading.Event,
              on_ready: Any = None) -> None:
     """Start a Python zenoh router on ``router.listen`` and ``workers`` slots connected to it."""
+    if router.dictionary_file is not None and router.user is None and config.zenoh is None:
+        raise FleetError("The pool's router requires authentication (dictionary_file), so its settings file "
+                         "must also give the user and password its own workers connect with.")
     session = open_router(router)
     try:
         locators = router_locators(session) or list(router.listen)
