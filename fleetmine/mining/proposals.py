@@ -3,7 +3,8 @@ a registry of pluggable generators (``PROPOSAL_GENERATORS``).
 
 Ground-grid clustering, after Osep et al. ICRA 2016 (tracking.md section 3 and 4.4):
 
-1. keep cloud points whose height above ground is in ``height_band``;
+1. keep cloud points whose height above ground is in ``height_band`` (``indoor_height_band`` for
+   sensor-depth frames, below the ceiling);
 2. project them onto the ground plane; BEV grid of ``cell_m`` cells; each point adds
    ``max(1, z log2 z)`` (z = camera depth, compensates stereo sparsity), scaled to the camera's
    focal length; divide by ``density_norm``, clip to 1, zero cells below ``noise_threshold``;
@@ -15,8 +16,13 @@ Ground-grid clustering, after Osep et al. ICRA 2016 (tracking.md section 3 and 4
 5. clusters of all passes are merged when both ground-box and image-box IoU exceed ``merge_iou``;
    the number of passes a proposal survives (scale persistence) gives its objectness
    ``1 - exp(-persistence / persistence_scale)``, damped for clusters longer than ``max_object_m``;
-6. mask = the cluster's pixels (organised cloud), closed morphologically; geometric checks;
-   at most ``max_proposals`` by objectness.
+6. mask = the cluster's pixels (organised cloud), closed morphologically and trimmed by
+   ``edge_trim_px`` horizontally (SGBM fattens objects at depth edges); geometric checks; at most
+   ``max_proposals`` by objectness.
+
+Deviations from ciwt's defaults (each a ProposalConfig field, measured on the synthetic street):
+height band 6 m (poles, signs), scales (0.5, 1, 2) instead of 1..10, merge IoU 0.7, the finest
+member instead of the union represents a merged proposal, wide kernels run on a 2x coarser grid.
 """
 
 from __future__ import annotations
