@@ -188,17 +188,23 @@ class Worker:
                     break
                 delay = self._step(stop)
                 if delay > 0:
-                    before = time.monotonic()
-                    self.wake.wait(delay)
-                    self.wake.clear()
-                    if time.monotonic() - before > delay + max(1.0, self._zenoh_lease_s / 2):
-                        self._distrust_until = time.monotonic() + _SETTLE_S + self._zenoh_lease_s  # we were frozen
+                    self._idle(delay, stop)
         finally:
             self._heartbeat(current=None, quiet=True)
             if self.transport is not None:
                 self.transport.close()
             self.ledger.close()
             log.info("worker %s stopped after %d jobs", self.id, self.jobs_done)
+
+    def _idle(self, delay: float, stop: threading.Event) -> None:
+        """Wait up to ``delay`` for a hint, in short slices so that a stop is seen at once."""
+        start = time.monotonic()
+        end = start + delay
+        while not stop.is_set() and not self.wake.is_set() and time.monotonic() < end:
+            self.wake.wait(min(0.2, max(end - time.monotonic(), 0.0)))
+        self.wake.clear()
+        if time.monotonic() - start > delay + max(1.0, self._zenoh_lease_s / 2):
+            self._distrust_until = time.monotonic() + _SETTLE_S + self._zenoh_lease_s  # we were frozen
 
     def _step(self, stop: threading.Event) -> float:
         """One round; the seconds to wait before the next (0: go on at once)."""
