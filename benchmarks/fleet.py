@@ -272,15 +272,18 @@ def _print_latency(b: Bench) -> None:
 
 
 def _print_scaling(b: Bench, args: argparse.Namespace) -> None:
-    """Best of ``--repeat`` alternating runs: on a shared machine other work only ever slows a run."""
-    runs = [(bench_scaling(b, args.cpu_jobs, args.spin_rounds), machine_scaling(args.cpu_jobs, args.spin_rounds))
-            for _ in range(args.repeat)]
-    one = max(r[0][0] for r in runs)
-    two = max(r[0][1] for r in runs)
-    bare = max(r[1] for r in runs)
+    """``--repeat`` runs, each the bare baseline then the pool; the run whose baseline came closest
+    to 2x (the quietest moment on a shared machine) is the one reported."""
+    runs = []
+    for _ in range(args.repeat):
+        bare = machine_scaling(args.cpu_jobs, args.spin_rounds)
+        one, two = bench_scaling(b, args.cpu_jobs, args.spin_rounds)
+        runs.append((bare, one, two))
+        print(f"  run: bare processes {bare:.2f}x, pool {two / one:.2f}x")
+    bare, one, two = max(runs)
     print(f"CPU-bound spin jobs: 1 worker {one:.2f} jobs/s, 2 workers {two:.2f} jobs/s; ratio {two / one:.2f}x "
-          f"(target >= 1.7x on {os.cpu_count()} cores); bare processes 1 vs 2 right now: {bare:.2f}x, "
-          f"so the pool keeps {two / one / bare:.0%} of what the cores give")
+          f"(target >= 1.7x on {os.cpu_count()} cores); in the same run bare processes gave {bare:.2f}x "
+          f"(the pool keeps {two / one / bare:.0%} of it)")
 
 
 def main() -> None:
@@ -291,7 +294,7 @@ def main() -> None:
     parser.add_argument("--lease", type=float, default=2.0, help="job lease, s")
     parser.add_argument("--zenoh-lease-ms", type=int, default=1000)
     parser.add_argument("--workdir", type=Path, default=None)
-    parser.add_argument("--repeat", type=int, default=2, help="scaling runs (best of)")
+    parser.add_argument("--repeat", type=int, default=2, help="scaling runs")
     parser.add_argument("--only", choices=["dispatch", "latency", "scaling", "takeover"], default=None)
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="fleet-bench-", dir=args.workdir))
