@@ -88,6 +88,7 @@ class MergeConfig:
     gamma: float = 0.5
     lambda_min: float = 0.5
     min_track_frames: int = 1
+    overlap: str = "tracklet"  # "tracklet": all frames of both tracklets count; "selected": selected frames only
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -173,6 +174,7 @@ def _validate(config: MiningConfig) -> None:
          f"selection.branching must be positive integers, not {s.branching}"),
         (0.0 <= m.gamma <= 1.0, f"merging.gamma must lie in [0, 1], not {m.gamma}"),
         (0.0 <= m.lambda_min <= 1.0, f"merging.lambda_min must lie in [0, 1], not {m.lambda_min}"),
+        (m.overlap in ("tracklet", "selected"), f"merging.overlap must be 'tracklet' or 'selected', not {m.overlap!r}"),
         (o.annotation in ("box", "outline"), f"output.annotation must be 'box' or 'outline', not {o.annotation!r}"),
     ]
     for ok, message in checks:

@@ -1,8 +1,12 @@
 """Selected tracklets -> tracks by the lambda criterion (tracking.md 2.9).
 
-For two selected tracklets A and B (each with the frames it was selected in),
-``matches`` = common frames whose masks have IoU > gamma, ``lambda = matches / min(|A|, |B|)``;
-A and B are merged when ``lambda >= lambda_min``, transitively (union-find). A track's mask in a
+For two selected tracklets A and B, ``matches`` = common frames whose masks have IoU > gamma,
+``lambda = matches / min(|A|, |B|)``; A and B are merged when ``lambda >= lambda_min``,
+transitively (union-find). ``MergeConfig.overlap`` says which frames count: ``"tracklet"``
+(default) every frame of the two tracklets, ``"selected"`` only the frames each was selected in.
+Selection's pairwise penalty makes two overlapping tracklets nearly exclusive in a frame, so with
+``"selected"`` near-duplicates that hand an object over to each other almost never share a selected
+frame and the object ends up split into several tracks. A track's mask in a
 frame comes from the member with the highest unary there. Track ids are 1, 2, ... ordered by
 (first frame, first tracklet id): deterministic per recording.
 """
@@ -10,7 +14,7 @@ frame comes from the member with the highest unary there. Track ids are 1, 2, ..
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,19 +71,26 @@ class _UnionFind:
             self.parent[max(ra, rb)] = min(ra, rb)
 
 
-def _matches(items: Sequence[SelectedTracklet], gamma: float) -> dict[tuple[int, int], int]:
-    """(i, j) -> number of common selected frames with mask IoU > gamma."""
+def _frames_of(item: SelectedTracklet, overlap: str) -> Iterable[int]:
+    return item.tracklet.frames if overlap == "tracklet" else item.unary
+
+
+def _matches(items: Sequence[SelectedTracklet], gamma: float, overlap: str) -> dict[tuple[int, int], int]:
+    """(i, j) -> number of common frames (``overlap``: of the tracklets or of their selections)
+    with mask IoU > gamma."""
     by_frame: dict[int, list[int]] = defaultdict(list)
     for i, item in enumerate(items):
-        for f in item.unary:
+        for f in _frames_of(item, overlap):
             by_frame[f].append(i)
     counts: dict[tuple[int, int], int] = defaultdict(int)
     for f, members in by_frame.items():
-        for a_pos, a in enumerate(members):
-            mask_a = items[a].tracklet.frames[f].mask
-            for b in members[a_pos + 1:]:
-                if mask_a.iou(items[b].tracklet.frames[f].mask) > gamma:
-                    counts[(a, b)] += 1
+        masks = [items[i].tracklet.frames[f].mask for i in members]
+        boxes = np.array([m.box for m in masks], dtype=np.float64).reshape(-1, 4)
+        touching = ((np.minimum(boxes[:, None, 2], boxes[None, :, 2]) > np.maximum(boxes[:, None, 0], boxes[None, :, 0]))
+                    & (np.minimum(boxes[:, None, 3], boxes[None, :, 3]) > np.maximum(boxes[:, None, 1], boxes[None, :, 1])))
+        for a_pos, b_pos in zip(*np.nonzero(np.triu(touching, k=1)), strict=True):
+            if masks[a_pos].iou(masks[b_pos]) > gamma:
+                counts[(members[a_pos], members[b_pos])] += 1
     return counts
 
 
@@ -105,8 +116,9 @@ def merge_tracklets(items: Sequence[SelectedTracklet], config: MergeConfig) -> l
     ``config.min_track_frames`` frames are dropped."""
     items = sorted(items, key=lambda item: (min(item.unary), item.tracklet.id))
     uf = _UnionFind(len(items))
-    for (a, b), matches in _matches(items, config.gamma).items():
-        if matches / min(len(items[a].unary), len(items[b].unary)) >= config.lambda_min:
+    for (a, b), matches in _matches(items, config.gamma, config.overlap).items():
+        shorter = min(len(list(_frames_of(items[a], config.overlap))), len(list(_frames_of(items[b], config.overlap))))
+        if matches / shorter >= config.lambda_min:
             uf.union(a, b)
     groups: dict[int, list[SelectedTracklet]] = defaultdict(list)
     for i, item in enumerate(items):
