@@ -44,7 +44,7 @@ class TrackletConfig:
     gate_prediction_covariance: bool = False
     gate_box_iou: float = 0.3
     gate_size_similarity: float = 0.6
-    gate_mask_iou: float = 0.5
+    gate_mask_iou: float = 0.3  # CAMOT: 0.5; see default.toml
     min_association_score: float = 0.02
     closing_kernel: int = 4
     adaptive_closing: bool = True
@@ -109,7 +109,7 @@ class MiningConfig:
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     merging: MergeConfig = field(default_factory=MergeConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
-    frontend: Mapping[str, Any] = field(default_factory=dict)
+    frontend: Mapping[str, Any] = field(default_factory=lambda: {"proposals": {"max_proposals": 100}})  # see default.toml
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -190,6 +190,15 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise MiningError(f"config file {str(path)!r} is not valid TOML: {err}") from err
 
 
+def _merge_tables(base: Mapping[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` overlaid on ``base``, sub-table by sub-table (the front end's [frontend.<section>])."""
+    out = dict(base)
+    for key, value in values.items():
+        current = out.get(key)
+        out[key] = {**current, **value} if isinstance(current, Mapping) and isinstance(value, Mapping) else value
+    return out
+
+
 def load_config(path: str | os.PathLike[str] | None = None) -> MiningConfig:
     """The defaults of ``default.toml``, overlaid with the TOML file at ``path`` when given."""
     default_text = resources.files("fleetmine.mining").joinpath("default.toml").read_text()
@@ -200,7 +209,7 @@ def load_config(path: str | os.PathLike[str] | None = None) -> MiningConfig:
     merged = config.to_mapping()
     for section, values in user.items():
         if isinstance(values, Mapping) and isinstance(merged.get(section), dict):
-            merged[section] = {**merged[section], **values}
+            merged[section] = _merge_tables(merged[section], values) if section == "frontend" else {**merged[section], **values}
         else:
             merged[section] = values
     return MiningConfig.from_mapping(merged, source=repr(str(path)))
