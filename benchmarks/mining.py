@@ -113,6 +113,17 @@ def _proposals(result) -> dict[int, np.ndarray]:
     return {i: np.asarray(b, dtype=np.float64).reshape(-1, 4) for i, b in result.proposal_boxes.items()}
 
 
+def print_in_range_recall(sidecar: Path, gt: Path) -> None:
+    """Track recall split at the RGB-D sensor's range: objects beyond it have no depth at all."""
+    from fleetmine.mining.evaluation import track_recall
+    from fleetmine.mining.evaluation_io import load_sequence
+    from fleetmine.samples.writers.common import DEPTH_MAX_M
+
+    recall = track_recall(load_sequence(sidecar, gt), distance_split=DEPTH_MAX_M)
+    parts = [f"{group} {recall[group][0]}/{recall[group][1]}" for group in ("known_near", "unknown_near") if group in recall]
+    console.print(f"track recall within the {DEPTH_MAX_M:g} m RGB-D sensor range (no depth beyond it): " + ", ".join(parts))
+
+
 def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
     console.rule(f"[bold]{kind} drive: {args.frames} frames, size {args.size}, seed {args.seed}")
     mcap, gt = make_drive(kind, args.frames, args.seed, args.size, Path(args.work))
@@ -132,6 +143,8 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
     report = evaluate_tracking(result.sidecar, gt, proposals=_proposals(result))
     for table in report_tables(report):
         console.print(table)
+    if result.sensors is not None and result.sensors.kind == "rgbd":
+        print_in_range_recall(result.sidecar, gt)
 
     with RecordingReader(mcap) as reader:
         setup = detect_sensors(reader)
