@@ -14,7 +14,7 @@ frame comes from the member with the highest unary there. Track ids are 1, 2, ..
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,7 +71,7 @@ class _UnionFind:
             self.parent[max(ra, rb)] = min(ra, rb)
 
 
-def _frames_of(item: SelectedTracklet, overlap: str) -> Iterable[int]:
+def _frames_of(item: SelectedTracklet, overlap: str) -> Collection[int]:
     return item.tracklet.frames if overlap == "tracklet" else item.unary
 
 
@@ -117,7 +117,7 @@ def merge_tracklets(items: Sequence[SelectedTracklet], config: MergeConfig) -> l
     items = sorted(items, key=lambda item: (min(item.unary), item.tracklet.id))
     uf = _UnionFind(len(items))
     for (a, b), matches in _matches(items, config.gamma, config.overlap).items():
-        shorter = min(len(list(_frames_of(items[a], config.overlap))), len(list(_frames_of(items[b], config.overlap))))
+        shorter = min(len(_frames_of(items[a], config.overlap)), len(_frames_of(items[b], config.overlap)))
         if matches / shorter >= config.lambda_min:
             uf.union(a, b)
     groups: dict[int, list[SelectedTracklet]] = defaultdict(list)

@@ -70,3 +70,17 @@ def test_higher_unary_member_gives_the_mask() -> None:
 def test_short_tracks_can_be_dropped() -> None:
     a = selected(1, {0: 10, 1: 10})
     assert merge_tracklets([a], MergeConfig(min_track_frames=3)) == []
+
+
+def test_tracklets_that_take_turns_merge_over_their_unselected_frames() -> None:
+    """Two near-duplicates on one object, each selected in only half of their common frames (the
+    pairwise penalty makes them exclusive): merged with overlap "tracklet", apart with "selected"."""
+    a = selected(1, {f: 10 for f in range(0, 10)})
+    b = selected(2, {f: 11 for f in range(0, 10)})
+    a.unary.clear()
+    a.unary.update({f: 1.0 for f in range(0, 5)})
+    b.unary.clear()
+    b.unary.update({f: 1.0 for f in range(5, 10)})
+    (track,) = merge_tracklets([a, b], MergeConfig())
+    assert track.members == (1, 2) and sorted(track.frames) == list(range(10))
+    assert len(merge_tracklets([a, b], MergeConfig(overlap="selected"))) == 2
