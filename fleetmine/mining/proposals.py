@@ -64,7 +64,8 @@ class ProposalConfig:
     support_threshold: float = 0.02
     coarse_sigma_cells: float = 2.0  # passes with both sigmas >= this run on a 2x coarser grid
     min_component_cells: int = 10
-    quickshift: bool = True
+    quickshift: bool = True  # stereo frames; the mining default.toml turns it off (quick-shift fragments)
+    indoor_quickshift: bool = True  # sensor-depth (RGB-D) frames: modes separate objects standing close together
     min_points: int = 100  # at KITTI focal length; scaled by (fx / 721.5)^2, floor 15
     min_box_density: float = 0.2
     merge_iou: float = 0.7  # ciwt: 0.8; 0.7 merges more near-duplicates, raising persistence of stable clusters
@@ -206,8 +207,9 @@ class GroundGridProposals:
         acc_bev = np.zeros((0, 4))
         acc_img = np.zeros((0, 4))
         passes = self.passes()
+        quickshift = self.config.quickshift if frame.baseline > 0 else self.config.indoor_quickshift
         for sigma in passes:
-            clusters = self.cluster_pass(grid, sigma, min_pts)
+            clusters = self.cluster_pass(grid, sigma, min_pts, quickshift=quickshift)
             target = _merge_targets(acc_bev, acc_img, clusters, self.config.merge_iou)
             new_bev, new_img = [], []
             for i, j in enumerate(target):
@@ -245,8 +247,8 @@ class GroundGridProposals:
         size = np.maximum(lateral, depth_ext - 4 * sigma_z)
         return np.minimum(1.0, c.max_object_m / np.maximum(size, 1e-6))
 
-    def cluster_pass(self, grid: _Grid, sigma: tuple[float, float], min_pts: int) -> _Clusters:
-        """Candidate clusters of one blur pass (components and their quick-shift modes).
+    def cluster_pass(self, grid: _Grid, sigma: tuple[float, float], min_pts: int, *, quickshift: bool = True) -> _Clusters:
+        """Candidate clusters of one blur pass (components, plus their quick-shift modes with ``quickshift``).
 
         Passes whose kernel is wide (both sigmas >= ``coarse_sigma_cells``) run on a 2x coarser
         copy of the density map (mean of 2x2 cells, sigma halved); their labels are mapped back
@@ -268,7 +270,7 @@ class GroundGridProposals:
         big[0] = False
         labels = np.where(big[comp], comp, 0)
         groups = [labels]
-        if c.quickshift:
+        if quickshift:
             groups.append(_quickshift_modes(blurred, labels > 0).reshape(labels.shape))
         if coarse:
             groups = [_upsample_labels(g, grid.density.shape) for g in groups]
