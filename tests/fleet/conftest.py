@@ -3,30 +3,12 @@ store folder, a Python zenoh router with usrpwd authentication on 127.0.0.1:<fre
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-HERE = Path(__file__).resolve().parent
-
-
-def _register(name: str, path: Path) -> None:
-    if name in sys.modules:
-        return
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-
-
-_register("fleet_helpers", HERE / "fleet_helpers.py")
-_register("fleet_plugins", HERE / "fleet_plugins.py")
-
-import fleet_helpers as fh
+import fleet_helpers as fh  # registered by tests/conftest.py
 
 
 @pytest.fixture(scope="session")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,15 +13,7 @@ from fleetmine.mining.depth import StereoDepth, to_grey
 from fleetmine.mining.egomotion import TfPoseSource, VisualOdometry, poses_from_matrices
 
 
-def _load_scene():
-    spec = importlib.util.spec_from_file_location("front_scene", Path(__file__).with_name("front_scene.py"))
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["front_scene"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-fs = _load_scene()
+import front_scene as fs  # registered by tests/conftest.py
 BOXES = fs.STREET + [fs.Box(x=0.0, z=60.0, w=80.0, h=10.0, l=1.0), fs.Box(x=-9.0, z=30.0, w=1.0, h=6.0, l=40.0),
                      fs.Box(x=9.0, z=30.0, w=1.0, h=6.0, l=40.0)]
 

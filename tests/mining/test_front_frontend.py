@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,15 +12,7 @@ from fleetmine.mining.frontend import FrontEnd, FrontEndConfig
 from fleetmine.mining.types import FrameData, Observation
 
 
-def _load_scene():
-    spec = importlib.util.spec_from_file_location("front_scene", Path(__file__).with_name("front_scene.py"))
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["front_scene"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-fs = _load_scene()
+import front_scene as fs  # registered by tests/conftest.py
 
 
 @pytest.fixture(scope="module")
