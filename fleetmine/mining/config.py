@@ -109,7 +109,7 @@ class MiningConfig:
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     merging: MergeConfig = field(default_factory=MergeConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
-    frontend: Mapping[str, Any] = field(default_factory=lambda: {"proposals": {"max_proposals": 100, "quickshift": False, "scales": [0.25, 0.5, 2.0]}})  # see default.toml
+    frontend: Mapping[str, Any] = field(default_factory=lambda: {"proposals": {"max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0]}})  # see default.toml
 
     def __post_init__(self) -> None:
         _validate(self)
