@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.config import TrackletConfig
 from fleetmine.mining.types import FrameData, Mask, Observation
 
@@ -24,19 +25,6 @@ __all__ = ["Association", "Candidates", "FrameContext", "PointSpacing", "Project
            "project_points", "rasterise"]
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def box_iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
-    """(len(a), len(b)) IoU of (x1, y1, x2, y2) boxes (x2/y2 exclusive)."""
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
-    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = ix * iy
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
 
 
 @dataclass(eq=False)

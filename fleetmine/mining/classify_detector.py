@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.classify import KNOWN_CLASSES
 from fleetmine.mining.types import FrameData, Observation
 
@@ -23,15 +24,6 @@ __all__ = ["COCO_TO_KNOWN", "FasterRCNNClassifier", "posteriors_from_detections"
 
 COCO_TO_KNOWN: dict[str, str] = {"car": "car", "truck": "truck", "bus": "bus", "person": "person",
                                  "bicycle": "cyclist", "motorcycle": "cyclist"}
-
-
-def _iou_matrix(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = ix * iy
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
 
 
 def posteriors_from_detections(obs_boxes: npt.NDArray[np.float64], det_boxes: npt.NDArray[np.float64],
@@ -42,7 +34,7 @@ def posteriors_from_detections(obs_boxes: npt.NDArray[np.float64], det_boxes: np
     n, k = len(obs_boxes), len(classes)
     evidence = np.zeros((n, k))
     if n and len(det_boxes):
-        iou = _iou_matrix(np.asarray(obs_boxes, float).reshape(-1, 4), np.asarray(det_boxes, float).reshape(-1, 4))
+        iou = box_iou_matrix(np.asarray(obs_boxes, float).reshape(-1, 4), np.asarray(det_boxes, float).reshape(-1, 4))
         index = {c: i for i, c in enumerate(classes)}
         for j, name in enumerate(det_classes):
             if name not in index:

@@ -37,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
+from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, GroundPlane, Observation, ProposalGenerator
 
@@ -393,15 +394,6 @@ def _clusters_from_labels(grid: _Grid, groups: list[IntArray], min_pts: int, min
                      img=np.array(img_out) if img_out else empty, npts=np.array(npts_out, np.int64))
 
 
-def _iou_matrix(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = ix * iy
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
-
-
 def _merge_targets(acc_bev: npt.NDArray[np.float64], acc_img: npt.NDArray[np.float64], clusters: _Clusters,
                    threshold: float) -> list[int]:
     """For each cluster of a pass: the accepted proposal it merges into (both IoUs > threshold),
@@ -411,15 +403,15 @@ def _merge_targets(acc_bev: npt.NDArray[np.float64], acc_img: npt.NDArray[np.flo
         return []
     target = np.full(n, -1, np.int64)
     if len(acc_bev):
-        both = np.minimum(_iou_matrix(clusters.bev, acc_bev), _iou_matrix(clusters.img, acc_img))
+        both = np.minimum(box_iou_matrix(clusters.bev, acc_bev), box_iou_matrix(clusters.img, acc_img))
         best = both.argmax(axis=1)
         hit = both[np.arange(n), best] > threshold
         target[hit] = best[hit]
     free = np.flatnonzero(target < 0)
     out = target.tolist()
     if len(free) > 1:  # components and their dominant mode often coincide within one pass
-        inner = np.minimum(_iou_matrix(clusters.bev[free], clusters.bev[free]),
-                           _iou_matrix(clusters.img[free], clusters.img[free])) > threshold
+        inner = np.minimum(box_iou_matrix(clusters.bev[free], clusters.bev[free]),
+                           box_iou_matrix(clusters.img[free], clusters.img[free])) > threshold
         for a_pos in range(1, len(free)):
             earlier = np.flatnonzero(inner[a_pos, :a_pos])
             if len(earlier):

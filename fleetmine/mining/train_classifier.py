@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
+from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.classify import CROP_SIZE, KNOWN_CLASSES, build_crop_cnn, crop_batch
 
 __all__ = ["TrainConfig", "evaluate", "main", "synthetic_crops", "train_one_epoch"]
@@ -55,16 +56,6 @@ class TrainConfig:
     crops_cache: Path | None = None  # optional .npz to reuse generated crops between runs
 
 
-def _iou(box: npt.NDArray[np.float64], boxes: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    if len(boxes) == 0:
-        return np.zeros(0)
-    ix = np.clip(np.minimum(box[2], boxes[:, 2]) - np.maximum(box[0], boxes[:, 0]), 0, None)
-    iy = np.clip(np.minimum(box[3], boxes[:, 3]) - np.maximum(box[1], boxes[:, 1]), 0, None)
-    inter = ix * iy
-    union = (box[2] - box[0]) * (box[3] - box[1]) + (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]) - inter
-    return inter / np.maximum(union, 1e-9)
-
-
 def _jitter(box: Sequence[float], rng: np.random.Generator, amount: float) -> tuple[float, float, float, float]:
     x0, y0, x1, y1 = box
     w, h = x1 - x0, y1 - y0
@@ -83,7 +74,7 @@ def _background_boxes(shape: tuple[int, int], objects: npt.NDArray[np.float64], 
         bh = bw * rng.uniform(0.5, 2.5)
         x0, y0 = rng.uniform(0, w - bw), rng.uniform(0, max(h - bh, 1))
         box = np.array([x0, y0, x0 + bw, y0 + bh])
-        if (_iou(box, objects) < 0.2).all():
+        if (box_iou_matrix(box, objects)[0] < 0.2).all():
             out.append(tuple(box))
     return out
 

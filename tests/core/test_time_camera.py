@@ -85,3 +85,12 @@ def test_quaternion_round_trip() -> None:
     back = Transform.from_foxglove(t.to_foxglove())
     np.testing.assert_allclose(back.matrix(), m, atol=1e-9)
     assert (back.parent, back.child, back.timestamp_ns) == ("world", "cam", 7)
+
+
+def test_box_iou_matrix_exact_values() -> None:
+    from fleetmine.core.geometry import box_iou_matrix
+
+    a = [[0, 0, 10, 10], [0, 0, 0, 0]]
+    b = [[5, 0, 15, 10], [20, 20, 30, 30], [0, 0, 10, 10]]
+    np.testing.assert_allclose(box_iou_matrix(a, b), [[50 / 150, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    assert box_iou_matrix(np.zeros((0, 4)), b).shape == (0, 3)
