@@ -10,7 +10,7 @@ import json
 import re
 from dataclasses import asdict, dataclass
 from enum import Enum
-from typing import Any
+from typing import ClassVar, Self
 
 from fleetmine.core.errors import FleetError
 
@@ -53,20 +53,30 @@ class LogKind(str, Enum):
     RAW = "raw"
 
 
-def _decode(cls: type, payload: bytes | str, what: str) -> Any:
-    try:
-        data = json.loads(payload)
-        return cls(**data)
-    except (ValueError, TypeError) as err:
-        raise FleetError(f"A {what} message could not be decoded ({err}): {payload[:200]!r}.") from err
+class _JsonMessage:
+    """encode/decode as sorted-key JSON for the small zenoh messages below (no fields of its own)."""
+
+    _what: ClassVar[str] = "message"
+
+    def encode(self) -> bytes:
+        return json.dumps(asdict(self), sort_keys=True).encode()  # type: ignore[call-overload]
+
+    @classmethod
+    def decode(cls, payload: bytes | str) -> Self:
+        try:
+            return cls(**json.loads(payload))
+        except (ValueError, TypeError) as err:
+            raise FleetError(f"A {cls._what} message could not be decoded ({err}): {payload[:200]!r}.") from err
 
 
 @dataclass(frozen=True, kw_only=True)
-class Announcement:
+class Announcement(_JsonMessage):
     """The small pointer a vehicle publishes on ``PREFIX/<vehicle>/logs/<log_id>``.
 
     ``log_id`` is the SHA-256 (hex) of the stored bytes; ``uri`` is where the store keeps them.
     """
+
+    _what: ClassVar[str] = "log announcement"
 
     log_id: str
     uri: str
@@ -76,17 +86,12 @@ class Announcement:
     size: int = 0
     processor: str = "mine"
 
-    def encode(self) -> bytes:
-        return json.dumps(asdict(self), sort_keys=True).encode()
-
-    @classmethod
-    def decode(cls, payload: bytes | str) -> Announcement:
-        return _decode(cls, payload, "log announcement")
-
 
 @dataclass(frozen=True, kw_only=True)
-class Progress:
+class Progress(_JsonMessage):
     """One progress report on ``PREFIX/jobs/<log_id>/progress``; ``fraction`` is in [0, 1]."""
+
+    _what: ClassVar[str] = "progress"
 
     log_id: str
     worker: str
@@ -94,17 +99,12 @@ class Progress:
     fraction: float
     stage: str
 
-    def encode(self) -> bytes:
-        return json.dumps(asdict(self), sort_keys=True).encode()
-
-    @classmethod
-    def decode(cls, payload: bytes | str) -> Progress:
-        return _decode(cls, payload, "progress")
-
 
 @dataclass(frozen=True, kw_only=True)
-class JobEvent:
+class JobEvent(_JsonMessage):
     """A completion (``done``) or failure (``failed``) event on ``PREFIX/jobs/<log_id>/<kind>``."""
+
+    _what: ClassVar[str] = "job event"
 
     kind: str
     log_id: str
@@ -113,13 +113,6 @@ class JobEvent:
     result_uri: str = ""
     error: str = ""
     permanent: bool = False
-
-    def encode(self) -> bytes:
-        return json.dumps(asdict(self), sort_keys=True).encode()
-
-    @classmethod
-    def decode(cls, payload: bytes | str) -> JobEvent:
-        return _decode(cls, payload, "job event")
 
 
 @dataclass(frozen=True, kw_only=True)
