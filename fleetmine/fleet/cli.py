@@ -6,12 +6,14 @@ import json
 import logging
 import os
 import threading
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import typer
 
 from fleetmine.core.errors import FleetmineError
-from fleetmine.fleet.ledger import open_ledger
+from fleetmine.fleet.ledger import Ledger, open_ledger
 from fleetmine.fleet.pool import run_pool, run_slots, slot_configs, stop_on_signals
 from fleetmine.fleet.status import PoolStatus, collect_status
 from fleetmine.fleet.store import open_store
@@ -44,6 +46,23 @@ def _fail(err: Exception) -> typer.Exit:
     return typer.Exit(1)
 
 
+@contextmanager
+def _connected(ledger: str, zenoh_file: Path | None, connect: list[str] | None, *,
+               use_zenoh: bool) -> Iterator[tuple[Ledger, Transport | None]]:
+    """The ledger and, if ``use_zenoh``, a zenoh transport for one command; both closed on exit,
+    and a FleetmineError or OSError raised inside becomes a one-line error and exit code 1."""
+    with ExitStack() as stack:
+        try:
+            transport = Transport(_settings(zenoh_file, connect)) if use_zenoh else None
+            if transport is not None:
+                stack.callback(transport.close)
+            led = open_ledger(ledger)
+            stack.callback(led.close)
+            yield led, transport
+        except (FleetmineError, OSError) as err:
+            raise _fail(err) from err
+
+
 def _options(pairs: list[str] | None) -> tuple[tuple[str, str], ...]:
     out = []
     for pair in pairs or []:
@@ -69,20 +88,9 @@ def upload_cmd(
     Uploading the same bytes twice is one job. Without a reachable router the job is still
     recorded; the workers' periodic sweep finds it.
     """
-    transport = None
-    led = None
-    try:
-        transport = None if no_zenoh else Transport(_settings(zenoh_file, connect))
-        led = open_ledger(ledger)
+    with _connected(ledger, zenoh_file, connect, use_zenoh=not no_zenoh) as (led, transport):
         result = upload(log_path, vehicle=vehicle, store=open_store(store), ledger=led, transport=transport,
                         processor=processor)
-    except (FleetmineError, OSError) as err:
-        raise _fail(err) from err
-    finally:
-        if led is not None:
-            led.close()
-        if transport is not None:
-            transport.close()
     ann = result.announcement
     typer.echo(f"{ann.log_id}  {'new job' if result.new else 'already uploaded'}  {ann.kind}  {ann.size} bytes  "
                f"{'announced' if result.announced else 'not announced (the sweep will find it)'}")
@@ -187,19 +195,8 @@ def status_cmd(
     alive_within: float = typer.Option(30.0, "--alive-within", help="A worker heartbeating this recently is alive."),
 ) -> None:
     """Jobs by state, workers alive, throughput, and failures with their errors."""
-    transport = None
-    led = None
-    try:
-        transport = Transport(_settings(zenoh_file, connect)) if (zenoh_file or connect) else None
-        led = open_ledger(ledger)
+    with _connected(ledger, zenoh_file, connect, use_zenoh=bool(zenoh_file or connect)) as (led, transport):
         status = collect_status(led, transport=transport, alive_within_s=alive_within)
-    except (FleetmineError, OSError) as err:
-        raise _fail(err) from err
-    finally:
-        if led is not None:
-            led.close()
-        if transport is not None:
-            transport.close()
     if as_json:
         typer.echo(json.dumps(status.to_json(), indent=1, default=str))
     else:
