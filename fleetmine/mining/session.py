@@ -123,7 +123,15 @@ class MiningSession:
             self._select(self._order[self._next_select])
             self._next_select += 1
         start, cpu = time.perf_counter(), time.process_time()
-        tracks = merge_tracklets(list(self._selected.values()), self.config.merging)
+        selected = []
+        for item in self._selected.values():
+            # a frame selected while it was a predicted hole is gone when the tracklet ended there
+            # (termination trims trailing holes); its selection goes with it
+            for t in [t for t in item.unary if t not in item.tracklet.frames]:
+                del item.unary[t]
+            if item.unary:
+                selected.append(item)
+        tracks = merge_tracklets(selected, self.config.merging)
         self.seconds["merging"] += time.perf_counter() - start
         self.cpu_seconds["merging"] += time.process_time() - cpu
         return SessionResult(tracks=tracks, frames=dict(self.frames), proposals_per_frame=dict(self.proposals),
