@@ -89,6 +89,11 @@ class MergeConfig:
     lambda_min: float = 0.5
     min_track_frames: int = 1
     overlap: str = "tracklet"  # "tracklet": all frames of both tracklets count; "selected": selected frames only
+    link_gap: int = 5  # fleetmine (CAMOT: no linking): link a track ending at t to one starting within (t, t + link_gap]; 0 = off
+    link_lateral_m: tuple[float, float] = (0.5, 0.02)  # lateral gate a + b z (z: depth where the later track starts)
+    link_depth_m: tuple[float, float] = (1.0, 0.004)  # depth gate a + b z^2 (stereo depth error grows with z^2)
+    link_velocity_frames: int = 10  # last / first frames whose world positions give a track's velocity
+    link_size_ratio: float = 1.5  # height and width of the two ends may differ by at most this factor
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -109,7 +114,9 @@ class MiningConfig:
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     merging: MergeConfig = field(default_factory=MergeConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
-    frontend: Mapping[str, Any] = field(default_factory=lambda: {"proposals": {"max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0]}})  # see default.toml
+    frontend: Mapping[str, Any] = field(default_factory=lambda: {"proposals": {
+        "max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
+        "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1}})  # see default.toml
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -175,6 +182,10 @@ def _validate(config: MiningConfig) -> None:
         (0.0 <= m.gamma <= 1.0, f"merging.gamma must lie in [0, 1], not {m.gamma}"),
         (0.0 <= m.lambda_min <= 1.0, f"merging.lambda_min must lie in [0, 1], not {m.lambda_min}"),
         (m.overlap in ("tracklet", "selected"), f"merging.overlap must be 'tracklet' or 'selected', not {m.overlap!r}"),
+        (m.link_gap >= 0, f"merging.link_gap must be >= 0 frames, not {m.link_gap}"),
+        (min(*m.link_lateral_m, *m.link_depth_m) >= 0, "merging.link_lateral_m and link_depth_m must be non-negative"),
+        (m.link_velocity_frames >= 2, f"merging.link_velocity_frames must be >= 2, not {m.link_velocity_frames}"),
+        (m.link_size_ratio >= 1.0, f"merging.link_size_ratio must be >= 1, not {m.link_size_ratio}"),
         (o.annotation in ("box", "outline"), f"output.annotation must be 'box' or 'outline', not {o.annotation!r}"),
     ]
     for ok, message in checks:

@@ -9,12 +9,21 @@ Selection's pairwise penalty makes two overlapping tracklets nearly exclusive in
 frame and the object ends up split into several tracks. A track's mask in a
 frame comes from the member with the highest unary there. Track ids are 1, 2, ... ordered by
 (first frame, first tracklet id): deterministic per recording.
+
+Gap linking (fleetmine, ``MergeConfig.link_gap`` > 0): lambda needs common frames, so an object
+whose proposals drop out for a few frames ends as consecutive tracks that never overlap. A track
+A that ends at frame e is linked to a track B that starts at s, e < s <= e + link_gap, when A's
+constant-velocity extrapolation (world frame, velocity fitted to its last ``link_velocity_frames``
+positions) lands on B's first position, or B's backward extrapolation on A's last, within
+``link_lateral_m`` (a + b z) sideways and ``link_depth_m`` (a + b z^2) along the camera axis, and
+their sizes agree within ``link_size_ratio``. Each track gets at most one successor and one
+predecessor, cheapest (normalised gate distance) first; linked tracks become one track.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,9 +120,105 @@ def _build(track_id: int, members: list[SelectedTracklet]) -> MinedTrack:
                       members=tuple(sorted(item.tracklet.id for item in members)), posterior=posterior, score=score)
 
 
-def merge_tracklets(items: Sequence[SelectedTracklet], config: MergeConfig) -> list[MinedTrack]:
+def _world(track: MinedTrack, poses: Mapping[int, FloatArray], frames: Sequence[int]) -> tuple[FloatArray, FloatArray]:
+    """(seconds, (n, 3) world positions) of ``track`` in ``frames``."""
+    times = np.array([track.frames[f].timestamp_ns for f in frames], dtype=np.float64) / 1e9
+    points = []
+    for f in frames:
+        pose = poses.get(f)
+        p = np.asarray(track.frames[f].position, dtype=np.float64)
+        points.append(p if pose is None else pose[:3, :3] @ p + pose[:3, 3])
+    return times, np.array(points).reshape(-1, 3)
+
+
+def _velocity(times: FloatArray, points: FloatArray) -> FloatArray:
+    """Least-squares world velocity (m/s); zero with fewer than two distinct times."""
+    if len(times) < 2 or np.ptp(times) <= 0:
+        return np.zeros(3)
+    dt = times - times.mean()
+    return (dt[:, None] * (points - points.mean(axis=0))).sum(axis=0) / (dt**2).sum()
+
+
+def _size(track: MinedTrack, frames: Sequence[int]) -> FloatArray:
+    return np.median(np.array([track.frames[f].extent for f in frames], dtype=np.float64).reshape(-1, 3), axis=0)
+
+
+def _gate_cost(predicted_world: FloatArray, observed_camera: FloatArray, pose: FloatArray | None, config: MergeConfig) -> float:
+    """max(|dx| / lateral gate, |dz| / depth gate) in the observing camera's frame (<= 1 passes)."""
+    if pose is None:
+        local = predicted_world
+    else:
+        local = pose[:3, :3].T @ (predicted_world - pose[:3, 3])
+    z = max(float(observed_camera[2]), 0.0)
+    lat = config.link_lateral_m[0] + config.link_lateral_m[1] * z
+    dep = config.link_depth_m[0] + config.link_depth_m[1] * z * z
+    return max(abs(float(local[0] - observed_camera[0])) / max(lat, 1e-6),
+               abs(float(local[2] - observed_camera[2])) / max(dep, 1e-6))
+
+
+def _link_cost(a: MinedTrack, b: MinedTrack, poses: Mapping[int, FloatArray], config: MergeConfig) -> float | None:
+    """Normalised gate distance for "B continues A", None when the gates fail."""
+    n = config.link_velocity_frames
+    a_frames, b_frames = sorted(a.frames)[-n:], sorted(b.frames)[:n]
+    size_a, size_b = _size(a, a_frames[-5:]), _size(b, b_frames[:5])
+    ratio = np.maximum(size_a[:2], 1e-3) / np.maximum(size_b[:2], 1e-3)
+    if np.any(ratio > config.link_size_ratio) or np.any(ratio < 1.0 / config.link_size_ratio):
+        return None
+    ta, pa = _world(a, poses, a_frames)
+    tb, pb = _world(b, poses, b_frames)
+    gap = tb[0] - ta[-1]
+    forward = _gate_cost(pa[-1] + _velocity(ta, pa) * gap, np.asarray(b.frames[b_frames[0]].position), poses.get(b_frames[0]), config)
+    backward = _gate_cost(pb[0] - _velocity(tb, pb) * gap, np.asarray(a.frames[a_frames[-1]].position), poses.get(a_frames[-1]), config)
+    cost = min(forward, backward)
+    return cost if cost <= 1.0 else None
+
+
+def link_tracks(tracks: Sequence[MinedTrack], poses: Mapping[int, FloatArray], config: MergeConfig) -> list[list[int]]:
+    """Chains of track positions (indices into ``tracks``) linked across gaps (module docstring)."""
+    ends = [(max(t.frames), min(t.frames)) for t in tracks]
+    candidates = []
+    for i, a in enumerate(tracks):
+        for j, b in enumerate(tracks):
+            gap = ends[j][1] - ends[i][0]
+            if i != j and 0 < gap <= config.link_gap:
+                cost = _link_cost(a, b, poses, config)
+                if cost is not None:
+                    candidates.append((cost, i, j))
+    successor: dict[int, int] = {}
+    predecessor: dict[int, int] = {}
+    for _, i, j in sorted(candidates):
+        if i not in successor and j not in predecessor:
+            successor[i], predecessor[j] = j, i
+    chains = []
+    for i in range(len(tracks)):
+        if i in predecessor:
+            continue
+        chain = [i]
+        while chain[-1] in successor:
+            chain.append(successor[chain[-1]])
+        chains.append(chain)
+    return chains
+
+
+def _concatenate(track_id: int, parts: Sequence[MinedTrack]) -> MinedTrack:
+    frames: dict[int, TrackletFrame] = {}
+    for part in parts:
+        frames.update(part.frames)
+    posteriors = [(part.length, part.posterior) for part in parts if part.posterior is not None]
+    posterior = None
+    if posteriors:
+        weights = np.array([w for w, _ in posteriors], dtype=np.float64)
+        posterior = (weights[:, None] * np.stack([p for _, p in posteriors])).sum(0) / weights.sum()
+    score = float(sum(part.score * part.length for part in parts) / sum(part.length for part in parts))
+    return MinedTrack(id=track_id, frames=dict(sorted(frames.items())),
+                      members=tuple(sorted(m for part in parts for m in part.members)), posterior=posterior, score=score)
+
+
+def merge_tracklets(items: Sequence[SelectedTracklet], config: MergeConfig,
+                    poses: Mapping[int, FloatArray] | None = None) -> list[MinedTrack]:
     """Merge selected tracklets into tracks (ids from 1); tracks shorter than
-    ``config.min_track_frames`` frames are dropped."""
+    ``config.min_track_frames`` frames are dropped. ``poses`` (frame -> camera-to-world 4x4)
+    compensate ego-motion in gap linking; without them camera coordinates are used."""
     items = sorted(items, key=lambda item: (min(item.unary), item.tracklet.id))
     uf = _UnionFind(len(items))
     for (a, b), matches in _matches(items, config.gamma, config.overlap).items():
@@ -124,9 +229,13 @@ def merge_tracklets(items: Sequence[SelectedTracklet], config: MergeConfig) -> l
     for i, item in enumerate(items):
         groups[uf.find(i)].append(item)
     ordered = sorted(groups.values(), key=lambda g: (min(min(i.unary) for i in g), min(i.tracklet.id for i in g)))
+    built = [_build(k + 1, group) for k, group in enumerate(ordered)]
+    if config.link_gap > 0 and len(built) > 1:
+        built = [_concatenate(0, [built[k] for k in chain]) for chain in link_tracks(built, poses or {}, config)]
+        built.sort(key=lambda t: (min(t.frames), t.members[0]))
     tracks = []
-    for group in ordered:
-        track = _build(len(tracks) + 1, group)
+    for track in built:
         if track.length >= config.min_track_frames:
-            tracks.append(track)
+            tracks.append(MinedTrack(id=len(tracks) + 1, frames=track.frames, members=track.members,
+                                     posterior=track.posterior, score=track.score))
     return tracks

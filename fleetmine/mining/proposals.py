@@ -27,6 +27,7 @@ member instead of the union represents a merged proposal, wide kernels run on a 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
@@ -77,6 +78,10 @@ class ProposalConfig:
     mask_closing_px: int = 2
     edge_trim_px: int = 3  # horizontal mask erosion against stereo edge fattening (at KITTI focal length)
     stride: int = 1  # use every stride-th pixel row/column of the cloud
+    structure_height_m: float = 0.0  # fleetmine: also cluster a map without "structure" cells (walls, facades):
+                                     # cells where > structure_fraction of the points are higher than this; 0 = off
+    structure_fraction: float = 0.3
+    structure_scales: tuple[float, ...] = (0.25,)  # blur scales of the passes on the structure-free map
 
     def __post_init__(self) -> None:
         for band in (self.height_band, self.indoor_height_band):
@@ -122,6 +127,7 @@ class _Grid:
     cell_rmax: IntArray
     cell_cmin: IntArray
     cell_cmax: IntArray
+    structure_free: npt.NDArray[np.float32] | None = None  # density with structure cells zeroed
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -181,20 +187,27 @@ class GroundGridProposals:
         density = np.bincount(cell, weights=weight, minlength=n_cells) / c.density_norm
         density = np.clip(density, 0.0, 1.0).astype(np.float32)
         density[density < c.noise_threshold] = 0.0
+        structure_free = None
+        if c.structure_height_m > 0:
+            tall = np.bincount(cell, weights=(height[keep][inside] > c.structure_height_m).astype(np.float64), minlength=n_cells)
+            count = np.bincount(cell, minlength=n_cells)
+            structure_free = np.where(tall > c.structure_fraction * np.maximum(count, 1), 0.0, density).astype(np.float32)
+            structure_free = structure_free.reshape(n_rows, n_cols)
         order = np.argsort(cell.astype(np.int32))  # grouping only: order within a cell is irrelevant
         cell_sorted, px_sorted = cell[order], flat_px[order]
         start = np.zeros(n_cells + 1, np.int64)
         np.cumsum(np.bincount(cell, minlength=n_cells), out=start[1:])
         prow, pcol = np.divmod(px_sorted, w)
         return _Grid(shape=(n_rows, n_cols), row_offset=r0, density=density.reshape(n_rows, n_cols),
+                     structure_free=structure_free,
                      cell_of_sorted=cell_sorted, pixels_sorted=px_sorted, cell_start=start,
                      **_cell_extremes(cell_sorted, prow, pcol, start, n_cells))
 
     # -- clustering ------------------------------------------------------------------------
-    def passes(self) -> list[tuple[float, float]]:
+    def passes(self, scales: tuple[float, ...] | None = None) -> list[tuple[float, float]]:
         """(sigma_lateral, sigma_depth) in cells of every blur pass, scale by scale."""
         r = self.config.kernel_radius_cells
-        return [(k * sx, k * sz) for k in self.config.scales for sx, sz in ((r, r), (r / 2, r), (r, r / 2))]
+        return [(k * sx, k * sz) for k in (scales or self.config.scales) for sx, sz in ((r, r), (r / 2, r), (r, r / 2))]
 
     # -- merge and build -------------------------------------------------------------------
     def propose(self, frame: FrameData) -> list[Observation]:
@@ -207,10 +220,13 @@ class GroundGridProposals:
         persistence: list[int] = []
         acc_bev = np.zeros((0, 4))
         acc_img = np.zeros((0, 4))
-        passes = self.passes()
+        passes = [(sigma, grid) for sigma in self.passes()]
+        if grid.structure_free is not None:
+            free = dataclasses.replace(grid, density=grid.structure_free)
+            passes += [(sigma, free) for sigma in self.passes(self.config.structure_scales)]
         quickshift = self.config.quickshift if frame.baseline > 0 else self.config.indoor_quickshift
-        for sigma in passes:
-            clusters = self.cluster_pass(grid, sigma, min_pts, quickshift=quickshift)
+        for sigma, pass_grid in passes:
+            clusters = self.cluster_pass(pass_grid, sigma, min_pts, quickshift=quickshift)
             target = _merge_targets(acc_bev, acc_img, clusters, self.config.merge_iou)
             new_bev, new_img = [], []
             for i, j in enumerate(target):
@@ -231,12 +247,15 @@ class GroundGridProposals:
         # objectness: scale persistence, saturating (1 pass 0.39, 3 passes 0.78, 6 passes 0.95), so
         # that stable clusters score near 1 as detector scores do (CAMOT's unary offsets expect that)
         persist = np.asarray(persistence, np.float64)
-        scores = (1.0 - np.exp(-persist / self.config.persistence_scale)) * self._size_prior(frame, grid, acc_bev)
+        stability = 1.0 - np.exp(-persist / self.config.persistence_scale)
+        size = self._size(frame, grid, acc_bev)
+        scores = stability * np.minimum(1.0, self.config.max_object_m / np.maximum(size, 1e-6))
         return self._observations(frame, grid, merged, scores)
 
-    def _size_prior(self, frame: FrameData, grid: _Grid, bev: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """min(1, max_object_m / size): size = ground-box extent, the depth extent less the stereo
-        depth noise (4 sigma_z, sigma_z = z^2 * 0.5 px / (f b)) that smears objects along the ray."""
+    def _size(self, frame: FrameData, grid: _Grid, bev: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """Ground-box extent of each cluster (m): the larger of its lateral extent and its depth
+        extent less the stereo depth noise (4 sigma_z, sigma_z = z^2 * 0.5 px / (f b)) that smears
+        objects along the ray. The size prior of the objectness is min(1, max_object_m / size)."""
         c = self.config
         if len(bev) == 0:
             return np.zeros(0)
@@ -245,8 +264,7 @@ class GroundGridProposals:
         z = (grid.row_offset + (bev[:, 0] + bev[:, 2]) / 2) * c.cell_m
         fb = frame.calibration.fx * frame.baseline
         sigma_z = z**2 * max(frame.disparity_sigma_px, 0.1) / fb if fb > 0 else 0.0019 * z**2
-        size = np.maximum(lateral, depth_ext - 4 * sigma_z)
-        return np.minimum(1.0, c.max_object_m / np.maximum(size, 1e-6))
+        return np.maximum(lateral, depth_ext - 4 * sigma_z)
 
     def cluster_pass(self, grid: _Grid, sigma: tuple[float, float], min_pts: int, *, quickshift: bool = True) -> _Clusters:
         """Candidate clusters of one blur pass (components, plus their quick-shift modes with ``quickshift``).
@@ -279,15 +297,16 @@ class GroundGridProposals:
 
     def _observations(self, frame: FrameData, grid: _Grid, merged: list[list[IntArray]],
                       scores: npt.NDArray[np.float64]) -> list[Observation]:
-        order = np.argsort(-scores, kind="stable")[:int(1.1 * self.config.max_proposals) + 10]  # ~5 % fail the checks
-        if self.config.merge_union:
+        c = self.config
+        order = np.argsort(-scores, kind="stable")[:int(1.1 * c.max_proposals) + 10]  # ~5 % fail the checks
+        if c.merge_union:
             pixel_sets = [_gather(grid, np.unique(np.concatenate(merged[j])) if len(merged[j]) > 1 else merged[j][0])
                           for j in order]
         else:  # the first (finest-scale) member represents the merged proposal
             pixel_sets = [_gather(grid, merged[j][0]) for j in order]
-        return self.builder.build_many(frame, pixel_sets, scores[order].tolist(), limit=self.config.max_proposals,
-                                       close_px=self.config.mask_closing_px * self.config.stride,
-                                       trim_px=int(round(self.config.edge_trim_px * frame.calibration.fx / F_REF)))
+        return self.builder.build_many(frame, pixel_sets, scores[order].tolist(), limit=c.max_proposals,
+                                       close_px=c.mask_closing_px * c.stride,
+                                       trim_px=int(round(c.edge_trim_px * frame.calibration.fx / F_REF)))
 
 
 def _upsample_labels(labels: IntArray, shape: tuple[int, int]) -> IntArray:

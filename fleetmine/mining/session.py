@@ -11,6 +11,9 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+import numpy.typing as npt
+
 from fleetmine.core.camera import CameraCalibration
 from fleetmine.core.errors import MiningError
 from fleetmine.mining.config import MiningConfig
@@ -18,6 +21,8 @@ from fleetmine.mining.merging import MinedTrack, SelectedTracklet, merge_trackle
 from fleetmine.mining.selection import select_frame
 from fleetmine.mining.tracklets import Tracklet, TrackletTracker
 from fleetmine.mining.types import FrameData, Observation
+
+FloatArray = npt.NDArray[np.float64]
 
 __all__ = ["FrameInfo", "MiningSession", "SessionResult", "Statistics"]
 
@@ -48,6 +53,7 @@ class FrameInfo:
     timestamp_ns: int
     camera: str
     calibration: CameraCalibration
+    pose: FloatArray | None = None  # (4, 4) camera -> world
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -84,7 +90,8 @@ class MiningSession:
             raise MiningError("MiningSession.update was called after finish().")
         start, cpu = time.perf_counter(), time.process_time()
         self.frames[frame.index] = FrameInfo(index=frame.index, timestamp_ns=frame.timestamp_ns,
-                                             camera=frame.camera, calibration=frame.calibration)
+                                             camera=frame.camera, calibration=frame.calibration,
+                                             pose=np.asarray(frame.pose, dtype=np.float64))
         self.proposals[frame.index] = len(observations)
         self._order.append(frame.index)
         for tracklet in self.tracker.update(frame, observations):
@@ -131,7 +138,8 @@ class MiningSession:
                 del item.unary[t]
             if item.unary:
                 selected.append(item)
-        tracks = merge_tracklets(selected, self.config.merging)
+        poses = {i: info.pose for i, info in self.frames.items() if info.pose is not None}
+        tracks = merge_tracklets(selected, self.config.merging, poses)
         self.seconds["merging"] += time.perf_counter() - start
         self.cpu_seconds["merging"] += time.process_time() - cpu
         return SessionResult(tracks=tracks, frames=dict(self.frames), proposals_per_frame=dict(self.proposals),

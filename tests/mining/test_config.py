@@ -9,6 +9,9 @@ import pytest
 from fleetmine.core.errors import MiningError
 from fleetmine.mining import MiningConfig, load_config
 
+PROPOSALS = {"max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
+             "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1}
+
 
 def test_defaults_are_camot() -> None:
     config = load_config()
@@ -17,8 +20,8 @@ def test_defaults_are_camot() -> None:
     assert (s.window, s.tau, s.e1, s.e2, s.w1, s.w2) == (10, 30.0, 2.0, 0.5, 0.8, 0.2)
     assert (t.gate_mahalanobis, t.gate_box_iou, t.gate_size_similarity) == (5.0, 0.3, 0.6)
     # documented deviations from CAMOT (default.toml says why and what they measured)
-    assert t.gate_mask_iou == 0.3 and config.merging.overlap == "tracklet"
-    assert config.frontend == {"proposals": {"max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0]}}
+    assert t.gate_mask_iou == 0.3 and config.merging.overlap == "tracklet" and config.merging.link_gap == 5
+    assert config.frontend == {"proposals": PROPOSALS}
     assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
     assert s.branching == (10, 5, 2)
 
@@ -29,7 +32,7 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
     config = load_config(path)
     assert config.selection.e1 == 3.0 and config.selection.branching == (4, 2)
     assert config.selection.tau == 30.0
-    assert config.frontend == {"proposals": {"max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0]}, "depth": {"half_resolution": True}}
+    assert config.frontend == {"proposals": PROPOSALS, "depth": {"half_resolution": True}}
     assert config.digest() != load_config().digest()
     assert config.digest() == load_config(path).digest()
 

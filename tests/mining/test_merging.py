@@ -83,4 +83,52 @@ def test_tracklets_that_take_turns_merge_over_their_unselected_frames() -> None:
     b.unary.update({f: 1.0 for f in range(5, 10)})
     (track,) = merge_tracklets([a, b], MergeConfig())
     assert track.members == (1, 2) and sorted(track.frames) == list(range(10))
-    assert len(merge_tracklets([a, b], MergeConfig(overlap="selected"))) == 2
+    assert len(merge_tracklets([a, b], MergeConfig(overlap="selected", link_gap=0))) == 2
+
+
+def moving(tid: int, frames: range, *, x0: float = 0.0, vx: float = 2.0, z: float = 15.0,
+           extent: tuple[float, float, float] = (0.6, 1.8, 0.6), column: int = 10) -> SelectedTracklet:
+    """A selected tracklet moving sideways at vx m/s (frames 0.1 s apart, identity poses)."""
+    states = {f: TrackletFrame(frame=f, timestamp_ns=f * 100_000_000, mask=box_mask(column + f), obs=0,
+                               position=np.array([x0 + vx * f * 0.1, 1.0, z]), extent=np.array(extent), objectness=0.9)
+              for f in frames}
+    tracklet = Tracklet(id=tid, created=frames[0], frames=states, kf=KalmanState(mean=np.zeros(8), cov=np.eye(8)),
+                        points=np.zeros((1, 3)), spacing=None, posterior=None,  # type: ignore[arg-type]
+                        last_inlier=frames[-1], n_inliers=len(frames))
+    return SelectedTracklet(tracklet=tracklet, unary={f: 1.0 for f in frames})
+
+
+def test_gap_linking_joins_a_track_that_continues_after_a_gap() -> None:
+    a, b = moving(1, range(0, 10)), moving(2, range(14, 24))  # 4-frame gap, same constant-velocity object
+    assert len(merge_tracklets([a, b], MergeConfig(link_gap=0))) == 2
+    tracks = merge_tracklets([a, b], MergeConfig(link_gap=5))
+    assert len(tracks) == 1 and tracks[0].members == (1, 2)
+    assert sorted(tracks[0].frames) == [*range(0, 10), *range(14, 24)]
+    assert len(merge_tracklets([a, b], MergeConfig(link_gap=3))) == 2  # the gap is longer than allowed
+
+
+def test_gap_linking_gates_position_and_size() -> None:
+    a = moving(1, range(0, 10))
+    sideways = moving(2, range(14, 24), x0=1.5)  # 1.5 m beside the extrapolation (gate 0.5 + 0.02 * 15 = 0.8 m)
+    assert len(merge_tracklets([a, sideways], MergeConfig(link_gap=5))) == 2
+    bigger = moving(3, range(14, 24), extent=(1.8, 1.8, 4.0))  # a car where a pedestrian went
+    assert len(merge_tracklets([a, bigger], MergeConfig(link_gap=5))) == 2
+
+
+def test_gap_linking_is_one_to_one_and_picks_the_closest() -> None:
+    a = moving(1, range(0, 10))
+    near, off = moving(2, range(13, 20)), moving(3, range(13, 20), x0=0.5, column=40)  # both pass the gate
+
+    tracks = merge_tracklets([a, near, off], MergeConfig(link_gap=5))
+    assert sorted(t.members for t in tracks) == [(1, 2), (3,)]
+
+
+def test_gap_linking_compensates_ego_motion() -> None:
+    """A parked object; during the gap the camera swerves 2 m sideways, so in camera coordinates
+    the object jumps 2 m: linked with the poses, not without them."""
+    poses = {f: np.eye(4) for f in range(0, 14)}
+    for f in range(8, 14):
+        poses[f][0, 3] = 2.0
+    a, b = moving(1, range(0, 6), vx=0.0), moving(2, range(9, 14), vx=0.0, x0=-2.0)  # camera x of world x = 0
+    assert len(merge_tracklets([a, b], MergeConfig(link_gap=5), poses)) == 1
+    assert len(merge_tracklets([a, b], MergeConfig(link_gap=5))) == 2

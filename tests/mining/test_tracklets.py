@@ -105,3 +105,24 @@ def test_vectorised_seeding_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> 
     plain = run(frames)
     assert batched.tracklets == plain.tracklets
     assert [(t.members, sorted(t.frames)) for t in batched.tracks] == [(t.members, sorted(t.frames)) for t in plain.tracks]
+
+
+def test_gap_linking_joins_the_tracklets_around_a_dropout() -> None:
+    """4 unobserved frames end the tracklet (allowed hole 2); the next one is linked to it."""
+    from fleetmine.mining.config import MergeConfig
+
+    drop = {(k, 0) for k in range(10, 14)}
+    frames = scene([Box(x=-2, z=10, vx=0.5)], 30, ego_speed=1.0, drop=drop)
+    apart = run(frames, MiningConfig(merging=MergeConfig(link_gap=0)))
+    assert len(apart.tracks) == 2
+    (track,) = run(frames).tracks
+    assert min(track.frames) == 0 and max(track.frames) == 29 and not set(range(10, 14)) & set(track.frames)
+
+
+def test_selected_predicted_frames_trimmed_at_termination() -> None:
+    """A hole longer than half the selection window: frames selected while predicted are trimmed
+    when the object is gone for good; the track ends at its last observation."""
+    config = MiningConfig(tracklets=TrackletConfig(max_hole=8, hole_ratio=1.0))
+    drop = {(k, 0) for k in range(20, 30)}
+    (track,) = run(scene([Box(x=-2, z=10)], 30, drop=drop), config).tracks
+    assert max(track.frames) == 19 and track.frames[19].obs >= 0
