@@ -21,7 +21,7 @@ def test_defaults_are_camot() -> None:
     assert (t.gate_mahalanobis, t.gate_box_iou, t.gate_size_similarity) == (5.0, 0.3, 0.6)
     # documented deviations from CAMOT (default.toml says why and what they measured)
     assert t.gate_mask_iou == 0.3 and config.merging.overlap == "tracklet" and config.merging.link_gap == 5
-    assert config.frontend == {"proposals": PROPOSALS}
+    assert config.frontend == {"depth": {"block_size": 3}, "proposals": PROPOSALS}
     assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
     assert s.branching == (10, 5, 2)
 
@@ -32,7 +32,7 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
     config = load_config(path)
     assert config.selection.e1 == 3.0 and config.selection.branching == (4, 2)
     assert config.selection.tau == 30.0
-    assert config.frontend == {"proposals": PROPOSALS, "depth": {"half_resolution": True}}
+    assert config.frontend == {"proposals": PROPOSALS, "depth": {"block_size": 3, "half_resolution": True}}
     assert config.digest() != load_config().digest()
     assert config.digest() == load_config(path).digest()
 
