@@ -12,11 +12,12 @@ frame comes from the member with the highest unary there. Track ids are 1, 2, ..
 
 Gap linking (fleetmine, ``MergeConfig.link_gap`` > 0): lambda needs common frames, so an object
 whose proposals drop out for a few frames ends as consecutive tracks that never overlap. A track
-A that ends at frame e is linked to a track B that starts at s, e < s <= e + link_gap, when A's
+A that ends at frame e is linked to a track B that starts at s, e - link_overlap < s <= e + link_gap
+(and ends after e), when A's
 constant-velocity extrapolation (world frame, velocity fitted to its last ``link_velocity_frames``
 positions) lands on B's first position, or B's backward extrapolation on A's last, within
 ``link_lateral_m`` (a + b z) sideways and ``link_depth_m`` (a + b z^2) along the camera axis, and
-their sizes agree within ``link_size_ratio``. Each track gets at most one successor and one
+their heights agree within ``link_size_ratio``. Each track gets at most one successor and one
 predecessor, cheapest (normalised gate distance) first; linked tracks become one track.
 """
 
@@ -161,8 +162,8 @@ def _link_cost(a: MinedTrack, b: MinedTrack, poses: Mapping[int, FloatArray], co
     n = config.link_velocity_frames
     a_frames, b_frames = sorted(a.frames)[-n:], sorted(b.frames)[:n]
     size_a, size_b = _size(a, a_frames[-5:]), _size(b, b_frames[:5])
-    ratio = np.maximum(size_a[:2], 1e-3) / np.maximum(size_b[:2], 1e-3)
-    if np.any(ratio > config.link_size_ratio) or np.any(ratio < 1.0 / config.link_size_ratio):
+    ratio = max(size_a[1], 1e-3) / max(size_b[1], 1e-3)  # height: widths change with the view and partial masks
+    if not 1.0 / config.link_size_ratio <= ratio <= config.link_size_ratio:
         return None
     ta, pa = _world(a, poses, a_frames)
     tb, pb = _world(b, poses, b_frames)
@@ -180,7 +181,7 @@ def link_tracks(tracks: Sequence[MinedTrack], poses: Mapping[int, FloatArray], c
     for i, a in enumerate(tracks):
         for j, b in enumerate(tracks):
             gap = ends[j][1] - ends[i][0]
-            if i != j and 0 < gap <= config.link_gap:
+            if i != j and -config.link_overlap < gap <= config.link_gap and ends[j][0] > ends[i][0]:
                 cost = _link_cost(a, b, poses, config)
                 if cost is not None:
                     candidates.append((cost, i, j))
@@ -202,7 +203,7 @@ def link_tracks(tracks: Sequence[MinedTrack], poses: Mapping[int, FloatArray], c
 
 def _concatenate(track_id: int, parts: Sequence[MinedTrack]) -> MinedTrack:
     frames: dict[int, TrackletFrame] = {}
-    for part in parts:
+    for part in parts:  # in chain order: in the frames two linked parts share, the later part's state wins
         frames.update(part.frames)
     posteriors = [(part.length, part.posterior) for part in parts if part.posterior is not None]
     posterior = None

@@ -111,7 +111,7 @@ def test_gap_linking_gates_position_and_size() -> None:
     a = moving(1, range(0, 10))
     sideways = moving(2, range(14, 24), x0=1.5)  # 1.5 m beside the extrapolation (gate 0.5 + 0.02 * 15 = 0.8 m)
     assert len(merge_tracklets([a, sideways], MergeConfig(link_gap=5))) == 2
-    bigger = moving(3, range(14, 24), extent=(1.8, 1.8, 4.0))  # a car where a pedestrian went
+    bigger = moving(3, range(14, 24), extent=(2.5, 3.5, 10.0))  # a bus where a pedestrian went
     assert len(merge_tracklets([a, bigger], MergeConfig(link_gap=5))) == 2
 
 
@@ -132,3 +132,12 @@ def test_gap_linking_compensates_ego_motion() -> None:
     a, b = moving(1, range(0, 6), vx=0.0), moving(2, range(9, 14), vx=0.0, x0=-2.0)  # camera x of world x = 0
     assert len(merge_tracklets([a, b], MergeConfig(link_gap=5), poses)) == 1
     assert len(merge_tracklets([a, b], MergeConfig(link_gap=5))) == 2
+
+
+def test_gap_linking_joins_tracks_that_share_their_end_frames() -> None:
+    """A track handed over to another one that started a frame earlier (lambda needs half the frames)."""
+    a, b = moving(1, range(0, 12)), moving(2, range(11, 24), column=60)  # one common frame, masks apart
+    assert len(merge_tracklets([a, b], MergeConfig(link_overlap=0))) == 2
+    (track,) = merge_tracklets([a, b], MergeConfig(link_overlap=2))
+    assert sorted(track.frames) == list(range(0, 24))
+    assert track.frames[11] is b.tracklet.frames[11]  # the later track's state in the shared frame
