@@ -93,6 +93,7 @@ class MergeConfig:
     link_overlap: int = 2  # ... or one starting up to this many frames before t ends (shared frames: the later track's)
     link_lateral_m: tuple[float, float] = (0.5, 0.02)  # lateral gate a + b z (z: depth where the later track starts)
     link_depth_m: tuple[float, float] = (1.0, 0.004)  # depth gate a + b z^2 (stereo depth error grows with z^2)
+    link_extent_slack: float = 0.5  # the gates widen by this times the larger width (lateral) and length (depth)
     link_velocity_frames: int = 10  # last / first frames whose world positions give a track's velocity
     link_size_ratio: float = 1.5  # height and width of the two ends may differ by at most this factor
 
@@ -185,6 +186,7 @@ def _validate(config: MiningConfig) -> None:
         (m.overlap in ("tracklet", "selected"), f"merging.overlap must be 'tracklet' or 'selected', not {m.overlap!r}"),
         (m.link_gap >= 0, f"merging.link_gap must be >= 0 frames, not {m.link_gap}"),
         (m.link_overlap >= 0, f"merging.link_overlap must be >= 0 frames, not {m.link_overlap}"),
+        (m.link_extent_slack >= 0, f"merging.link_extent_slack must be >= 0, not {m.link_extent_slack}"),
         (min(*m.link_lateral_m, *m.link_depth_m) >= 0, "merging.link_lateral_m and link_depth_m must be non-negative"),
         (m.link_velocity_frames >= 2, f"merging.link_velocity_frames must be >= 2, not {m.link_velocity_frames}"),
         (m.link_size_ratio >= 1.0, f"merging.link_size_ratio must be >= 1, not {m.link_size_ratio}"),

@@ -144,15 +144,17 @@ def _size(track: MinedTrack, frames: Sequence[int]) -> FloatArray:
     return np.median(np.array([track.frames[f].extent for f in frames], dtype=np.float64).reshape(-1, 3), axis=0)
 
 
-def _gate_cost(predicted_world: FloatArray, observed_camera: FloatArray, pose: FloatArray | None, config: MergeConfig) -> float:
-    """max(|dx| / lateral gate, |dz| / depth gate) in the observing camera's frame (<= 1 passes)."""
+def _gate_cost(predicted_world: FloatArray, observed_camera: FloatArray, pose: FloatArray | None, config: MergeConfig,
+               slack: tuple[float, float] = (0.0, 0.0)) -> float:
+    """max(|dx| / lateral gate, |dz| / depth gate) in the observing camera's frame (<= 1 passes);
+    ``slack`` (m) widens the lateral and depth gates."""
     if pose is None:
         local = predicted_world
     else:
         local = pose[:3, :3].T @ (predicted_world - pose[:3, 3])
     z = max(float(observed_camera[2]), 0.0)
-    lat = config.link_lateral_m[0] + config.link_lateral_m[1] * z
-    dep = config.link_depth_m[0] + config.link_depth_m[1] * z * z
+    lat = config.link_lateral_m[0] + config.link_lateral_m[1] * z + slack[0]
+    dep = config.link_depth_m[0] + config.link_depth_m[1] * z * z + slack[1]
     return max(abs(float(local[0] - observed_camera[0])) / max(lat, 1e-6),
                abs(float(local[2] - observed_camera[2])) / max(dep, 1e-6))
 
@@ -168,8 +170,13 @@ def _link_cost(a: MinedTrack, b: MinedTrack, poses: Mapping[int, FloatArray], co
     ta, pa = _world(a, poses, a_frames)
     tb, pb = _world(b, poses, b_frames)
     gap = tb[0] - ta[-1]
-    forward = _gate_cost(pa[-1] + _velocity(ta, pa) * gap, np.asarray(b.frames[b_frames[0]].position), poses.get(b_frames[0]), config)
-    backward = _gate_cost(pb[0] - _velocity(tb, pb) * gap, np.asarray(a.frames[a_frames[-1]].position), poses.get(a_frames[-1]), config)
+    # the position is the median of the mask's points: partial masks of a large object move it by up
+    # to half the object's size
+    slack = (config.link_extent_slack * max(size_a[0], size_b[0]), config.link_extent_slack * max(size_a[2], size_b[2]))
+    forward = _gate_cost(pa[-1] + _velocity(ta, pa) * gap, np.asarray(b.frames[b_frames[0]].position),
+                         poses.get(b_frames[0]), config, slack)
+    backward = _gate_cost(pb[0] - _velocity(tb, pb) * gap, np.asarray(a.frames[a_frames[-1]].position),
+                          poses.get(a_frames[-1]), config, slack)
     cost = min(forward, backward)
     return cost if cost <= 1.0 else None
 

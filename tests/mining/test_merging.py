@@ -141,3 +141,11 @@ def test_gap_linking_joins_tracks_that_share_their_end_frames() -> None:
     (track,) = merge_tracklets([a, b], MergeConfig(link_overlap=2))
     assert sorted(track.frames) == list(range(0, 24))
     assert track.frames[11] is b.tracklet.frames[11]  # the later track's state in the shared frame
+
+
+def test_gap_linking_allows_for_the_size_of_large_objects() -> None:
+    """A car's position is the median of its mask: a partial mask after the gap moves it 1.2 m."""
+    car = dict(vx=0.0, extent=(2.0, 1.5, 4.5))
+    a, b = moving(1, range(0, 10), **car), moving(2, range(13, 20), x0=1.2, **car)
+    assert len(merge_tracklets([a, b], MergeConfig(link_extent_slack=0.0))) == 2
+    assert len(merge_tracklets([a, b], MergeConfig(link_extent_slack=0.5))) == 1
