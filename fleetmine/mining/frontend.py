@@ -2,18 +2,21 @@
 
 depth (SGBM or sensor) -> organised cloud -> ground plane -> ego-motion -> proposals (registry)
 -> observations (3D, covariance, geometric checks) -> class posterior (registry). The back end
-(``fleetmine.mining.pipeline``) calls ``FrontEnd.process`` once per frame, in order.
+(``fleetmine.mining.pipeline``) iterates ``FrontEnd.stream``: ``process`` of each frame in order,
+the geometry part (``prepare``) of the next frames overlapped in a background thread by default.
 """
 
 from __future__ import annotations
 
 import logging
+import queue
+import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -28,11 +31,12 @@ from fleetmine.mining.observations import GeometryFilter
 from fleetmine.mining.proposals import ProposalConfig, make_proposal_generator, options_into
 from fleetmine.mining.types import Classifier, FrameData, Observation, ProposalGenerator
 
-__all__ = ["EGOMOTION_SOURCES", "FrontEnd", "FrontEndConfig"]
+__all__ = ["EGOMOTION_SOURCES", "Background", "FrontEnd", "FrontEndConfig", "blas_threads"]
 
 log = logging.getLogger(__name__)
 EGOMOTION_SOURCES = ("auto", "tf", "vo", "none")
 STEPS = ("decode", "depth", "ground", "egomotion", "proposals", "classify")
+GEOMETRY_STEPS = ("decode", "depth", "ground", "egomotion")  # FrontEnd.prepare: the overlapped part
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,6 +47,12 @@ class FrontEndConfig:
     options when it is not ``ground_grid`` (e.g. ``(("weights", "maskrcnn.pt"),)``).
     ``egomotion``: ``auto`` (the given pose source, else visual odometry), ``tf`` (a pose source
     is required), ``vo`` or ``none`` (identity poses).
+    ``overlap``: ``FrontEnd.stream`` runs the geometry steps (decode, depth, ground, ego-motion) of
+    the next ``prefetch_frames`` frames in a background thread while the caller's thread does
+    proposals, classification and the back end of the current one; results equal ``overlap = false``.
+    ``blas_threads``: while ``stream`` runs, numpy's BLAS uses at most this many threads (process
+    wide, via threadpoolctl when installed; 0 leaves it). Its threads buy nothing for the small
+    products here and, on 2 cores, doubled the proposal cost (70 -> 145 ms CPU per KITTI frame).
     """
 
     depth: DepthConfig = field(default_factory=DepthConfig)
@@ -58,10 +68,17 @@ class FrontEndConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     disparity_sigma_px: float = 0.5
     seed: int = 0
+    overlap: bool = True
+    prefetch_frames: int = 2
+    blas_threads: int = 1
 
     def __post_init__(self) -> None:
         if self.egomotion not in EGOMOTION_SOURCES:
             raise MiningError(f"egomotion source {self.egomotion!r} is unknown; use one of {EGOMOTION_SOURCES}.")
+        if self.blas_threads < 0:
+            raise MiningError(f"blas_threads must be >= 0 (0: leave the BLAS thread pool as it is), got {self.blas_threads}.")
+        if self.prefetch_frames < 1:
+            raise MiningError(f"prefetch_frames must be >= 1, got {self.prefetch_frames}.")
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> FrontEndConfig:
@@ -74,7 +91,8 @@ class FrontEndConfig:
             [classifier]  name = "crop_cnn"   weights = "my.pt"   top_k = 100   # + the classifier's options
             [egomotion]   source = "auto"                # + OdometryConfig fields
         """
-        known = {"depth", "ground", "proposals", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px"}
+        known = {"depth", "ground", "proposals", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
+                 "overlap", "prefetch_frames", "blas_threads"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise MiningError(f"the front-end configuration has unknown section(s) {unknown}; known: {sorted(known)}.")
@@ -96,6 +114,9 @@ class FrontEndConfig:
             odometry=options_into(OdometryConfig, ego, "[egomotion]"),
             disparity_sigma_px=float(data.get("disparity_sigma_px", 0.5)),
             seed=int(data.get("seed", 0)),
+            overlap=bool(data.get("overlap", True)),
+            prefetch_frames=int(data.get("prefetch_frames", 2)),
+            blas_threads=int(data.get("blas_threads", 1)),
         )
 
 
@@ -129,9 +150,98 @@ def _make_classifier(config: FrontEndConfig) -> Classifier:
                           f"{sorted(dict(config.classifier_options))}: {err}") from err
 
 
+@contextmanager
+def blas_threads(limit: int) -> Iterator[None]:
+    """At most ``limit`` BLAS threads (OpenBLAS, MKL) inside the block, process wide, through
+    threadpoolctl; without threadpoolctl, or with ``limit`` 0, the pools are left as they are."""
+    if limit <= 0:
+        yield
+        return
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        log.debug("threadpoolctl is not installed; the BLAS thread pool keeps its size")
+        yield
+        return
+    with threadpool_limits(limits=limit, user_api="blas"):
+        yield
+
+
+T = TypeVar("T")
+R = TypeVar("R")
+_END = object()
+
+
+class Background(Generic[T, R]):
+    """``work(item)`` for each item of ``source``, run in order in one daemon thread, at most
+    ``depth`` results ahead of the consumer (a bounded queue).
+
+    Iterating gives the results in order; an exception raised by ``source`` or ``work`` is raised
+    by the iteration (with its traceback) after the results before it. ``close`` stops the thread
+    after its current item, closes ``source`` (in the thread) and joins it; call it when the
+    consumer stops early.
+    """
+
+    def __init__(self, source: Iterable[T], work: Callable[[T], R], *, depth: int = 2,
+                 name: str = "fleetmine-background") -> None:
+        if depth < 1:
+            raise MiningError(f"a background stage needs a queue depth >= 1, got {depth}.")
+        self._queue: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(source, work), name=name, daemon=True)
+        self._thread.start()
+
+    def _put(self, ok: bool, value: Any) -> bool:
+        """Queue one result (False: the consumer closed the stage meanwhile)."""
+        while not self._stop.is_set():
+            try:
+                self._queue.put((ok, value), timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self, source: Iterable[T], work: Callable[[T], R]) -> None:
+        items = iter(source)
+        try:
+            for item in items:
+                if self._stop.is_set() or not self._put(True, work(item)):
+                    return
+            self._put(True, _END)
+        except BaseException as err:  # handed to the consumer, which raises it
+            self._put(False, err)
+        finally:
+            close = getattr(items, "close", None)
+            if close is not None:
+                close()
+
+    def __iter__(self) -> Iterator[R]:
+        while True:
+            ok, value = self._queue.get()
+            if not ok:
+                self._stop.set()
+                raise value
+            if value is _END:
+                return
+            yield value
+
+    def close(self) -> None:
+        """Stop the thread after its current item and wait for it (emptying the queue meanwhile)."""
+        self._stop.set()
+        while self._thread.is_alive():
+            try:
+                while True:
+                    self._queue.get_nowait()
+            except queue.Empty:
+                pass
+            self._thread.join(0.05)
+
+
 class FrontEnd:
     """Per-frame front end. ``timings`` sums wall seconds per step over all processed frames,
-    ``cpu_timings`` the process CPU seconds (robust to other load on the machine)."""
+    ``cpu_timings`` the CPU seconds: of the whole process (all threads, robust to other load on the
+    machine) for ``process``; of the step's own thread for ``stream`` with overlap, where the
+    geometry steps run in a background thread beside the caller's (their wall times overlap)."""
 
     def __init__(self, config: FrontEndConfig | None = None, *, calibration: CameraCalibration | None = None,
                  rig: StereoRig | None = None, pose_source: PoseSource | None = None) -> None:
@@ -147,21 +257,23 @@ class FrontEnd:
         self.classifier = _make_classifier(self.config)
         self._vo: VisualOdometry | None = None
         self.timings: dict[str, float] = dict.fromkeys(STEPS, 0.0)
-        self.cpu_timings: dict[str, float] = dict.fromkeys(STEPS, 0.0)  # process CPU seconds (all threads)
-        self._reference_height: float | None = None
+        self.cpu_timings: dict[str, float] = dict.fromkeys(STEPS, 0.0)  # CPU seconds (see the class docstring)
+        self._cpu_clock: Callable[[], float] = time.process_time
+        self.overlapped = False  # True once ``stream`` ran with overlap (cpu_timings are per thread)
         self.frames = 0
 
     @contextmanager
     def _timed(self, step: str) -> Iterator[None]:
-        start, cpu = time.perf_counter(), time.process_time()
+        clock = self._cpu_clock
+        start, cpu = time.perf_counter(), clock()
         try:
             yield
         finally:
             self.timings[step] = self.timings.get(step, 0.0) + time.perf_counter() - start
-            self.cpu_timings[step] = self.cpu_timings.get(step, 0.0) + time.process_time() - cpu
+            self.cpu_timings[step] = self.cpu_timings.get(step, 0.0) + clock() - cpu
 
     def _depth(self, frame: StereoFrame | RGBDFrame):
-        """(image, depth, calibration, camera, baseline) of a frame."""
+        """(image, depth, calibration, camera, baseline, v-disparity camera height) of a frame."""
         if isinstance(frame, StereoFrame):
             rig = self.rig or frame.rig
             with self._timed("decode"):
@@ -172,8 +284,8 @@ class FrontEnd:
             with self._timed("depth"):
                 disparity = self.stereo.disparity(left, right, focal_baseline=rig.focal_baseline)
                 depth = self.stereo.depth_from_disparity(disparity, rig.focal_baseline)
-            self._reference_height = self._vdisparity_height(disparity, rig)
-            return _as_rgb(left), depth, rig.left, frame.left.camera, rig.baseline
+            reference_height = self._vdisparity_height(disparity, rig)
+            return _as_rgb(left), depth, rig.left, frame.left.camera, rig.baseline, reference_height
         if isinstance(frame, RGBDFrame):
             with self._timed("decode"):
                 try:
@@ -184,8 +296,7 @@ class FrontEnd:
                 c = self.config.depth
                 depth = depth_from_rgbd(frame, min_depth_m=c.min_depth_m, max_depth_m=c.max_depth_m)
             calibration = self.calibration or frame.calibration
-            self._reference_height = None
-            return _as_rgb(image), depth, calibration, frame.color.camera, 0.0
+            return _as_rgb(image), depth, calibration, frame.color.camera, 0.0, None
         raise MiningError(f"the front end takes StereoFrame or RGBDFrame, not {type(frame).__name__}.")
 
     def _vdisparity_height(self, disparity: np.ndarray, rig: StereoRig) -> float | None:
@@ -204,26 +315,61 @@ class FrontEnd:
             self._vo = VisualOdometry(calibration, self.config.odometry)
         return self._vo.update(to_grey(image), depth)
 
-    def process(self, frame: StereoFrame | RGBDFrame, index: int) -> tuple[FrameData, list[Observation]]:
-        """Front end of one frame: its ``FrameData`` and classified observations (<= max proposals)."""
-        image, depth, calibration, camera, baseline = self._depth(frame)
+    def prepare(self, frame: StereoFrame | RGBDFrame, index: int) -> FrameData:
+        """The geometry of one frame (decode, depth, cloud, ground plane, pose) as ``FrameData``.
+
+        Depends on earlier frames only through the ground smoothing and visual odometry, so the
+        frames must come in order; ``stream`` runs it in a background thread."""
+        image, depth, calibration, camera, baseline, reference_height = self._depth(frame)
         with self._timed("ground"):
             points = point_cloud(depth, calibration)
-            plane = self.ground.update(points, reference_height_m=self._reference_height)
+            plane = self.ground.update(points, reference_height_m=reference_height)
         with self._timed("egomotion"):
             pose = self._pose(frame.log_time_ns, image, depth, calibration)
-        data = FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,
+        return FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,
                          image=image, depth=depth, points=points, ground=plane, pose=pose,
                          disparity_sigma_px=self.config.disparity_sigma_px if baseline > 0 else 0.0,
                          baseline=baseline)
+
+    def observe(self, data: FrameData) -> list[Observation]:
+        """Proposals of a prepared frame with their class posteriors (<= max proposals)."""
         with self._timed("proposals"):
-            observations = self.generator.propose(data) if plane is not None else []
+            observations = self.generator.propose(data) if data.ground is not None else []
         with self._timed("classify"):
             if observations:
                 posteriors = self.classifier.classify(data, observations)
                 observations = [replace(o, class_posterior=p) for o, p in zip(observations, posteriors)]
         self.frames += 1
-        return data, observations
+        return observations
+
+    def process(self, frame: StereoFrame | RGBDFrame, index: int) -> tuple[FrameData, list[Observation]]:
+        """Front end of one frame: its ``FrameData`` and classified observations (<= max proposals)."""
+        data = self.prepare(frame, index)
+        return data, self.observe(data)
+
+    def stream(self, frames: Iterable[StereoFrame | RGBDFrame], *,
+               overlap: bool | None = None) -> Iterator[tuple[FrameData, list[Observation]]]:
+        """``process`` of every frame (indices 0, 1, ...), in order.
+
+        With ``overlap`` (default: the config's) ``prepare`` runs up to ``prefetch_frames`` frames
+        ahead in a background thread, which also iterates ``frames``; the results are the same as
+        without. BLAS threads are limited to ``blas_threads`` until the generator ends. An exception there is raised here, at the frame it happened in; closing the
+        generator stops and joins the thread.
+        """
+        with blas_threads(self.config.blas_threads):
+            if not (self.config.overlap if overlap is None else overlap):
+                for index, frame in enumerate(frames):
+                    yield self.process(frame, index)
+                return
+            self._cpu_clock, self.overlapped = time.thread_time, True
+            background = Background(enumerate(frames), lambda item: self.prepare(item[1], item[0]),
+                                    depth=self.config.prefetch_frames, name="fleetmine-frontend-prepare")
+            try:
+                for data in background:
+                    yield data, self.observe(data)
+            finally:
+                background.close()
+                self._cpu_clock = time.process_time
 
     def ms_per_frame(self, *, cpu: bool = False) -> dict[str, float]:
         """Mean wall (or process CPU) milliseconds per frame of each step (and ``total``)."""

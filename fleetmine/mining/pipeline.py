@@ -128,10 +128,15 @@ def _frame_stream(reader: RecordingReader, setup: SensorSetup, config: MiningCon
         frontend = FrontEnd(fe_config, calibration=calibration, pose_source=_pose_source(reader, calibration.frame_id))
         frames = reader.rgbd_frames(setup.camera)
     classes_out.extend(getattr(frontend.classifier, "classes", ()))
+    stream = frontend.stream(frames)
     try:
-        for index, frame in enumerate(frames):
-            yield frontend.process(frame, index)
+        yield from stream
+    except MiningError as err:
+        raise MiningError(f"mining {str(reader.path)!r} failed: {err}") from err
+    except ContractError as err:
+        raise MiningError(f"{str(reader.path)!r} does not read as a unified recording: {err}") from err
     finally:
+        stream.close()
         timings.update({f"frontend.{k}": v for k, v in frontend.timings.items()})
         cpu_timings.update({f"frontend.{k}": v for k, v in getattr(frontend, "cpu_timings", {}).items()})
 
