@@ -108,10 +108,10 @@ class GroundEstimator:
         with np.errstate(invalid="ignore"):
             keep = ((flat[:, 1] > c.candidate_below_fraction * c.camera_height_m)
                     & (np.abs(flat[:, 0]) < c.max_lateral_m) & (flat[:, 2] < c.max_depth_m))
-        cand = flat[keep]
-        if len(cand) > c.max_samples:
-            cand = cand[self._rng.integers(0, len(cand), size=c.max_samples)]
-        return cand.astype(np.float64)
+        rows = np.flatnonzero(keep)  # indexing rows of flat once, after subsampling, gives the same points
+        if len(rows) > c.max_samples:
+            rows = rows[self._rng.integers(0, len(rows), size=c.max_samples)]
+        return flat[rows].astype(np.float64)
 
     def update(self, points: npt.NDArray[np.float32], *, reference_height_m: float | None = None) -> GroundPlane | None:
         """Fit the plane of one frame's (H, W, 3) cloud; returns the smoothed plane (or the previous).
