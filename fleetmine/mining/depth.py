@@ -83,6 +83,7 @@ class StereoDepth:
     def __init__(self, config: DepthConfig | None = None) -> None:
         self.config = config or DepthConfig()
         self._matchers: dict[int, cv2.StereoSGBM] = {}
+        self._tables: dict[float, FloatImage] = {}
 
     def num_disparities(self, focal_baseline: float | None) -> int:
         """Full-resolution disparity range: the configured one, or f b / min_stereo_depth_m rounded
@@ -110,11 +111,17 @@ class StereoDepth:
     def disparity(self, left: npt.NDArray[np.uint8], right: npt.NDArray[np.uint8], *,
                   focal_baseline: float | None = None) -> FloatImage:
         """(H, W) float32 disparity in full-resolution pixels, NaN where unmatched."""
+        h, w = left.shape[:2]
+        return self._disparity_from_raw(self._raw(left, right, focal_baseline), (w, h))
+
+    def _raw(self, left: npt.NDArray[np.uint8], right: npt.NDArray[np.uint8],
+             focal_baseline: float | None) -> npt.NDArray[np.int16]:
+        """SGBM's fixed-point (x16) disparity of the grey pair, at matching resolution."""
         grey_l, grey_r = to_grey(left), to_grey(right)
         if grey_l.shape != grey_r.shape:
             raise MiningError(f"stereo images differ in size: {grey_l.shape} vs {grey_r.shape}.")
-        h, w = grey_l.shape
         if self.config.half_resolution:
+            h, w = grey_l.shape
             size = (w // 2, h // 2)
             grey_l = cv2.resize(grey_l, size, interpolation=cv2.INTER_AREA)
             grey_r = cv2.resize(grey_r, size, interpolation=cv2.INTER_AREA)
@@ -123,12 +130,38 @@ class StereoDepth:
         if pad:  # SGBM leaves the first numDisparities columns unmatched; padding lets x >= d match
             grey_l = cv2.copyMakeBorder(grey_l, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
             grey_r = cv2.copyMakeBorder(grey_r, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
-        raw = self.matcher(ndisp).compute(grey_l, grey_r)[:, pad:]
+        return self.matcher(ndisp).compute(grey_l, grey_r)[:, pad:]
+
+    def _disparity_from_raw(self, raw: npt.NDArray[np.int16], size: tuple[int, int]) -> FloatImage:
         disp = raw.astype(np.float32) * (1.0 / 16.0)
         disp[raw <= 0] = np.nan
         if self.config.half_resolution:
-            disp = cv2.resize(disp, (w, h), interpolation=cv2.INTER_NEAREST) * 2.0
+            disp = cv2.resize(disp, size, interpolation=cv2.INTER_NEAREST) * 2.0
         return disp
+
+    def depth_and_disparity(self, left: npt.NDArray[np.uint8], right: npt.NDArray[np.uint8], *,
+                            focal_baseline: float, disparity: bool = True) -> tuple[FloatImage, FloatImage | None]:
+        """(depth_m, disparity) as ``depth_from_disparity(disparity(...))`` gives them (the same
+        values); without ``disparity`` (None returned) at full resolution the depth comes from a
+        table over SGBM's 16-bit output, one pass instead of the float passes."""
+        h, w = left.shape[:2]
+        raw = self._raw(left, right, focal_baseline)
+        if disparity or self.config.half_resolution:
+            disp = self._disparity_from_raw(raw, (w, h))
+            return self.depth_from_disparity(disp, focal_baseline), disp if disparity else None
+        return self._depth_table(focal_baseline)[raw.view(np.uint16)], None
+
+    def _depth_table(self, focal_baseline: float) -> FloatImage:
+        """Depth of every 16-bit SGBM output value (indexed by its uint16 bit pattern), NaN where
+        unmatched or out of range: the float32 arithmetic of ``depth_from_disparity``, tabulated."""
+        key = float(focal_baseline)
+        table = self._tables.get(key)
+        if table is None:
+            raw = np.arange(65536, dtype=np.uint16).view(np.int16)
+            disp = raw.astype(np.float32) * (1.0 / 16.0)
+            disp[raw <= 0] = np.nan
+            table = self._tables[key] = self.depth_from_disparity(disp, focal_baseline)
+        return table
 
     def compute(self, frame: StereoFrame) -> tuple[FloatImage, FloatImage]:
         """(depth_m, disparity) of a stereo frame, both float32 (H, W), NaN invalid."""

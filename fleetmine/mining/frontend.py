@@ -282,9 +282,9 @@ class FrontEnd:
                 except ContractError as err:
                     raise MiningError(f"the stereo frame at {frame.log_time_ns} ns does not decode: {err}") from err
             with self._timed("depth"):
-                disparity = self.stereo.disparity(left, right, focal_baseline=rig.focal_baseline)
-                depth = self.stereo.depth_from_disparity(disparity, rig.focal_baseline)
-            reference_height = self._vdisparity_height(disparity, rig)
+                depth, disparity = self.stereo.depth_and_disparity(
+                    left, right, focal_baseline=rig.focal_baseline, disparity=self.config.ground.vdisparity_check)
+            reference_height = None if disparity is None else self._vdisparity_height(disparity, rig)
             return _as_rgb(left), depth, rig.left, frame.left.camera, rig.baseline, reference_height
         if isinstance(frame, RGBDFrame):
             with self._timed("decode"):
