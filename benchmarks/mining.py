@@ -136,6 +136,11 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     frames = result.statistics.frames
     console.print(timing_table(result.seconds, frames, result.cpu_seconds))
+    if result.overlapped:
+        console.print("front end overlapped: decode, depth, ground and egomotion of the next frames ran in a "
+                      "background thread beside the other stages; each stage's wall and CPU are those of its own "
+                      "thread (CPU without OpenCV's worker threads), so the stage rows add up to more than the "
+                      "total wall, whose CPU is the whole process")
     console.print(f"[bold]{frames / wall:.2f} frames/s overall[/bold] ({wall:.1f} s wall, {cpu:.1f} s CPU of this "
                   f"process, load average {os.getloadavg()[0]:.1f}); decode baseline "
                   f"{frames / baseline:.1f} frames/s -> mining costs {wall / baseline:.1f}x reading the images")

@@ -49,6 +49,9 @@ class MiningResult:
     ``seconds`` holds wall seconds per stage (front-end steps, tracklets, selection, merging,
     write-back, total), ``cpu_seconds`` the process CPU seconds of the same stages (robust to other
     load on the machine; all threads counted); ``statistics`` the counts of the paper's Table 1.
+    With ``overlapped`` the front end's geometry steps ran in a background thread beside the other
+    stages: every stage's wall and CPU seconds are then those of the thread it ran in (the stage
+    walls add up to more than ``total``; ``total`` CPU is still the whole process).
     """
 
     sidecar: Path
@@ -61,6 +64,7 @@ class MiningResult:
     classes: tuple[str, ...] = ()
     sensors: SensorSetup | None = None
     proposal_boxes: dict[int, list[tuple[float, float, float, float]]] = field(default_factory=dict, repr=False)
+    overlapped: bool = False
 
     @property
     def frames_per_second(self) -> float:
@@ -145,11 +149,13 @@ def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_d
                 recording: str, source: str, config: MiningConfig | None = None, classes: Sequence[str] = (),
                 progress: ProgressCallback | None = None, total: int = 0, overwrite: bool = False,
                 extra_seconds: dict[str, float] | None = None, keep_proposals: bool = False,
-                extra_cpu_seconds: dict[str, float] | None = None) -> MiningResult:
+                extra_cpu_seconds: dict[str, float] | None = None, concurrent_stream: bool = False) -> MiningResult:
     """The back end and write-back over any stream of (FrameData, observations), e.g. oracle ones.
 
     ``classes`` may be a list that the stream fills while it starts (the front end's classes);
     ``keep_proposals`` keeps every frame's proposal boxes (by score) in the result, for proposal recall.
+    ``concurrent_stream``: the stream works in another thread meanwhile (the overlapped front end);
+    the CPU seconds of the back-end stages then leave out that thread's (see ``_OtherThreads``).
     """
     config = config or load_config()
     out = Path(out_dir)
@@ -159,9 +165,13 @@ def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_d
         raise FileExistsError(f"{str(sidecar)!r} exists; refusing to overwrite it")
     start, cpu = time.perf_counter(), time.process_time()
     session = MiningSession(config)
+    others = _OtherThreads(session) if concurrent_stream else None
     proposal_boxes: dict[int, list[tuple[float, float, float, float]]] = {}
     for done, (frame, observations) in enumerate(frames, start=1):
-        session.update(frame, observations)
+        if others is None:
+            session.update(frame, observations)
+        else:
+            others.update(frame, observations)
         if keep_proposals:
             proposal_boxes[frame.index] = [o.box for o in sorted(observations, key=lambda o: -o.score)]
         if progress is not None:
@@ -169,16 +179,49 @@ def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_d
     result = session.finish()
     if not result.frames:
         raise MiningError(f"recording {source!r} gave no frames to mine.")
+    if others is not None:
+        result.cpu_seconds.update(others.own_cpu(result.cpu_seconds))
     return _write_outputs(result, out, sidecar, recording=recording, source=source, config=config,
                           classes=tuple(classes), start=(start, cpu), overwrite=overwrite,
                           extra_seconds=extra_seconds if extra_seconds is not None else {},
                           extra_cpu=extra_cpu_seconds if extra_cpu_seconds is not None else {},
-                          proposal_boxes=proposal_boxes)
+                          proposal_boxes=proposal_boxes, overlapped=concurrent_stream)
+
+
+class _OtherThreads:
+    """``MiningSession.update`` that books the CPU other threads spend during each call.
+
+    The session times its stages with the process CPU clock, which also counts a thread working
+    beside it (the overlapped front end). Per call, this thread's CPU (``time.thread_time``) is
+    subtracted from the process CPU and the difference is shared among the stages that ran in the
+    call by their wall seconds (the other thread runs throughout), so ``own_cpu`` gives each
+    stage's CPU in this thread: exact for their sum, an estimate for the split of one call.
+    """
+
+    def __init__(self, session: MiningSession) -> None:
+        self.session = session
+        self.other = dict.fromkeys(session.cpu_seconds, 0.0)
+
+    def update(self, frame: FrameData, observations: Sequence[Observation]) -> None:
+        walls = dict(self.session.seconds)
+        process, thread = time.process_time(), time.thread_time()
+        self.session.update(frame, observations)
+        other = max(0.0, (time.process_time() - process) - (time.thread_time() - thread))
+        spent = {k: self.session.seconds[k] - walls.get(k, 0.0) for k in self.session.seconds}
+        total = sum(spent.values())
+        for k, wall in spent.items():
+            if total > 0:
+                self.other[k] = self.other.get(k, 0.0) + other * wall / total
+
+    def own_cpu(self, cpu_seconds: dict[str, float]) -> dict[str, float]:
+        """The session's CPU seconds per stage less the other threads' share."""
+        return {k: max(0.0, v - self.other.get(k, 0.0)) for k, v in cpu_seconds.items()}
 
 
 def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording: str, source: str,
                    config: MiningConfig, classes: tuple[str, ...], start: tuple[float, float], overwrite: bool,
-                   extra_seconds: dict[str, float], extra_cpu: dict[str, float], proposal_boxes: dict) -> MiningResult:
+                   extra_seconds: dict[str, float], extra_cpu: dict[str, float], proposal_boxes: dict,
+                   overlapped: bool = False) -> MiningResult:
     t0, c0 = time.perf_counter(), time.process_time()
     records = build_records(result, classes, config.output)
     known = sum(1 for s in records.summaries if s.known)
@@ -197,7 +240,7 @@ def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording
         table["total"] = total
     return MiningResult(sidecar=sidecar, collection=collection, recording=recording, statistics=stats,
                         seconds=seconds, config_digest=config.digest(), classes=classes, proposal_boxes=proposal_boxes,
-                        cpu_seconds=cpu)
+                        cpu_seconds=cpu, overlapped=overlapped)
 
 
 def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
@@ -209,6 +252,9 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
     if not path.is_file():
         raise FileNotFoundError(f"recording {str(path)!r} does not exist")
     config = config or load_config()
+    from fleetmine.mining.frontend import FrontEndConfig
+
+    overlapped = FrontEndConfig.from_mapping(config.frontend).overlap
     with RecordingReader(path) as reader:
         setup = detect_sensors(reader, camera)
         image_topic = c.image_topic(setup.camera)
@@ -221,7 +267,8 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
         try:
             result = mine_frames(stream, out_dir, recording=_recording_id(path), source=str(path), config=config,
                                  classes=classes, progress=progress, total=total, overwrite=overwrite,
-                                 extra_seconds=timings, keep_proposals=keep_proposals, extra_cpu_seconds=cpu_timings)
+                                 extra_seconds=timings, keep_proposals=keep_proposals, extra_cpu_seconds=cpu_timings,
+                                 concurrent_stream=overlapped)
         finally:
             stream.close()
     seconds, cpu_seconds = dict(result.seconds), dict(result.cpu_seconds)
@@ -229,4 +276,4 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
     return MiningResult(sidecar=result.sidecar, collection=result.collection, recording=result.recording,
                         statistics=result.statistics, seconds=seconds, config_digest=result.config_digest,
                         classes=result.classes, sensors=setup, proposal_boxes=result.proposal_boxes,
-                        cpu_seconds=cpu_seconds)
+                        cpu_seconds=cpu_seconds, overlapped=result.overlapped)

@@ -76,6 +76,8 @@ def test_mine_recording_is_the_same_with_and_without_overlap(drive: Path, tmp_pa
         results[overlap] = (result.statistics, result.proposal_boxes, messages)
         assert result.statistics.frames == 6
         assert all(f"frontend.{step}" in result.cpu_seconds for step in ("decode", "depth", "proposals"))
+        assert result.overlapped == overlap
+        assert 0 <= result.cpu_seconds["tracklets"] <= result.cpu_seconds["total"]
     assert results[False] == results[True]
     assert not _background_threads()
 
