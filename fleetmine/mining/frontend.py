@@ -50,6 +50,8 @@ class FrontEndConfig:
     ``overlap``: ``FrontEnd.stream`` runs the geometry steps (decode, depth, ground, ego-motion) of
     the next ``prefetch_frames`` frames in a background thread while the caller's thread does
     proposals, classification and the back end of the current one; results equal ``overlap = false``.
+    ``overlap_observe`` (with ``overlap``) moves proposals and classification into a second
+    background thread too, so that the caller's thread only runs the back end.
     ``blas_threads``: while ``stream`` runs, numpy's BLAS uses at most this many threads (process
     wide, via threadpoolctl when installed; 0 leaves it). Its threads buy nothing for the small
     products here and, on 2 cores, doubled the proposal cost (70 -> 145 ms CPU per KITTI frame).
@@ -69,6 +71,7 @@ class FrontEndConfig:
     disparity_sigma_px: float = 0.5
     seed: int = 0
     overlap: bool = True
+    overlap_observe: bool = False
     prefetch_frames: int = 2
     blas_threads: int = 1
 
@@ -92,7 +95,7 @@ class FrontEndConfig:
             [egomotion]   source = "auto"                # + OdometryConfig fields
         """
         known = {"depth", "ground", "proposals", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
-                 "overlap", "prefetch_frames", "blas_threads"}
+                 "overlap", "overlap_observe", "prefetch_frames", "blas_threads"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise MiningError(f"the front-end configuration has unknown section(s) {unknown}; known: {sorted(known)}.")
@@ -115,6 +118,7 @@ class FrontEndConfig:
             disparity_sigma_px=float(data.get("disparity_sigma_px", 0.5)),
             seed=int(data.get("seed", 0)),
             overlap=bool(data.get("overlap", True)),
+            overlap_observe=bool(data.get("overlap_observe", False)),
             prefetch_frames=int(data.get("prefetch_frames", 2)),
             blas_threads=int(data.get("blas_threads", 1)),
         )
@@ -362,13 +366,21 @@ class FrontEnd:
                     yield self.process(frame, index)
                 return
             self._cpu_clock, self.overlapped = time.thread_time, True
-            background = Background(enumerate(frames), lambda item: self.prepare(item[1], item[0]),
-                                    depth=self.config.prefetch_frames, name="fleetmine-frontend-prepare")
+            depth = self.config.prefetch_frames
+            prepared = Background(enumerate(frames), lambda item: self.prepare(item[1], item[0]),
+                                  depth=depth, name="fleetmine-frontend-prepare")
+            observed = (Background(prepared, lambda data: (data, self.observe(data)), depth=depth,
+                                   name="fleetmine-frontend-observe") if self.config.overlap_observe else None)
             try:
-                for data in background:
-                    yield data, self.observe(data)
+                if observed is None:
+                    for data in prepared:
+                        yield data, self.observe(data)
+                else:
+                    yield from observed
             finally:
-                background.close()
+                if observed is not None:
+                    observed.close()
+                prepared.close()
                 self._cpu_clock = time.process_time
 
     def ms_per_frame(self, *, cpu: bool = False) -> dict[str, float]:

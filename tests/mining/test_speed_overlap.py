@@ -18,11 +18,11 @@ from fleetmine.mining.frontend import Background, FrontEnd, FrontEndConfig
 
 import front_scene as fs  # registered by tests/conftest.py
 
-THREAD = "fleetmine-frontend-prepare"
+THREADS = ("fleetmine-frontend-prepare", "fleetmine-frontend-observe")
 
 
 def _background_threads() -> list[threading.Thread]:
-    return [t for t in threading.enumerate() if t.name == THREAD and t.is_alive()]
+    return [t for t in threading.enumerate() if t.name in THREADS and t.is_alive()]
 
 
 @pytest.fixture(scope="module")
@@ -35,23 +35,24 @@ def drive(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root / "street.mcap"
 
 
-def _config(overlap: bool) -> MiningConfig:
+def _config(overlap: bool, observe: bool = False) -> MiningConfig:
     mapping = load_config().to_mapping()
-    mapping["frontend"] = {**mapping["frontend"], "overlap": overlap}
+    mapping["frontend"] = {**mapping["frontend"], "overlap": overlap, "overlap_observe": observe}
     return MiningConfig.from_mapping(mapping, source="test")
 
 
-def _stream(mcap: Path, overlap: bool) -> list:
+def _stream(mcap: Path, overlap: bool, observe: bool = False) -> list:
     with RecordingReader(mcap) as reader:
         rig = reader.stereo_rig("cam_left", "cam_right")
-        fe = FrontEnd(FrontEndConfig(egomotion="none"), rig=rig)
+        fe = FrontEnd(FrontEndConfig(egomotion="none", overlap_observe=observe), rig=rig)
         out = list(fe.stream(reader.stereo_frames("cam_left", "cam_right"), overlap=overlap))
     assert fe.overlapped == overlap and fe.frames == len(out)
     return out
 
 
-def test_overlap_gives_the_sequential_front_end_output(drive: Path) -> None:
-    sequential, overlapped = _stream(drive, False), _stream(drive, True)
+@pytest.mark.parametrize("observe", [False, True])
+def test_overlap_gives_the_sequential_front_end_output(drive: Path, observe: bool) -> None:
+    sequential, overlapped = _stream(drive, False), _stream(drive, True, observe)
     assert len(sequential) == len(overlapped) == 6
     for (d1, o1), (d2, o2) in zip(sequential, overlapped, strict=True):
         assert d1.index == d2.index and d1.timestamp_ns == d2.timestamp_ns
@@ -69,16 +70,17 @@ def test_overlap_gives_the_sequential_front_end_output(drive: Path) -> None:
 
 def test_mine_recording_is_the_same_with_and_without_overlap(drive: Path, tmp_path: Path) -> None:
     results = {}
-    for overlap in (False, True):
-        result = mine_recording(drive, tmp_path / str(overlap), config=_config(overlap), keep_proposals=True)
+    for overlap, observe in ((False, False), (True, False), (True, True)):
+        result = mine_recording(drive, tmp_path / f"{overlap}{observe}", config=_config(overlap, observe),
+                                keep_proposals=True)
         with RecordingReader(result.sidecar) as reader:
             messages = [(m.topic, m.log_time_ns, m.data) for m in reader.messages()]
-        results[overlap] = (result.statistics, result.proposal_boxes, messages)
+        results[overlap, observe] = (result.statistics, result.proposal_boxes, messages)
         assert result.statistics.frames == 6
         assert all(f"frontend.{step}" in result.cpu_seconds for step in ("decode", "depth", "proposals"))
         assert result.overlapped == overlap
         assert 0 <= result.cpu_seconds["tracklets"] <= result.cpu_seconds["total"]
-    assert results[False] == results[True]
+    assert results[False, False] == results[True, False] == results[True, True]
     assert not _background_threads()
 
 
@@ -97,26 +99,28 @@ def _corrupt_drive(path: Path, bad_frame: int, frames: int = 4) -> Path:
     return path
 
 
-@pytest.mark.parametrize("overlap", [True, False])
-def test_a_frame_that_does_not_decode_names_the_file(tmp_path: Path, overlap: bool) -> None:
+@pytest.mark.parametrize(("overlap", "observe"), [(True, False), (True, True), (False, False)])
+def test_a_frame_that_does_not_decode_names_the_file(tmp_path: Path, overlap: bool, observe: bool) -> None:
     mcap = _corrupt_drive(tmp_path / "broken.mcap", bad_frame=2)
     with pytest.raises(MiningError, match=r"broken\.mcap.*does not decode") as caught:
-        mine_recording(mcap, tmp_path / "out", config=_config(overlap))
+        mine_recording(mcap, tmp_path / "out", config=_config(overlap, observe))
     assert "at 201000000 ns" in str(caught.value)  # the third frame's time
     assert not _background_threads()
 
 
-def test_closing_the_stream_early_stops_the_background_thread() -> None:
+@pytest.mark.parametrize("observe", [False, True])
+def test_closing_the_stream_early_stops_the_background_threads(observe: bool) -> None:
     rig = fs.rig()
     left, right, _, _ = fs.render(rig, fs.STREET)
     frames = (fs.stereo_frame(rig, left, right, t_ns=k) for k in range(50))
-    fe = FrontEnd(FrontEndConfig(egomotion="none", classifier="uniform", prefetch_frames=1), rig=rig)
+    fe = FrontEnd(FrontEndConfig(egomotion="none", classifier="uniform", prefetch_frames=1, overlap_observe=observe),
+                  rig=rig)
     stream = fe.stream(frames, overlap=True)
     data, _ = next(stream)
-    assert data.index == 0 and len(_background_threads()) == 1
+    assert data.index == 0 and len(_background_threads()) == (2 if observe else 1)
     stream.close()
     assert not _background_threads()
-    assert fe.frames == 1
+    assert fe.frames <= (3 if observe else 1)
 
 
 def test_background_keeps_order_and_raises_where_the_error_happened() -> None:
