@@ -138,7 +138,8 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
     console.print(timing_table(result.seconds, frames, result.cpu_seconds))
     if result.overlapped:
         console.print("front end overlapped: decode, depth, ground and egomotion of the next frames ran in a "
-                      "background thread beside the other stages; each stage's wall and CPU are those of its own "
+                      "background thread (with overlap_observe proposals and classify in a second one) beside the "
+                      "other stages; each stage's wall and CPU are those of its own "
                       "thread (CPU without OpenCV's worker threads), so the stage rows add up to more than the "
                       "total wall, whose CPU is the whole process")
     console.print(f"[bold]{frames / wall:.2f} frames/s overall[/bold] ({wall:.1f} s wall, {cpu:.1f} s CPU of this "
