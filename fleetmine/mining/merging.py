@@ -23,6 +23,7 @@ predecessor, cheapest (normalised gate distance) first; linked tracks become one
 
 from __future__ import annotations
 
+import bisect
 from collections import defaultdict
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
@@ -184,12 +185,15 @@ def _link_cost(a: MinedTrack, b: MinedTrack, poses: Mapping[int, FloatArray], co
 def link_tracks(tracks: Sequence[MinedTrack], poses: Mapping[int, FloatArray], config: MergeConfig) -> list[list[int]]:
     """Chains of track positions (indices into ``tracks``) linked across gaps (module docstring)."""
     ends = [(max(t.frames), min(t.frames)) for t in tracks]
+    by_start = sorted(range(len(tracks)), key=lambda k: ends[k][1])
+    starts = [ends[k][1] for k in by_start]
     candidates = []
-    for i, a in enumerate(tracks):
-        for j, b in enumerate(tracks):
-            gap = ends[j][1] - ends[i][0]
-            if i != j and -config.link_overlap < gap <= config.link_gap and ends[j][0] > ends[i][0]:
-                cost = _link_cost(a, b, poses, config)
+    for i, a in enumerate(tracks):  # B starts in (end(A) - link_overlap, end(A) + link_gap]: a window of by_start
+        lo = bisect.bisect_right(starts, ends[i][0] - config.link_overlap)
+        hi = bisect.bisect_right(starts, ends[i][0] + config.link_gap)
+        for j in by_start[lo:hi]:
+            if j != i and ends[j][0] > ends[i][0]:
+                cost = _link_cost(a, tracks[j], poses, config)
                 if cost is not None:
                     candidates.append((cost, i, j))
     successor: dict[int, int] = {}

@@ -149,3 +149,16 @@ def test_gap_linking_allows_for_the_size_of_large_objects() -> None:
     a, b = moving(1, range(0, 10), **car), moving(2, range(13, 20), x0=1.2, **car)
     assert len(merge_tracklets([a, b], MergeConfig(link_extent_slack=0.0))) == 2
     assert len(merge_tracklets([a, b], MergeConfig(link_extent_slack=0.5))) == 1
+
+
+def test_gap_linking_only_compares_tracks_near_in_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A long recording: each track is compared with the tracks starting near its end, not with all."""
+    from fleetmine.mining import merging
+
+    calls = []
+    real = merging._link_cost
+    monkeypatch.setattr(merging, "_link_cost", lambda *args: calls.append(1) or real(*args))
+    items = [moving(k + 1, range(8 * k, 8 * k + 5), x0=10.0 * k) for k in range(600)]  # 3-frame gaps, far apart
+    tracks = merge_tracklets(items, MergeConfig(link_gap=5))
+    assert len(tracks) == 600  # nothing links: every next track is 10 m away
+    assert len(calls) <= 600  # one candidate per track (the next one), not 600 x 600
