@@ -161,4 +161,4 @@ def test_gap_linking_only_compares_tracks_near_in_time(monkeypatch: pytest.Monke
     items = [moving(k + 1, range(8 * k, 8 * k + 5), x0=10.0 * k) for k in range(600)]  # 3-frame gaps, far apart
     tracks = merge_tracklets(items, MergeConfig(link_gap=5))
     assert len(tracks) == 600  # nothing links: every next track is 10 m away
-    assert len(calls) <= 600  # one candidate per track (the next one), not 600 x 600
+    assert 0 < len(calls) <= 600  # one candidate per track (the next one), not 600 x 600
