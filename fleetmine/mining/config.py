@@ -44,7 +44,7 @@ class TrackletConfig:
     gate_prediction_covariance: bool = False
     gate_box_iou: float = 0.3
     gate_size_similarity: float = 0.6
-    gate_mask_iou: float = 0.3  # CAMOT: 0.5; see default.toml
+    gate_mask_iou: float = 0.25  # CAMOT: 0.5; see default.toml
     min_association_score: float = 0.02
     closing_kernel: int = 4
     adaptive_closing: bool = True
