@@ -357,8 +357,9 @@ class FrontEnd:
 
         With ``overlap`` (default: the config's) ``prepare`` runs up to ``prefetch_frames`` frames
         ahead in a background thread, which also iterates ``frames``; the results are the same as
-        without. BLAS threads are limited to ``blas_threads`` until the generator ends. An exception there is raised here, at the frame it happened in; closing the
-        generator stops and joins the thread.
+        without. BLAS threads are limited to ``blas_threads`` until the generator ends. An
+        exception there is raised here, at the frame it happened in; closing the generator stops
+        and joins the thread.
         """
         with blas_threads(self.config.blas_threads):
             if not (self.config.overlap if overlap is None else overlap):

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fleetmine.core import contract as c
 from fleetmine.core.errors import ContractError, MiningError
@@ -26,6 +27,9 @@ from fleetmine.mining.records import build_records
 from fleetmine.mining.session import MiningSession, SessionResult, Statistics
 from fleetmine.mining.types import FrameData, Observation
 from fleetmine.mining.writeback import write_sidecar
+
+if TYPE_CHECKING:
+    from fleetmine.mining.frontend import FrontEndConfig
 
 __all__ = ["MiningResult", "ProgressCallback", "SensorSetup", "detect_sensors", "mine_frames", "mine_recording"]
 
@@ -118,11 +122,10 @@ def _recording_id(path: Path) -> str:
     return re.sub(r"[^A-Za-z0-9_.\-]", "_", stem) or "recording"
 
 
-def _frame_stream(reader: RecordingReader, setup: SensorSetup, config: MiningConfig,
+def _frame_stream(reader: RecordingReader, setup: SensorSetup, fe_config: FrontEndConfig,
                   timings: dict[str, float], cpu_timings: dict[str, float], classes_out: list[str]) -> Iterator[tuple[FrameData, list[Observation]]]:
-    from fleetmine.mining.frontend import FrontEnd, FrontEndConfig
+    from fleetmine.mining.frontend import FrontEnd
 
-    fe_config = FrontEndConfig.from_mapping(config.frontend)
     if setup.kind == "stereo":
         rig = reader.stereo_rig(setup.camera, setup.right or "")
         frontend = FrontEnd(fe_config, rig=rig, pose_source=_pose_source(reader, rig.left.frame_id))
@@ -155,7 +158,7 @@ def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_d
     ``classes`` may be a list that the stream fills while it starts (the front end's classes);
     ``keep_proposals`` keeps every frame's proposal boxes (by score) in the result, for proposal recall.
     ``concurrent_stream``: the stream works in another thread meanwhile (the overlapped front end);
-    the CPU seconds of the back-end stages then leave out that thread's (see ``_OtherThreads``).
+    the back-end stages' CPU seconds are then those of this thread (``time.thread_time``).
     """
     config = config or load_config()
     out = Path(out_dir)
@@ -164,14 +167,10 @@ def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_d
     if sidecar.exists() and not overwrite:
         raise FileExistsError(f"{str(sidecar)!r} exists; refusing to overwrite it")
     start, cpu = time.perf_counter(), time.process_time()
-    session = MiningSession(config)
-    others = _OtherThreads(session) if concurrent_stream else None
+    session = MiningSession(config, cpu_clock=time.thread_time if concurrent_stream else time.process_time)
     proposal_boxes: dict[int, list[tuple[float, float, float, float]]] = {}
     for done, (frame, observations) in enumerate(frames, start=1):
-        if others is None:
-            session.update(frame, observations)
-        else:
-            others.update(frame, observations)
+        session.update(frame, observations)
         if keep_proposals:
             proposal_boxes[frame.index] = [o.box for o in sorted(observations, key=lambda o: -o.score)]
         if progress is not None:
@@ -179,43 +178,11 @@ def mine_frames(frames: Iterable[tuple[FrameData, Sequence[Observation]]], out_d
     result = session.finish()
     if not result.frames:
         raise MiningError(f"recording {source!r} gave no frames to mine.")
-    if others is not None:
-        result.cpu_seconds.update(others.own_cpu(result.cpu_seconds))
     return _write_outputs(result, out, sidecar, recording=recording, source=source, config=config,
                           classes=tuple(classes), start=(start, cpu), overwrite=overwrite,
                           extra_seconds=extra_seconds if extra_seconds is not None else {},
                           extra_cpu=extra_cpu_seconds if extra_cpu_seconds is not None else {},
                           proposal_boxes=proposal_boxes, overlapped=concurrent_stream)
-
-
-class _OtherThreads:
-    """``MiningSession.update`` that books the CPU other threads spend during each call.
-
-    The session times its stages with the process CPU clock, which also counts a thread working
-    beside it (the overlapped front end). Per call, this thread's CPU (``time.thread_time``) is
-    subtracted from the process CPU and the difference is shared among the stages that ran in the
-    call by their wall seconds (the other thread runs throughout), so ``own_cpu`` gives each
-    stage's CPU in this thread: exact for their sum, an estimate for the split of one call.
-    """
-
-    def __init__(self, session: MiningSession) -> None:
-        self.session = session
-        self.other = dict.fromkeys(session.cpu_seconds, 0.0)
-
-    def update(self, frame: FrameData, observations: Sequence[Observation]) -> None:
-        walls = dict(self.session.seconds)
-        process, thread = time.process_time(), time.thread_time()
-        self.session.update(frame, observations)
-        other = max(0.0, (time.process_time() - process) - (time.thread_time() - thread))
-        spent = {k: self.session.seconds[k] - walls.get(k, 0.0) for k in self.session.seconds}
-        total = sum(spent.values())
-        for k, wall in spent.items():
-            if total > 0:
-                self.other[k] = self.other.get(k, 0.0) + other * wall / total
-
-    def own_cpu(self, cpu_seconds: dict[str, float]) -> dict[str, float]:
-        """The session's CPU seconds per stage less the other threads' share."""
-        return {k: max(0.0, v - self.other.get(k, 0.0)) for k, v in cpu_seconds.items()}
 
 
 def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording: str, source: str,
@@ -254,7 +221,7 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
     config = config or load_config()
     from fleetmine.mining.frontend import FrontEndConfig
 
-    overlapped = FrontEndConfig.from_mapping(config.frontend).overlap
+    fe_config = FrontEndConfig.from_mapping(config.frontend)
     with RecordingReader(path) as reader:
         setup = detect_sensors(reader, camera)
         image_topic = c.image_topic(setup.camera)
@@ -262,13 +229,13 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
         timings: dict[str, float] = {}
         cpu_timings: dict[str, float] = {}
         classes: list[str] = []
-        stream = _frame_stream(reader, setup, config, timings, cpu_timings, classes)
+        stream = _frame_stream(reader, setup, fe_config, timings, cpu_timings, classes)
         start, cpu = time.perf_counter(), time.process_time()
         try:
             result = mine_frames(stream, out_dir, recording=_recording_id(path), source=str(path), config=config,
                                  classes=classes, progress=progress, total=total, overwrite=overwrite,
                                  extra_seconds=timings, keep_proposals=keep_proposals, extra_cpu_seconds=cpu_timings,
-                                 concurrent_stream=overlapped)
+                                 concurrent_stream=fe_config.overlap)
         finally:
             stream.close()
     seconds, cpu_seconds = dict(result.seconds), dict(result.cpu_seconds)

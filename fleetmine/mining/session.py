@@ -8,7 +8,7 @@ flushes the last frames, merges the selected tracklets and returns a ``SessionRe
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,8 +72,12 @@ class SessionResult:
 class MiningSession:
     """Runs the back end over one recording's frames (in order)."""
 
-    def __init__(self, config: MiningConfig | None = None) -> None:
+    def __init__(self, config: MiningConfig | None = None, *,
+                 cpu_clock: Callable[[], float] = time.process_time) -> None:
+        """``cpu_clock`` times the stages' CPU: the process's (default, all threads) or, when
+        another thread works beside the session (the overlapped front end), ``time.thread_time``."""
         self.config = config or MiningConfig()
+        self._cpu_clock = cpu_clock
         self.tracker = TrackletTracker(self.config.tracklets, self.config.selection)
         self.frames: dict[int, FrameInfo] = {}
         self.proposals: dict[int, int] = {}
@@ -83,12 +87,12 @@ class MiningSession:
         self._next_select = 0
         self._finished = False
         self.seconds = {"tracklets": 0.0, "selection": 0.0, "merging": 0.0}
-        self.cpu_seconds = dict.fromkeys(self.seconds, 0.0)  # process CPU time (robust to machine load)
+        self.cpu_seconds = dict.fromkeys(self.seconds, 0.0)  # CPU time of cpu_clock (robust to machine load)
 
     def update(self, frame: FrameData, observations: Sequence[Observation]) -> None:
         if self._finished:
             raise MiningError("MiningSession.update was called after finish().")
-        start, cpu = time.perf_counter(), time.process_time()
+        start, cpu = time.perf_counter(), self._cpu_clock()
         self.frames[frame.index] = FrameInfo(index=frame.index, timestamp_ns=frame.timestamp_ns,
                                              camera=frame.camera, calibration=frame.calibration,
                                              pose=np.asarray(frame.pose, dtype=np.float64))
@@ -97,14 +101,14 @@ class MiningSession:
         for tracklet in self.tracker.update(frame, observations):
             self._pool[tracklet.id] = tracklet
         self.seconds["tracklets"] += time.perf_counter() - start
-        self.cpu_seconds["tracklets"] += time.process_time() - cpu
+        self.cpu_seconds["tracklets"] += self._cpu_clock() - cpu
         half = self.config.selection.window // 2
         while self._next_select < len(self._order) - half:
             self._select(self._order[self._next_select])
             self._next_select += 1
 
     def _select(self, t: int) -> None:
-        start, cpu = time.perf_counter(), time.process_time()
+        start, cpu = time.perf_counter(), self._cpu_clock()
         candidates = [tr for tr in (*self.tracker.active, *self._pool.values()) if t in tr.frames]
         chosen, unary = select_frame(candidates, t, self.tracker, self.config.selection)
         by_id = {c.id: u for c, u in zip(candidates, unary, strict=True)}
@@ -117,7 +121,7 @@ class MiningSession:
             del self._pool[tid]
         self.tracker.release_before(t + 1 - self.config.selection.window // 2)
         self.seconds["selection"] += time.perf_counter() - start
-        self.cpu_seconds["selection"] += time.process_time() - cpu
+        self.cpu_seconds["selection"] += self._cpu_clock() - cpu
 
     def finish(self) -> SessionResult:
         """Flush the selection of the last W/2 frames, merge, and return the result."""
@@ -129,7 +133,7 @@ class MiningSession:
         while self._next_select < len(self._order):
             self._select(self._order[self._next_select])
             self._next_select += 1
-        start, cpu = time.perf_counter(), time.process_time()
+        start, cpu = time.perf_counter(), self._cpu_clock()
         selected = []
         for item in self._selected.values():
             # a frame selected while it was a predicted hole is gone when the tracklet ended there
@@ -141,7 +145,7 @@ class MiningSession:
         poses = {i: info.pose for i, info in self.frames.items() if info.pose is not None}
         tracks = merge_tracklets(selected, self.config.merging, poses)
         self.seconds["merging"] += time.perf_counter() - start
-        self.cpu_seconds["merging"] += time.process_time() - cpu
+        self.cpu_seconds["merging"] += self._cpu_clock() - cpu
         return SessionResult(tracks=tracks, frames=dict(self.frames), proposals_per_frame=dict(self.proposals),
                              tracklets=self.tracker.exported, selected=len(self._selected),
                              seconds=dict(self.seconds), cpu_seconds=dict(self.cpu_seconds))
