@@ -24,6 +24,7 @@ predecessor, cheapest (normalised gate distance) first; linked tracks become one
 from __future__ import annotations
 
 import bisect
+import dataclasses
 from collections import defaultdict
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
@@ -105,20 +106,26 @@ def _matches(items: Sequence[SelectedTracklet], gamma: float, overlap: str) -> d
     return counts
 
 
-def _build(track_id: int, members: list[SelectedTracklet]) -> MinedTrack:
+def _mean_posterior(weighted: Sequence[tuple[int, FloatArray | None]]) -> FloatArray | None:
+    """The frame-count-weighted mean of the given class posteriors (None entries skipped)."""
+    known = [(w, p) for w, p in weighted if p is not None]
+    if not known:
+        return None
+    weights = np.array([w for w, _ in known], dtype=np.float64)
+    return (weights[:, None] * np.stack([p for _, p in known])).sum(0) / weights.sum()
+
+
+def _build(members: list[SelectedTracklet]) -> MinedTrack:
+    """A track from lambda-merged tracklets (id 0; ``merge_tracklets`` numbers the tracks)."""
     frames: dict[int, TrackletFrame] = {}
     best: dict[int, float] = {}
     for item in members:
         for f, u in item.unary.items():
             if f not in best or u > best[f]:
                 best[f], frames[f] = u, item.tracklet.frames[f]
-    posteriors = [(len(item.unary), item.tracklet.posterior) for item in members if item.tracklet.posterior is not None]
-    posterior = None
-    if posteriors:
-        weights = np.array([w for w, _ in posteriors], dtype=np.float64)
-        posterior = (weights[:, None] * np.stack([p for _, p in posteriors])).sum(0) / weights.sum()
+    posterior = _mean_posterior([(len(item.unary), item.tracklet.posterior) for item in members])
     score = float(np.mean([best[f] for f in frames]))
-    return MinedTrack(id=track_id, frames=dict(sorted(frames.items())),
+    return MinedTrack(id=0, frames=dict(sorted(frames.items())),
                       members=tuple(sorted(item.tracklet.id for item in members)), posterior=posterior, score=score)
 
 
@@ -212,17 +219,16 @@ def link_tracks(tracks: Sequence[MinedTrack], poses: Mapping[int, FloatArray], c
     return chains
 
 
-def _concatenate(track_id: int, parts: Sequence[MinedTrack]) -> MinedTrack:
+def _concatenate(parts: Sequence[MinedTrack]) -> MinedTrack:
+    """One track from a chain of linked tracks (id 0)."""
+    if len(parts) == 1:
+        return parts[0]
     frames: dict[int, TrackletFrame] = {}
     for part in parts:  # in chain order: in the frames two linked parts share, the later part's state wins
         frames.update(part.frames)
-    posteriors = [(part.length, part.posterior) for part in parts if part.posterior is not None]
-    posterior = None
-    if posteriors:
-        weights = np.array([w for w, _ in posteriors], dtype=np.float64)
-        posterior = (weights[:, None] * np.stack([p for _, p in posteriors])).sum(0) / weights.sum()
+    posterior = _mean_posterior([(part.length, part.posterior) for part in parts])
     score = float(sum(part.score * part.length for part in parts) / sum(part.length for part in parts))
-    return MinedTrack(id=track_id, frames=dict(sorted(frames.items())),
+    return MinedTrack(id=0, frames=dict(sorted(frames.items())),
                       members=tuple(sorted(m for part in parts for m in part.members)), posterior=posterior, score=score)
 
 
@@ -241,13 +247,9 @@ def merge_tracklets(items: Sequence[SelectedTracklet], config: MergeConfig,
     for i, item in enumerate(items):
         groups[uf.find(i)].append(item)
     ordered = sorted(groups.values(), key=lambda g: (min(min(i.unary) for i in g), min(i.tracklet.id for i in g)))
-    built = [_build(k + 1, group) for k, group in enumerate(ordered)]
+    built = [_build(group) for group in ordered]
     if config.link_gap > 0 and len(built) > 1:
-        built = [_concatenate(0, [built[k] for k in chain]) for chain in link_tracks(built, poses or {}, config)]
+        built = [_concatenate([built[k] for k in chain]) for chain in link_tracks(built, poses or {}, config)]
         built.sort(key=lambda t: (min(t.frames), t.members[0]))
-    tracks = []
-    for track in built:
-        if track.length >= config.min_track_frames:
-            tracks.append(MinedTrack(id=len(tracks) + 1, frames=track.frames, members=track.members,
-                                     posterior=track.posterior, score=track.score))
-    return tracks
+    kept = [track for track in built if track.length >= config.min_track_frames]
+    return [dataclasses.replace(track, id=k) for k, track in enumerate(kept, start=1)]
