@@ -165,7 +165,7 @@ class GroundGridProposals:
             height = pts @ ground.normal.astype(np.float32) + np.float32(ground.offset)
             lo, hi = c.height_band if frame.baseline > 0 else c.indoor_height_band
             keep = (height > lo) & (height < hi)
-        pts, flat_px = pts[keep], flat_px[keep]
+        pts, flat_px, height = pts[keep], flat_px[keep], height[keep]
         lateral_axis, forward_axis = ground_axes(ground)
         lat = pts @ lateral_axis.astype(np.float32)
         fwd = pts @ forward_axis.astype(np.float32)
@@ -173,7 +173,7 @@ class GroundGridProposals:
         col = np.floor((lat + c.lateral_range_m / 2) / c.cell_m).astype(np.int64)
         row = np.floor(fwd / c.cell_m).astype(np.int64)
         inside = (col >= 0) & (col < n_cols) & (row >= 0) & (row < n_rows)
-        row, col, flat_px, z = row[inside], col[inside], flat_px[inside], pts[inside, 2]
+        row, col, flat_px, z, height = row[inside], col[inside], flat_px[inside], pts[inside, 2], height[inside]
         r0 = 0
         if len(row):  # crop the grid to the occupied area plus the widest blur's reach
             margin = int(np.ceil(3 * max(max(p) for p in self.passes()))) + 2
@@ -187,16 +187,16 @@ class GroundGridProposals:
         density = np.bincount(cell, weights=weight, minlength=n_cells) / c.density_norm
         density = np.clip(density, 0.0, 1.0).astype(np.float32)
         density[density < c.noise_threshold] = 0.0
+        count = np.bincount(cell, minlength=n_cells)  # points per cell
         structure_free = None
         if c.structure_height_m > 0:
-            tall = np.bincount(cell, weights=(height[keep][inside] > c.structure_height_m).astype(np.float64), minlength=n_cells)
-            count = np.bincount(cell, minlength=n_cells)
+            tall = np.bincount(cell, weights=(height > c.structure_height_m).astype(np.float64), minlength=n_cells)
             structure_free = np.where(tall > c.structure_fraction * np.maximum(count, 1), 0.0, density).astype(np.float32)
             structure_free = structure_free.reshape(n_rows, n_cols)
         order = np.argsort(cell.astype(np.int32))  # grouping only: order within a cell is irrelevant
         cell_sorted, px_sorted = cell[order], flat_px[order]
         start = np.zeros(n_cells + 1, np.int64)
-        np.cumsum(np.bincount(cell, minlength=n_cells), out=start[1:])
+        np.cumsum(count, out=start[1:])
         prow, pcol = np.divmod(px_sorted, w)
         return _Grid(shape=(n_rows, n_cols), row_offset=r0, density=density.reshape(n_rows, n_cols),
                      structure_free=structure_free,
