@@ -36,23 +36,29 @@ HEAD_BYTES = 8 + 25  # signature + IHDR chunk
 IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
+def _header(data: bytes | memoryview) -> PngInfo:
+    """The IHDR of PNG bytes that hold at least the signature and the IHDR chunk; PngError if wrong."""
+    if bytes(data[:8]) != _SIGNATURE:
+        raise PngError("it does not start with the PNG signature")
+    length, kind = _CHUNK_HEADER.unpack_from(data, 8)
+    if kind != b"IHDR" or length != 13:
+        raise PngError("its first chunk is not a 13-byte IHDR")
+    width, height, depth, colour, _, _, _ = _IHDR.unpack_from(data, 16)
+    if width == 0 or height == 0 or colour not in _CHANNELS:
+        raise PngError(f"its IHDR is invalid ({width}x{height}, colour type {colour})")
+    return PngInfo(width=width, height=height, bit_depth=depth, channels=_CHANNELS[colour])
+
+
 def png_ends(head: bytes, tail: bytes) -> PngInfo | None:
     """The IHDR of a PNG from its first 33 and last 12 bytes when it ends with IEND, else None.
 
     The quick check for large files: a truncated file lacks the IEND trailer. Raises PngError
     when the header is already wrong.
     """
-    if len(head) < HEAD_BYTES or head[:8] != _SIGNATURE:
+    if len(head) < HEAD_BYTES:
         raise PngError("it does not start with the PNG signature")
-    length, kind = _CHUNK_HEADER.unpack_from(head, 8)
-    if kind != b"IHDR" or length != 13:
-        raise PngError("its first chunk is not a 13-byte IHDR")
-    width, height, depth, colour, _, _, _ = _IHDR.unpack_from(head, 16)
-    if width == 0 or height == 0 or colour not in _CHANNELS:
-        raise PngError(f"its IHDR is invalid ({width}x{height}, colour type {colour})")
-    if tail != IEND:
-        return None
-    return PngInfo(width=width, height=height, bit_depth=depth, channels=_CHANNELS[colour])
+    info = _header(head)
+    return info if tail == IEND else None
 
 
 def png_info(data: bytes | memoryview | mmap.mmap) -> PngInfo:
@@ -65,14 +71,9 @@ def png_info(data: bytes | memoryview | mmap.mmap) -> PngInfo:
 
 
 def _walk(view: memoryview) -> PngInfo:
-    if len(view) < 8 + 25 + 12 or bytes(view[:8]) != _SIGNATURE:
+    if len(view) < HEAD_BYTES + 12 or bytes(view[:8]) != _SIGNATURE:
         raise PngError("it does not start with the PNG signature" if len(view) >= 8 else "it is too short to be a PNG")
-    length, kind = _CHUNK_HEADER.unpack_from(view, 8)
-    if kind != b"IHDR" or length != 13:
-        raise PngError("its first chunk is not a 13-byte IHDR")
-    width, height, depth, colour, _, _, _ = _IHDR.unpack_from(view, 16)
-    if width == 0 or height == 0 or colour not in _CHANNELS:
-        raise PngError(f"its IHDR is invalid ({width}x{height}, colour type {colour})")
+    info = _header(view)
     offset, end, seen_data = 8, len(view), False
     while True:
         if offset + 12 > end:
@@ -87,4 +88,4 @@ def _walk(view: memoryview) -> PngInfo:
             break
     if not seen_data:
         raise PngError("it has no image data (IDAT chunk)")
-    return PngInfo(width=width, height=height, bit_depth=depth, channels=_CHANNELS[colour])
+    return info
