@@ -6,7 +6,8 @@
 For each drive kind it renders (or reuses, under --work) a seeded drive as unified MCAP plus its
 ground truth, then prints
 
-* frames/s overall and per stage (front-end steps, tracklets, selection, merging, write-back) and
+* frames/s overall and per stage (front-end steps, tracklets, selection, merging, write-back) of the
+  median of --repeat runs, and
   the ratio to a baseline measured in the same run: reading + decoding the recording's images;
 * the statistics of the mining paper's Table 1 (frames, proposals, tracklets, selected, tracks);
 * HOTA, DetA, AssA, DetRe, OWTA, MOTA, IDF1, track recall (known / unknown, < 30 m / >= 30 m) and
@@ -128,12 +129,16 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
     console.rule(f"[bold]{kind} drive: {args.frames} frames, size {args.size}, seed {args.seed}")
     mcap, gt = make_drive(kind, args.frames, args.seed, args.size, Path(args.work))
     console.print(describe_objects(gt))
-    baseline = decode_baseline(mcap)
     out = Path(args.work) / f"{kind}_{args.size}_{args.frames}f_s{args.seed}" / "mined"
     config = load_config(args.config)
-    start, cpu = time.perf_counter(), time.process_time()
-    result = mine_recording(mcap, out, config=config, overwrite=True, keep_proposals=True)
-    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    runs = []  # (wall, cpu, decode baseline, result); every run mines the same drive into the same outputs
+    for _ in range(max(1, args.repeat)):
+        baseline = decode_baseline(mcap)
+        start, cpu = time.perf_counter(), time.process_time()
+        result = mine_recording(mcap, out, config=config, overwrite=True, keep_proposals=True)
+        runs.append((time.perf_counter() - start, time.process_time() - cpu, baseline, result))
+    order = sorted(range(len(runs)), key=lambda i: runs[i][0])
+    wall, cpu, baseline, result = runs[order[len(order) // 2]]  # the median run by wall time
     frames = result.statistics.frames
     console.print(timing_table(result.seconds, frames, result.cpu_seconds))
     if result.overlapped:
@@ -142,9 +147,11 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
                       "other stages; each stage's wall and CPU are those of its own "
                       "thread (CPU without OpenCV's worker threads), so the stage rows add up to more than the "
                       "total wall, whose CPU is the whole process")
-    console.print(f"[bold]{frames / wall:.2f} frames/s overall[/bold] ({wall:.1f} s wall, {cpu:.1f} s CPU of this "
-                  f"process, load average {os.getloadavg()[0]:.1f}); decode baseline "
-                  f"{frames / baseline:.1f} frames/s -> mining costs {wall / baseline:.1f}x reading the images")
+    each = ", ".join(f"{frames / r[0]:.2f}" for r in runs)
+    console.print(f"[bold]{frames / wall:.2f} frames/s overall[/bold], median of {len(runs)} run(s) [{each}] "
+                  f"({wall:.1f} s wall, {cpu:.1f} s CPU of this process, load average {os.getloadavg()[0]:.1f}); "
+                  f"decode baseline of that run {frames / baseline:.1f} frames/s -> mining costs "
+                  f"{wall / baseline:.1f}x reading the images")
     console.print(statistics_table(result.statistics))
     report = evaluate_tracking(result.sidecar, gt, proposals=_proposals(result))
     for table in report_tables(report):
@@ -195,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", default="/tmp/fleetmine-bench-mining", help="where drives and outputs go")
     parser.add_argument("--config", default=None, help="mining config TOML")
     parser.add_argument("--threads", type=int, default=int(THREADS))
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="mine each drive this many times; speed figures are those of the median run")
     args = parser.parse_args(argv)
     _set_threads(args.threads)
     outcomes = [run_kind(kind, args) for kind in args.kinds.split(",")]

@@ -55,6 +55,10 @@ class FrontEndConfig:
     ``blas_threads``: while ``stream`` runs, numpy's BLAS uses at most this many threads (process
     wide, via threadpoolctl when installed; 0 leaves it). Its threads buy nothing for the small
     products here and, on 2 cores, doubled the proposal cost (70 -> 145 ms CPU per KITTI frame).
+    ``opencv_threads``: while ``stream`` runs with overlap, OpenCV's parallel loops (SGBM 3-way,
+    morphology) use at most this many threads (process wide; 0 leaves them). With overlap the two
+    threads already fill 2 cores; OpenCV's extra workers only compete with the caller's thread
+    (KITTI benchmark, 2 cores: 5.55 -> 6.06 frames/s, medians of 4 alternating runs).
     """
 
     depth: DepthConfig = field(default_factory=DepthConfig)
@@ -74,12 +78,15 @@ class FrontEndConfig:
     overlap_observe: bool = False
     prefetch_frames: int = 2
     blas_threads: int = 1
+    opencv_threads: int = 1
 
     def __post_init__(self) -> None:
         if self.egomotion not in EGOMOTION_SOURCES:
             raise MiningError(f"egomotion source {self.egomotion!r} is unknown; use one of {EGOMOTION_SOURCES}.")
         if self.blas_threads < 0:
             raise MiningError(f"blas_threads must be >= 0 (0: leave the BLAS thread pool as it is), got {self.blas_threads}.")
+        if self.opencv_threads < 0:
+            raise MiningError(f"opencv_threads must be >= 0 (0: leave OpenCV's threads as they are), got {self.opencv_threads}.")
         if self.prefetch_frames < 1:
             raise MiningError(f"prefetch_frames must be >= 1, got {self.prefetch_frames}.")
 
@@ -95,7 +102,7 @@ class FrontEndConfig:
             [egomotion]   source = "auto"                # + OdometryConfig fields
         """
         known = {"depth", "ground", "proposals", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
-                 "overlap", "overlap_observe", "prefetch_frames", "blas_threads"}
+                 "overlap", "overlap_observe", "prefetch_frames", "blas_threads", "opencv_threads"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise MiningError(f"the front-end configuration has unknown section(s) {unknown}; known: {sorted(known)}.")
@@ -121,6 +128,7 @@ class FrontEndConfig:
             overlap_observe=bool(data.get("overlap_observe", False)),
             prefetch_frames=int(data.get("prefetch_frames", 2)),
             blas_threads=int(data.get("blas_threads", 1)),
+            opencv_threads=int(data.get("opencv_threads", 1)),
         )
 
 
@@ -169,6 +177,22 @@ def blas_threads(limit: int) -> Iterator[None]:
         return
     with threadpool_limits(limits=limit, user_api="blas"):
         yield
+
+
+@contextmanager
+def opencv_threads(limit: int) -> Iterator[None]:
+    """At most ``limit`` OpenCV worker threads inside the block (process wide); 0 leaves them."""
+    import cv2
+
+    if limit <= 0:
+        yield
+        return
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(min(limit, previous) if previous > 0 else limit)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(previous)
 
 
 T = TypeVar("T")
@@ -357,7 +381,8 @@ class FrontEnd:
 
         With ``overlap`` (default: the config's) ``prepare`` runs up to ``prefetch_frames`` frames
         ahead in a background thread, which also iterates ``frames``; the results are the same as
-        without. BLAS threads are limited to ``blas_threads`` until the generator ends. An
+        without. BLAS threads are limited to ``blas_threads`` until the generator ends (OpenCV's
+        to ``opencv_threads`` while overlapped). An
         exception there is raised here, at the frame it happened in; closing the generator stops
         and joins the thread.
         """
@@ -366,23 +391,27 @@ class FrontEnd:
                 for index, frame in enumerate(frames):
                     yield self.process(frame, index)
                 return
-            self._cpu_clock, self.overlapped = time.thread_time, True
-            depth = self.config.prefetch_frames
-            prepared = Background(enumerate(frames), lambda item: self.prepare(item[1], item[0]),
-                                  depth=depth, name="fleetmine-frontend-prepare")
-            observed = (Background(prepared, lambda data: (data, self.observe(data)), depth=depth,
-                                   name="fleetmine-frontend-observe") if self.config.overlap_observe else None)
-            try:
-                if observed is None:
-                    for data in prepared:
-                        yield data, self.observe(data)
-                else:
-                    yield from observed
-            finally:
-                if observed is not None:
-                    observed.close()
-                prepared.close()
-                self._cpu_clock = time.process_time
+            with opencv_threads(self.config.opencv_threads):
+                yield from self._overlapped(frames)
+
+    def _overlapped(self, frames: Iterable[StereoFrame | RGBDFrame]) -> Iterator[tuple[FrameData, list[Observation]]]:
+        self._cpu_clock, self.overlapped = time.thread_time, True
+        depth = self.config.prefetch_frames
+        prepared = Background(enumerate(frames), lambda item: self.prepare(item[1], item[0]),
+                              depth=depth, name="fleetmine-frontend-prepare")
+        observed = (Background(prepared, lambda data: (data, self.observe(data)), depth=depth,
+                               name="fleetmine-frontend-observe") if self.config.overlap_observe else None)
+        try:
+            if observed is None:
+                for data in prepared:
+                    yield data, self.observe(data)
+            else:
+                yield from observed
+        finally:
+            if observed is not None:
+                observed.close()
+            prepared.close()
+            self._cpu_clock = time.process_time
 
     def ms_per_frame(self, *, cpu: bool = False) -> dict[str, float]:
         """Mean wall (or process CPU) milliseconds per frame of each step (and ``total``)."""

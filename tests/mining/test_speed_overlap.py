@@ -163,3 +163,27 @@ def test_overlap_options_from_a_mapping() -> None:
         FrontEndConfig(prefetch_frames=0)
     with pytest.raises(MiningError, match="blas_threads"):
         FrontEndConfig(blas_threads=-1)
+    cfg = FrontEndConfig.from_mapping({"opencv_threads": 0})
+    assert cfg.opencv_threads == 0 and FrontEndConfig().opencv_threads == 1
+    with pytest.raises(MiningError, match="opencv_threads"):
+        FrontEndConfig(opencv_threads=-1)
+
+
+@pytest.mark.parametrize("overlap", [False, True])
+def test_opencv_threads_are_limited_while_overlapped_and_restored(drive: Path, overlap: bool) -> None:
+    import cv2
+
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        with RecordingReader(drive) as reader:
+            rig = reader.stereo_rig("cam_left", "cam_right")
+            fe = FrontEnd(FrontEndConfig(egomotion="none", opencv_threads=1), rig=rig)
+            stream = fe.stream(reader.stereo_frames("cam_left", "cam_right"), overlap=overlap)
+            next(stream)
+            during = cv2.getNumThreads()
+            stream.close()
+        assert during == (1 if overlap else 2)  # sequential: OpenCV's workers are the only other thread
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(previous)
