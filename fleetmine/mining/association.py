@@ -10,6 +10,7 @@ equals the closed mask's box) so that masks are rasterised and compared only whe
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -232,6 +233,11 @@ class PointSpacing:
         return cls(run=min(stride, width), rows=max(1.0, stride / width), depth=depth)
 
 
+@functools.lru_cache(maxsize=256)
+def _rect(kx: int, ky: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_RECT, (2 * kx + 1, 2 * ky + 1))
+
+
 def rasterise(projection: Projection, context: FrameContext, *, kernel: int,
               spacing: PointSpacing | None = None) -> Mask:
     """The projected points as a mask, closed with a rectangle (2.5).
@@ -252,8 +258,7 @@ def rasterise(projection: Projection, context: FrameContext, *, kernel: int,
     crop = np.zeros((h + 2 * ky, w + 2 * kx), np.uint8)
     crop[v - y0 + ky, u - x0 + kx] = 1
     if kx > 0 or ky > 0:
-        element = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * kx + 1, 2 * ky + 1))
-        crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, element, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, _rect(kx, ky), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     return Mask(x0=x0, y0=y0, crop=crop[ky:ky + h, kx:kx + w].astype(bool), image_size=(calib.height, calib.width))
 
 

@@ -20,9 +20,7 @@ __all__ = ["GroundKalman", "KalmanState"]
 
 FloatArray = npt.NDArray[np.float64]
 
-_H = np.zeros((6, 8))
-_H[0, 0] = _H[1, 1] = _H[2, 2] = 1.0
-_H[3, 5] = _H[4, 6] = _H[5, 7] = 1.0
+_MEASURED = np.array([0, 1, 2, 5, 6, 7])  # the state entries a measurement observes: H selects them
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -84,9 +82,12 @@ class GroundKalman:
         r = np.zeros((6, 6))
         r[0:3, 0:3] = cov
         r[3:6, 3:6] = self._size_r
-        s = _H @ state.cov @ _H.T + r
-        gain = np.linalg.solve(s, _H @ state.cov).T
-        mean = state.mean + gain @ (z - _H @ state.mean)
-        ikh = np.eye(8) - gain @ _H
+        m = _MEASURED
+        ph = state.cov[:, m]  # P H^T
+        s = ph[m] + r  # H P H^T + R
+        gain = np.linalg.solve(s, ph.T).T
+        mean = state.mean + gain @ (z - state.mean[m])
+        ikh = np.eye(8)
+        ikh[:, m] -= gain  # I - K H
         cov_new = ikh @ state.cov @ ikh.T + gain @ r @ gain.T  # Joseph form: stays symmetric positive
         return KalmanState(mean=mean, cov=cov_new)
