@@ -83,6 +83,7 @@ class RecordingWriter:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{str(self.path)!r} exists; refusing to overwrite it")
+        self.path.parent.mkdir(parents=True, exist_ok=True)  # like `mine -o DIR`: `ingest -o new/dir/x.mcap` works
         self._tmp = self.path.with_name(f".{self.path.name}.partial-{os.getpid()}")
         self._fh: BinaryIO = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
         self._writer = Writer(self._fh, chunk_size=1 << 40, compression=CompressionType.ZSTD)

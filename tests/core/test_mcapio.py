@@ -132,6 +132,15 @@ def test_writer_refuses_existing_file_and_leaves_nothing_on_error(tmp_path: Path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rec.mcap"]
 
 
+def test_writer_creates_missing_parent_folders(tmp_path: Path) -> None:
+    path = tmp_path / "new" / "dir" / "rec.mcap"
+    with RecordingWriter(path) as w:
+        w.write_location(latitude=1, longitude=2, altitude=3, log_time_ns=T0)
+    with RecordingReader(path) as r:
+        assert [m.topic for m in r.messages([c.GPS])] == [c.GPS]
+    assert [p.name for p in path.parent.iterdir()] == ["rec.mcap"]
+
+
 def test_topic_schema_is_fixed_once_written(tmp_path: Path) -> None:
     with RecordingWriter(tmp_path / "x.mcap") as w:
         w.write_image(Image.from_array(np.zeros((2, 2), np.uint8), camera="a", log_time_ns=1, encoding="mono8"))
