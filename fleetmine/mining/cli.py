@@ -65,6 +65,9 @@ def _config(config_path: Path | None, proposals: str | None, weights: Path | Non
     return MiningConfig.from_mapping(mapping, source="command line")
 
 
+EGOMOTION_NAMES = {"tf": "/tf", "gps": "/gps fixes", "vo": "visual odometry", "none": "nothing (identity poses)"}
+
+
 def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (stereo or RGB-D)."),
          out: Path | None = typer.Option(None, "-o", "--out", help="Output directory (default: beside the recording)."),
          config: Path | None = typer.Option(None, "--config", help="Mining config TOML (see fleetmine/mining/default.toml)."),
@@ -87,6 +90,10 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
         raise _fail(err) from err
     console.print(timing_table(result.seconds, result.statistics.frames, result.cpu_seconds))
     console.print(statistics_table(result.statistics))
+    if result.sensors is not None:
+        right = f" + {result.sensors.right}" if result.sensors.right else ""
+        console.print(f"sensors    {result.sensors.kind}: {result.sensors.camera}{right}; ego-motion from "
+                      f"{EGOMOTION_NAMES.get(result.sensors.egomotion, result.sensors.egomotion)}")
     console.print(f"sidecar    {result.sidecar}\ncollection {result.collection}  (recording={result.recording})\n"
                   f"{result.frames_per_second:.2f} frames/s overall; config {result.config_digest}")
 

@@ -34,7 +34,7 @@ from fleetmine.mining.types import Classifier, FrameData, Observation, ProposalG
 __all__ = ["EGOMOTION_SOURCES", "Background", "FrontEnd", "FrontEndConfig", "blas_threads"]
 
 log = logging.getLogger(__name__)
-EGOMOTION_SOURCES = ("auto", "tf", "vo", "none")
+EGOMOTION_SOURCES = ("auto", "tf", "gps", "vo", "none")
 STEPS = ("decode", "depth", "ground", "egomotion", "proposals", "classify")
 GEOMETRY_STEPS = ("decode", "depth", "ground", "egomotion")  # FrontEnd.prepare: the overlapped part
 
@@ -45,8 +45,9 @@ class FrontEndConfig:
 
     ``proposal_generator`` names a ``PROPOSAL_GENERATORS`` entry; ``proposal_options`` are its
     options when it is not ``ground_grid`` (e.g. ``(("weights", "maskrcnn.pt"),)``).
-    ``egomotion``: ``auto`` (the given pose source, else visual odometry), ``tf`` (a pose source
-    is required), ``vo`` or ``none`` (identity poses).
+    ``egomotion``: ``auto`` (the given pose source, else visual odometry; ``mine_recording`` gives
+    ``/tf`` when it moves, else ``/gps`` when its fixes are precise enough), ``tf`` or ``gps`` (that
+    pose source is required), ``vo`` or ``none`` (identity poses).
     ``overlap``: ``FrontEnd.stream`` runs the geometry steps (decode, depth, ground, ego-motion) of
     the next ``prefetch_frames`` frames in a background thread while the caller's thread does
     proposals, classification and the back end of the current one; results equal ``overlap = false``.
@@ -274,11 +275,12 @@ class FrontEnd:
     def __init__(self, config: FrontEndConfig | None = None, *, calibration: CameraCalibration | None = None,
                  rig: StereoRig | None = None, pose_source: PoseSource | None = None) -> None:
         self.config = config or FrontEndConfig()
-        if self.config.egomotion == "tf" and pose_source is None:
-            raise MiningError("egomotion source 'tf' needs a pose source (the recording has no usable /tf?).")
+        if self.config.egomotion in ("tf", "gps") and pose_source is None:
+            topic = "/tf" if self.config.egomotion == "tf" else "/gps"
+            raise MiningError(f"egomotion source {self.config.egomotion!r} needs a pose source (the recording has no usable {topic}?).")
         self.calibration = calibration if calibration is not None else (rig.left if rig is not None else None)
         self.rig = rig
-        self.pose_source = pose_source if self.config.egomotion in ("auto", "tf") else None
+        self.pose_source = pose_source if self.config.egomotion in ("auto", "tf", "gps") else None
         self.stereo = StereoDepth(self.config.depth)
         self.ground = GroundEstimator(self.config.ground)
         self.generator = _make_generator(self.config)

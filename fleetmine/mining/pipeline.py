@@ -9,6 +9,7 @@ odometry (front end, ``egomotion = "auto"``).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import re
@@ -17,6 +18,8 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from fleetmine.core import contract as c
 from fleetmine.core.errors import ContractError, MiningError
@@ -29,6 +32,7 @@ from fleetmine.mining.types import FrameData, Observation
 from fleetmine.mining.writeback import write_sidecar
 
 if TYPE_CHECKING:
+    from fleetmine.mining.egomotion import PoseSource
     from fleetmine.mining.frontend import FrontEndConfig
 
 __all__ = ["MiningResult", "ProgressCallback", "SensorSetup", "detect_sensors", "mine_frames", "mine_recording"]
@@ -44,6 +48,7 @@ class SensorSetup:
     kind: str
     camera: str
     right: str | None = None
+    egomotion: str = ""  # where the poses came from: "tf", "gps", "vo" or "none" (set once mining starts)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -102,19 +107,57 @@ def detect_sensors(reader: RecordingReader, camera: str | None = None) -> Sensor
                       "/<camera>/depth topic; CAMOT-style mining needs metric depth, so mono recordings are not mined.")
 
 
-def _pose_source(reader: RecordingReader, frame_id: str):
+def _pose_source(reader: RecordingReader, frame_id: str, config: FrontEndConfig) -> tuple[PoseSource | None, str]:
+    """The pose source for ``config.egomotion`` and its name: ``/tf`` when it moves (auto, tf), else
+    ``/gps`` (auto: when every fix reports a horizontal std <= ``gps_max_std_m``; gps: any fixes),
+    else None and "vo" (the front end's visual odometry) or "none"."""
     from fleetmine.mining.egomotion import TfPoseSource
 
-    try:
-        dynamic = list(reader.transforms())
-        static = list(reader.transforms(static=True))
-        if not dynamic:
-            return None
-        source = TfPoseSource(dynamic, camera_frame=frame_id, static=static)
-    except (MiningError, ContractError) as err:
-        log.info("no usable /tf poses for %r (%s); the front end falls back to visual odometry", frame_id, err)
+    wanted = config.egomotion
+    if wanted in ("vo", "none"):
+        return None, wanted
+    static = list(reader.transforms(static=True))
+    if wanted in ("auto", "tf"):
+        try:
+            dynamic = list(reader.transforms())
+            source = TfPoseSource(dynamic, camera_frame=frame_id, static=static) if dynamic else None
+        except (MiningError, ContractError) as err:
+            log.info("no usable /tf poses for %r (%s)", frame_id, err)
+            source = None
+        if source is not None and source.has_motion:
+            return source, "tf"
+        if wanted == "tf":
+            return None, "tf"  # the front end refuses this with a clear error
+    gps = _gps_source(reader, frame_id, static, config, required=wanted == "gps")
+    if gps is not None:
+        return gps, "gps"
+    return None, "gps" if wanted == "gps" else "vo"
+
+
+def _gps_source(reader: RecordingReader, frame_id: str, static: list, config: FrontEndConfig, *,
+                required: bool) -> PoseSource | None:
+    from fleetmine.mining.egomotion import GpsFix, GpsPoseSource, static_between
+
+    fixes = []
+    for message in reader.messages([c.GPS]):
+        fix = message.decode()
+        cov = list(fix.position_covariance)
+        std = float(np.sqrt(max(cov[0], cov[4]))) if len(cov) == 9 and fix.position_covariance_type else None
+        fixes.append(GpsFix(timestamp_ns=message.log_time_ns, latitude=fix.latitude, longitude=fix.longitude,
+                            altitude=fix.altitude, frame_id=fix.frame_id or "gps", horizontal_std_m=std))
+    if len(fixes) < 2:
         return None
-    return source if source.has_motion else None
+    limit = config.odometry.gps_max_std_m
+    if not required and any(f.horizontal_std_m is None or f.horizontal_std_m > limit for f in fixes):
+        log.info("the /gps fixes of %r are not precise enough for ego-motion (std > %.2f m or unknown); "
+                 "using visual odometry", str(reader.path), limit)
+        return None
+    mount = static_between(static, frame_id, fixes[0].frame_id)  # camera -> fix frame (x forward, y left, z up)
+    if mount is None:
+        log.info("no static transform from %r to the GPS frame %r; assuming a forward-looking camera at the antenna",
+                 frame_id, fixes[0].frame_id)
+    source = GpsPoseSource(fixes, camera_in_vehicle=mount, min_travel_m=config.odometry.gps_min_travel_m)
+    return source if source.moved or required else None
 
 
 def _recording_id(path: Path) -> str:
@@ -123,18 +166,22 @@ def _recording_id(path: Path) -> str:
 
 
 def _frame_stream(reader: RecordingReader, setup: SensorSetup, fe_config: FrontEndConfig,
-                  timings: dict[str, float], cpu_timings: dict[str, float], classes_out: list[str]) -> Iterator[tuple[FrameData, list[Observation]]]:
+                  timings: dict[str, float], cpu_timings: dict[str, float], classes_out: list[str],
+                  egomotion_out: list[str]) -> Iterator[tuple[FrameData, list[Observation]]]:
     from fleetmine.mining.frontend import FrontEnd
 
     if setup.kind == "stereo":
         rig = reader.stereo_rig(setup.camera, setup.right or "")
-        frontend = FrontEnd(fe_config, rig=rig, pose_source=_pose_source(reader, rig.left.frame_id))
+        pose_source, egomotion = _pose_source(reader, rig.left.frame_id, fe_config)
+        frontend = FrontEnd(fe_config, rig=rig, pose_source=pose_source)
         frames: Iterable = reader.stereo_frames(setup.camera, setup.right or "")
     else:
         calibration = reader.calibration(setup.camera)
-        frontend = FrontEnd(fe_config, calibration=calibration, pose_source=_pose_source(reader, calibration.frame_id))
+        pose_source, egomotion = _pose_source(reader, calibration.frame_id, fe_config)
+        frontend = FrontEnd(fe_config, calibration=calibration, pose_source=pose_source)
         frames = reader.rgbd_frames(setup.camera)
     classes_out.extend(getattr(frontend.classifier, "classes", ()))
+    egomotion_out.append(egomotion)
     stream = frontend.stream(frames)
     try:
         yield from stream
@@ -229,7 +276,8 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
         timings: dict[str, float] = {}
         cpu_timings: dict[str, float] = {}
         classes: list[str] = []
-        stream = _frame_stream(reader, setup, fe_config, timings, cpu_timings, classes)
+        egomotion: list[str] = []
+        stream = _frame_stream(reader, setup, fe_config, timings, cpu_timings, classes, egomotion)
         start, cpu = time.perf_counter(), time.process_time()
         try:
             result = mine_frames(stream, out_dir, recording=_recording_id(path), source=str(path), config=config,
@@ -242,5 +290,5 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
     seconds["total"], cpu_seconds["total"] = time.perf_counter() - start, time.process_time() - cpu
     return MiningResult(sidecar=result.sidecar, collection=result.collection, recording=result.recording,
                         statistics=result.statistics, seconds=seconds, config_digest=result.config_digest,
-                        classes=result.classes, sensors=setup, proposal_boxes=result.proposal_boxes,
+                        classes=result.classes, sensors=dataclasses.replace(setup, egomotion=egomotion[0] if egomotion else ""), proposal_boxes=result.proposal_boxes,
                         cpu_seconds=cpu_seconds, overlapped=result.overlapped)

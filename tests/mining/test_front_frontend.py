@@ -68,9 +68,11 @@ def test_config_from_mapping():
     with pytest.raises(MiningError, match="unknown section"):
         FrontEndConfig.from_mapping({"depht": {}})
     with pytest.raises(MiningError, match="egomotion source"):
-        FrontEndConfig(egomotion="gps")
+        FrontEndConfig(egomotion="galileo")
     with pytest.raises(MiningError, match="needs a pose source"):
         FrontEnd(FrontEndConfig(egomotion="tf"))
+    with pytest.raises(MiningError, match="needs a pose source .*/gps"):
+        FrontEnd(FrontEndConfig(egomotion="gps"))
 
 
 def test_rgbd_frames_from_the_synthetic_airport():
