@@ -89,13 +89,14 @@ class MergeConfig:
     lambda_min: float = 0.5
     min_track_frames: int = 1
     overlap: str = "tracklet"  # "tracklet": all frames of both tracklets count; "selected": selected frames only
-    link_gap: int = 5  # fleetmine (CAMOT: no linking): link a track ending at t to one starting within (t, t + link_gap]; 0 = off
+    link_gap: int = 12  # fleetmine (CAMOT: no linking): link a track ending at t to one starting within (t, t + link_gap]; 0 = off
     link_overlap: int = 2  # ... or one starting up to this many frames before t ends (shared frames: the later track's)
     link_lateral_m: tuple[float, float] = (0.5, 0.02)  # lateral gate a + b z (z: depth where the later track starts)
     link_depth_m: tuple[float, float] = (1.0, 0.004)  # depth gate a + b z^2 (stereo depth error grows with z^2)
     link_extent_slack: float = 0.5  # the gates widen by this times the larger width (lateral) and length (depth)
     link_velocity_frames: int = 10  # last / first frames whose world positions give a track's velocity
     link_size_ratio: float = 1.5  # height and width of the two ends may differ by at most this factor
+    link_static: bool = True  # also try "the object stood still" (no extrapolation) across the gap
 
 
 @dataclass(frozen=True, kw_only=True)

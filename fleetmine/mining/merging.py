@@ -15,7 +15,8 @@ whose proposals drop out for a few frames ends as consecutive tracks that never 
 A that ends at frame e is linked to a track B that starts at s, e - link_overlap < s <= e + link_gap
 (and ends after e), when A's
 constant-velocity extrapolation (world frame, velocity fitted to its last ``link_velocity_frames``
-positions) lands on B's first position, or B's backward extrapolation on A's last, within
+positions) lands on B's first position, or B's backward extrapolation on A's last, or (with
+``link_static``) A's last position is B's first (the object stood still), within
 ``link_lateral_m`` (a + b z) sideways and ``link_depth_m`` (a + b z^2) along the camera axis, and
 their heights agree within ``link_size_ratio``. Each track gets at most one successor and one
 predecessor, cheapest (normalised gate distance) first; linked tracks become one track.
@@ -186,6 +187,9 @@ def _link_cost(a: MinedTrack, b: MinedTrack, poses: Mapping[int, FloatArray], co
     backward = _gate_cost(pb[0] - _velocity(tb, pb) * gap, np.asarray(a.frames[a_frames[-1]].position),
                           poses.get(a_frames[-1]), config, slack)
     cost = min(forward, backward)
+    if config.link_static:  # most objects stand still; velocities fitted to partial masks do not
+        cost = min(cost, _gate_cost(pa[-1], np.asarray(b.frames[b_frames[0]].position), poses.get(b_frames[0]),
+                                    config, slack))
     return cost if cost <= 1.0 else None
 
 

@@ -115,6 +115,18 @@ def test_gap_linking_gates_position_and_size() -> None:
     assert len(merge_tracklets([a, bigger], MergeConfig(link_gap=5))) == 2
 
 
+def test_static_linking_bridges_an_occlusion_whose_ends_drift() -> None:
+    """A parked object hidden for 10 frames: its mask medians drift as it goes into and out of
+    occlusion (-3 m/s before, +3 m/s after), so extrapolation misses; its ends meet in place."""
+    a = moving(1, range(0, 10), vx=-3.0)  # last x = -2.7
+    b = moving(2, range(20, 30), vx=3.0, x0=-8.7)  # first x = -8.7 + 3 * 2.0 = -2.7
+    assert len(merge_tracklets([a, b], MergeConfig(link_gap=12, link_static=False))) == 2
+    assert [t.members for t in merge_tracklets([a, b], MergeConfig(link_gap=12))] == [(1, 2)]
+    assert len(merge_tracklets([a, b], MergeConfig(link_gap=10))) == 2  # the gap is 11 frames
+    elsewhere = moving(3, range(20, 30), vx=3.0, x0=-7.0)  # starts 1.7 m beside a's end
+    assert len(merge_tracklets([a, elsewhere], MergeConfig(link_gap=12))) == 2
+
+
 def test_gap_linking_is_one_to_one_and_picks_the_closest() -> None:
     a = moving(1, range(0, 10))
     near, off = moving(2, range(13, 20)), moving(3, range(13, 20), x0=0.5, column=40)  # both pass the gate

@@ -49,12 +49,17 @@ def test_holes_are_bridged_by_prediction() -> None:
     assert track.frames[12].obs == -1 and track.frames[13].obs == -1 and track.frames[14].obs >= 0
 
 
-def test_long_gap_ends_the_tracklet() -> None:
+def test_long_gap_ends_the_tracklet_and_gap_linking_joins_the_parts() -> None:
     drop = {(k, 0) for k in range(10, 20)}
-    result = run(scene([Box(x=-2, z=10)], 30, drop=drop))
-    assert len(result.tracks) == 2
+    frames = scene([Box(x=-2, z=10)], 30, drop=drop)
+    unlinked = MiningConfig.from_mapping({"merging": {"link_gap": 0}}, source="test")
+    result = run(frames, unlinked)
+    assert len(result.tracks) == 2  # holes of 10 frames end a tracklet (max_hole 5)
     first, second = result.tracks
     assert max(first.frames) == 9 and min(second.frames) == 20
+    linked = run(frames)  # the default link_gap of 12 frames bridges the 10 missing ones
+    assert len(linked.tracks) == 1 and linked.tracks[0].members == (*first.members, *second.members)
+    assert sorted(linked.tracks[0].frames) == [*range(0, 10), *range(20, 30)]
 
 
 def test_duplicate_proposals_give_one_track() -> None:
