@@ -156,9 +156,9 @@ class GpsPoseSource:
 
     Positions go to a local east-north-up frame at the first fix (equirectangular: metres east =
     R cos(lat0) dlon, north = R dlat; fine over the few kilometres of a drive). The vehicle's
-    heading is the direction of travel: at each fix, of the shortest span of fixes around it that
-    moved at least ``min_travel_m``; while standing still the last heading holds (the first
-    heading found before the vehicle ever moved). Roll and pitch are taken as zero: mining tracks
+    heading is the direction of travel: at each fix, the chord between the nearest fixes before
+    and after it that lie ``min_travel_m / 2`` away (``_headings``); while standing still the last
+    heading holds (the first heading found before the vehicle ever moved). Roll and pitch are taken as zero: mining tracks
     on the ground plane it fits per frame. The camera sits in the vehicle as the static
     transforms say (camera -> fix frame, whose axes are x forward, y left, z up as for an IMU /
     ROS base_link), else as a forward-looking camera at the antenna (``CAMERA_IN_VEHICLE``).

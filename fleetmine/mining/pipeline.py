@@ -3,8 +3,9 @@
 The recording's sensor set is detected: a stereo pair (``<x>left`` / ``<x>right`` image topics,
 ``cam_left``/``cam_right`` preferred) uses stereo depth, a camera with ``/<cam>/depth`` uses its
 sensor depth. A recording with neither (a single camera) is refused with a MiningError: the
-CAMOT observations need metric depth. Ego-motion comes from ``/tf`` when it moves, else visual
-odometry (front end, ``egomotion = "auto"``).
+CAMOT observations need metric depth. Ego-motion (``egomotion = "auto"``) comes from ``/tf`` when
+it moves, else from ``/gps`` fixes precise enough (``gps_max_std_m``), else from the front end's
+visual odometry; ``MiningResult.sensors.egomotion`` says which.
 """
 
 from __future__ import annotations
@@ -139,12 +140,18 @@ def _gps_source(reader: RecordingReader, frame_id: str, static: list, config: Fr
     from fleetmine.mining.egomotion import GpsFix, GpsPoseSource, static_between
 
     fixes = []
-    for message in reader.messages([c.GPS]):
-        fix = message.decode()
-        cov = list(fix.position_covariance)
-        std = float(np.sqrt(max(cov[0], cov[4]))) if len(cov) == 9 and fix.position_covariance_type else None
-        fixes.append(GpsFix(timestamp_ns=message.log_time_ns, latitude=fix.latitude, longitude=fix.longitude,
-                            altitude=fix.altitude, frame_id=fix.frame_id or "gps", horizontal_std_m=std))
+    try:
+        for message in reader.messages([c.GPS]):
+            fix = message.decode()
+            cov = list(fix.position_covariance)
+            std = float(np.sqrt(max(cov[0], cov[4]))) if len(cov) == 9 and fix.position_covariance_type else None
+            fixes.append(GpsFix(timestamp_ns=message.log_time_ns, latitude=fix.latitude, longitude=fix.longitude,
+                                altitude=fix.altitude, frame_id=fix.frame_id or "gps", horizontal_std_m=std))
+    except ContractError as err:
+        if required:
+            raise MiningError(f"the /gps fixes of {str(reader.path)!r} do not decode: {err}") from err
+        log.info("the /gps fixes of %r do not decode (%s); using visual odometry", str(reader.path), err)
+        return None
     if len(fixes) < 2:
         return None
     limit = config.odometry.gps_max_std_m
@@ -290,5 +297,5 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
     seconds["total"], cpu_seconds["total"] = time.perf_counter() - start, time.process_time() - cpu
     return MiningResult(sidecar=result.sidecar, collection=result.collection, recording=result.recording,
                         statistics=result.statistics, seconds=seconds, config_digest=result.config_digest,
-                        classes=result.classes, sensors=dataclasses.replace(setup, egomotion=egomotion[0] if egomotion else ""), proposal_boxes=result.proposal_boxes,
-                        cpu_seconds=cpu_seconds, overlapped=result.overlapped)
+                        classes=result.classes, sensors=dataclasses.replace(setup, egomotion=egomotion[0] if egomotion else ""),
+                        proposal_boxes=result.proposal_boxes, cpu_seconds=cpu_seconds, overlapped=result.overlapped)
