@@ -47,11 +47,11 @@ def timing_table(seconds: dict[str, float], frames: int, cpu: dict[str, float] |
     return table
 
 
-def _config(config_path: Path | None, proposals: str | None, weights: Path | None):
+def _config(config_path: Path | None, proposals: str | None, weights: Path | None, egomotion: str | None = None):
     from fleetmine.mining.config import MiningConfig, load_config
 
     config = load_config(config_path)
-    if proposals is None and weights is None:
+    if proposals is None and weights is None and egomotion is None:
         return config
     mapping = config.to_mapping()
     front = dict(mapping.get("frontend", {}))
@@ -61,6 +61,8 @@ def _config(config_path: Path | None, proposals: str | None, weights: Path | Non
     if weights is not None:
         section["weights"] = str(weights)
     front["proposals"] = section
+    if egomotion is not None:
+        front["egomotion"] = {**front.get("egomotion", {}), "source": egomotion}
     mapping["frontend"] = front
     return MiningConfig.from_mapping(mapping, source="command line")
 
@@ -74,6 +76,9 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
          proposals: str | None = typer.Option(None, "--proposals", help="Proposal generator name (default ground_grid)."),
          weights: Path | None = typer.Option(None, "--weights", help="Local checkpoint for the proposal generator."),
          camera: str | None = typer.Option(None, "--camera", help="Camera to mine (default: auto-detected)."),
+         egomotion: str | None = typer.Option(
+             None, "--egomotion", help="Pose source: auto (/tf, else precise /gps, else visual odometry; the "
+             "default), tf, gps, vo or none."),
          overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sidecar."),
          ) -> None:
     """Mine category-agnostic object tracks from a recording; writes <recording>.tracks.mcap and the collection."""
@@ -81,7 +86,7 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
 
     columns = (TextColumn("mining"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn())
     try:
-        cfg = _config(config, proposals, weights)
+        cfg = _config(config, proposals, weights, egomotion)
         with Progress(*columns, console=console) as bar:
             task = bar.add_task("frames", total=None)
             result = mine_recording(recording, out or recording.parent, config=cfg, camera=camera, overwrite=overwrite,

@@ -83,6 +83,20 @@ def test_cli_mine_eval_merge(rgbd: tuple[Path, Path], tmp_path: Path) -> None:
     assert out.exit_code == 1 and "exists" in out.output
 
 
+def test_cli_egomotion_option(rgbd: tuple[Path, Path], tmp_path: Path) -> None:
+    from fleetmine.cli import app
+
+    runner = CliRunner()
+    out = runner.invoke(app, ["mine", str(rgbd[0]), "-o", str(tmp_path / "vo"), "--egomotion", "vo"])
+    assert out.exit_code == 0, out.output
+    assert "ego-motion from visual odometry" in out.output
+    out = runner.invoke(app, ["mine", str(rgbd[0]), "-o", str(tmp_path / "gps"), "--egomotion", "gps"])
+    assert out.exit_code == 1 and "/gps" in out.output  # the airport bag has no GPS fixes
+    assert not (tmp_path / "gps" / "airport.tracks.mcap").exists()
+    out = runner.invoke(app, ["mine", str(rgbd[0]), "-o", str(tmp_path / "x"), "--egomotion", "galileo"])
+    assert out.exit_code == 1 and "galileo" in out.output
+
+
 def test_cli_bad_config(rgbd: tuple[Path, Path], tmp_path: Path) -> None:
     from fleetmine.cli import app
 
