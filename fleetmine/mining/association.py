@@ -23,7 +23,7 @@ from fleetmine.mining.config import TrackletConfig
 from fleetmine.mining.types import FrameData, Mask, Observation
 
 __all__ = ["Association", "Candidates", "FrameContext", "PointSpacing", "Projection", "associate", "box_iou_matrix", "gate",
-           "project_points", "rasterise"]
+           "gate_many", "project_many", "project_points", "rasterise"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -211,6 +211,68 @@ def project_points(points_world: FloatArray, context: FrameContext) -> Projectio
     cam = points_world[front][inside][:: max(1, int(inside.sum()) // 50)]
     mean_camera = (cam @ context.pose_inv[:3, :3].T + context.pose_inv[:3, 3]).mean(axis=0)
     return Projection(u=u, v=v, box=box, mean_camera=mean_camera)
+
+
+def project_many(points: list[FloatArray], context: FrameContext) -> list[Projection | None]:
+    """``project_points`` of several point sets into one frame, with one matrix product for all."""
+    if not points:
+        return []
+    calib = context.frame.calibration
+    sizes = np.array([len(p) for p in points])
+    pts = np.concatenate(points)
+    homo = pts @ context.projection[:, :3].T + context.projection[:, 3]
+    z = homo[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uf, vf = homo[:, 0] / z, homo[:, 1] / z
+    ok = (z > 0.1) & (uf >= 0) & (uf < calib.width) & (vf >= 0) & (vf < calib.height)
+    owner = np.repeat(np.arange(len(points)), sizes)[ok]
+    u, v, inside_pts = uf[ok].astype(np.int64), vf[ok].astype(np.int64), pts[ok]
+    bounds = np.searchsorted(owner, np.arange(len(points) + 1))
+    counts = np.diff(bounds)
+    hit = np.flatnonzero(counts > 0)
+    boxes = np.zeros((len(points), 4))
+    if len(hit):
+        starts = bounds[hit]
+        boxes[hit] = np.stack([np.minimum.reduceat(u, starts), np.minimum.reduceat(v, starts),
+                               np.maximum.reduceat(u, starts) + 1, np.maximum.reduceat(v, starts) + 1], axis=1)
+    rot, trans = context.pose_inv[:3, :3], context.pose_inv[:3, 3]
+    out: list[Projection | None] = [None] * len(points)
+    for k in hit.tolist():
+        lo, hi = bounds[k], bounds[k + 1]
+        cam = inside_pts[lo:hi][:: max(1, int(counts[k]) // 50)]
+        out[k] = Projection(u=u[lo:hi], v=v[lo:hi], box=boxes[k], mean_camera=(cam @ rot.T + trans).mean(axis=0))
+    return out
+
+
+def gate_many(boxes: FloatArray, ground_xz: FloatArray, prev_boxes: FloatArray, context: FrameContext,
+              config: TrackletConfig) -> list[Candidates]:
+    """``gate`` (without the prediction covariance) of m predictions at once: (m, 4) boxes, (m, 2)
+    ground positions and (m, 4) previous boxes; the same element-wise arithmetic, so the same result."""
+    m = len(boxes)
+    if len(context.observations) == 0 or m == 0:
+        return [Candidates(index=np.zeros(0, np.int64), mahalanobis_sq=np.zeros(0), likelihood=np.zeros(0))
+                for _ in range(m)]
+    dx = context.ground_xz[0][None, :] - ground_xz[:, 0:1]
+    dz = context.ground_xz[1][None, :] - ground_xz[:, 1:2]
+    a, b2, c = context._inv_terms
+    d2 = a * dx * dx + b2 * dx * dz + c * dz * dz
+    with np.errstate(under="ignore"):
+        lik = np.exp(-0.5 * d2) * context.ground_norm
+    b = context.boxes
+    iw = np.minimum(b[None, :, 2], boxes[:, 2:3]) - np.maximum(b[None, :, 0], boxes[:, 0:1])
+    ih = np.minimum(b[None, :, 3], boxes[:, 3:4]) - np.maximum(b[None, :, 1], boxes[:, 1:2])
+    inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
+    w, h = context._box_wh[0][None, :], context._box_wh[1][None, :]
+    union = w * h + ((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]))[:, None] - inter
+    w0, h0 = (prev_boxes[:, 2] - prev_boxes[:, 0])[:, None], (prev_boxes[:, 3] - prev_boxes[:, 1])[:, None]
+    size = 1.0 - np.abs(h - h0) / (2 * (h + h0) + 1e-9) - np.abs(w - w0) / (2 * (w + w0) + 1e-9)
+    ok = ((d2 < config.gate_mahalanobis ** 2) & (lik > config.min_association_score)
+          & (inter > config.gate_box_iou * union) & (size > config.gate_size_similarity))
+    out = []
+    for row in range(m):
+        idx = np.flatnonzero(ok[row])
+        out.append(Candidates(index=idx, mahalanobis_sq=d2[row, idx], likelihood=lik[row, idx]))
+    return out
 
 
 @dataclass(frozen=True, kw_only=True)

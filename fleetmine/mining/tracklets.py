@@ -19,7 +19,8 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
-from fleetmine.mining.association import FrameContext, PointSpacing, Projection, associate, box_iou_matrix, gate, project_points, rasterise
+from fleetmine.mining.association import (FrameContext, PointSpacing, Projection, associate, box_iou_matrix, gate, gate_many,
+                                          project_many, project_points, rasterise)
 from fleetmine.mining.config import SelectionConfig, TrackletConfig
 from fleetmine.mining.kalman import GroundKalman, KalmanState
 from fleetmine.mining.seeding import first_step_survivors
@@ -223,6 +224,53 @@ class TrackletTracker:
         tracklet.points, tracklet.spacing = points, ctx.spacing(assoc.obs)
         return kf, self._observed_frame(ctx, assoc.obs, assoc.score), assoc.obs
 
+    def _steps(self, items: Sequence[tuple[Tracklet, tuple[float, float, float, float]]], ctx_prev: FrameContext,
+               ctx: FrameContext, *, mask_on_miss: bool = True) -> list[tuple[KalmanState, TrackletFrame | None, int] | None]:
+        """``_step`` of several hypotheses between the same two frames, with their projections and
+        gates computed together (``project_many``, ``gate_many``); the same decisions, one by one."""
+        if self.config.gate_prediction_covariance:
+            return [self._step(t, ctx_prev, ctx, box, mask_on_miss=mask_on_miss) for t, box in items]
+        dt = self._dt(ctx_prev, ctx)
+        min_pixels = self._min_pixels(ctx)
+        results: list[tuple[KalmanState, TrackletFrame | None, int] | None] = [None] * len(items)
+        live, kfs, moved = [], [], []
+        for k, (tracklet, _) in enumerate(items):
+            kf = self.kalman.predict(tracklet.kf, dt)
+            if self._outside(kf, ctx):
+                continue
+            live.append(k)
+            kfs.append(kf)
+            moved.append(tracklet.points + np.array([kf.mean[3] * dt, 0.0, kf.mean[4] * dt]))
+        projections = project_many(moved, ctx)
+        gated = [n for n, p in enumerate(projections)
+                 if p is not None and (p.box[2] - p.box[0]) * (p.box[3] - p.box[1]) > min_pixels]
+        if not gated:
+            return results
+        boxes = np.array([projections[n].box for n in gated])  # type: ignore[union-attr]
+        feet = np.array([kfs[n].ground_xz for n in gated])
+        prev = np.array([items[live[n]][1] for n in gated], dtype=np.float64)
+        for n, candidates in zip(gated, gate_many(boxes, feet, prev, ctx, self.config), strict=True):
+            k, kf, projection = live[n], kfs[n], projections[n]
+            assert projection is not None
+            tracklet = items[k][0]
+            if len(candidates.index) == 0 and not mask_on_miss:
+                results[k] = (kf, None, -1)
+                continue
+            mask = rasterise(projection, ctx, kernel=self.config.closing_kernel,
+                             spacing=tracklet.spacing if self.config.adaptive_closing else None)
+            if mask.area <= min_pixels:
+                continue
+            assoc = associate(mask, candidates, ctx, self.config) if len(candidates.index) else None
+            if assoc is None:
+                tracklet.points = moved[n]
+                results[k] = (kf, self._predicted_frame(ctx, mask, projection, kf), -1)
+                continue
+            obs = ctx.observations[assoc.obs]
+            kf = self.kalman.update(kf, ctx.foot_world[assoc.obs], ctx.cov_world[assoc.obs], obs.extent)
+            tracklet.points, tracklet.spacing = ctx.points_world(assoc.obs), ctx.spacing(assoc.obs)
+            results[k] = (kf, self._observed_frame(ctx, assoc.obs, assoc.score), assoc.obs)
+        return results
+
     def _observed_frame(self, ctx: FrameContext, i: int, association: float) -> TrackletFrame:
         o = ctx.observations[i]
         return TrackletFrame(frame=ctx.index, timestamp_ns=ctx.frame.timestamp_ns, mask=o.mask, obs=i,
@@ -238,8 +286,9 @@ class TrackletTracker:
         survivors: list[Tracklet] = []
         used: set[int] = set()
         prev = self.history[-1] if self.history else None
-        for tracklet in self.active:
-            result = None if prev is None else self._step(tracklet, prev, ctx, tracklet.last.box)
+        steps = ([None] * len(self.active) if prev is None
+                 else self._steps([(t, t.last.box) for t in self.active], prev, ctx))
+        for tracklet, result in zip(self.active, steps, strict=True):
             if result is not None:
                 kf, tframe, obs = result
                 tracklet.kf = kf
@@ -271,42 +320,49 @@ class TrackletTracker:
         fresh = [i for i, o in enumerate(ctx.observations) if i not in used and lo <= float(o.footpoint[2]) <= hi]
         if self.history:
             fresh = first_step_survivors(ctx, self.history[-1], fresh, self.config, self._min_pixels(self.history[-1]))
-        for i in fresh:
-            tracklet = self._seed(ctx, i)
-            if tracklet is not None:
-                seeds.append(tracklet)
+        for probe in self._track_back(ctx, fresh):
+            if probe is not None and probe.n_inliers >= self.config.min_inliers_init:
+                seeds.append(self._refilter(probe, ctx))
         return seeds
 
-    def _seed(self, ctx: FrameContext, i: int) -> Tracklet | None:
-        """Track observation i backwards through the history; None when it does not hold up."""
-        o = ctx.observations[i]
-        points = ctx.points_world(i)
-        probe = Tracklet(id=0, created=ctx.index, frames={ctx.index: self._observed_frame(ctx, i, 0.0)},
-                         kf=self.kalman.initiate(ctx.foot_world[i], ctx.cov_world[i], o.extent),
-                         points=points, spacing=ctx.spacing(i), posterior=None,
-                         last_inlier=ctx.index, n_inliers=1)
-        later = ctx
+    def _track_back(self, ctx: FrameContext, fresh: list[int]) -> list[Tracklet | None]:
+        """Track each observation in ``fresh`` backwards through the history, all seeds in step
+        (``_steps``); a seed must associate in each of the first ``early_reject_frames`` frames
+        (else None) and stops at the first frame it cannot be followed into."""
+        probes: list[Tracklet | None] = []
+        for i in fresh:
+            o = ctx.observations[i]
+            probes.append(Tracklet(id=0, created=ctx.index, frames={ctx.index: self._observed_frame(ctx, i, 0.0)},
+                                   kf=self.kalman.initiate(ctx.foot_world[i], ctx.cov_world[i], o.extent),
+                                   points=ctx.points_world(i), spacing=ctx.spacing(i), posterior=None,
+                                   last_inlier=ctx.index, n_inliers=1))
+        stepping, later = list(range(len(probes))), ctx
         for k, past in enumerate(reversed(self.history), start=1):
-            early = k <= self.config.early_reject_frames
-            result = self._step(probe, later, past, probe.frames[later.index].box, mask_on_miss=not early)
-            if result is None:
-                if early:
-                    return None
+            if not stepping:
                 break
-            probe.kf, tframe, obs = result
-            if tframe is None:
-                return None
-            probe.frames[past.index] = tframe
-            if obs >= 0:
-                probe.n_inliers += 1
-                if probe.n_inliers == 2:  # the seed's own association score: that of its first link
-                    probe.frames[ctx.index] = replace(probe.frames[ctx.index], association=tframe.association)
-            elif k <= self.config.early_reject_frames:
-                return None
-            later = past
-        if probe.n_inliers < self.config.min_inliers_init:
-            return None
-        return self._refilter(probe, ctx)
+            early = k <= self.config.early_reject_frames
+            results = self._steps([(probes[a], probes[a].frames[later.index].box) for a in stepping],  # type: ignore[union-attr]
+                                  later, past, mask_on_miss=not early)
+            still = []
+            for a, result in zip(stepping, results, strict=True):
+                probe = probes[a]
+                assert probe is not None
+                if result is None:  # cannot be followed further back: rejected while early, else it stops here
+                    if early:
+                        probes[a] = None
+                    continue
+                probe.kf, tframe, obs = result
+                if tframe is None or (obs < 0 and early):
+                    probes[a] = None
+                    continue
+                probe.frames[past.index] = tframe
+                if obs >= 0:
+                    probe.n_inliers += 1
+                    if probe.n_inliers == 2:  # the seed's own association score: that of its first link
+                        probe.frames[ctx.index] = replace(probe.frames[ctx.index], association=tframe.association)
+                still.append(a)
+            stepping, later = still, past
+        return probes
 
     def _refilter(self, probe: Tracklet, ctx: FrameContext) -> Tracklet:
         """Re-run the filter forwards from the oldest inlier; frames before it are dropped."""
