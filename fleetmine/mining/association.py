@@ -2,10 +2,11 @@
 
 ``FrameContext`` holds one frame's observations in the arrays the tracker needs (world
 footpoints, ground-plane covariances, boxes) and the observation-to-observation mask IoU that
-tracklet NMS and selection share. ``project_points`` + ``rasterise`` predict a hypothesis' mask
-from its moved 3D points; ``gate`` applies CAMOT's cheap gates (on the projected box, which
-equals the closed mask's box) so that masks are rasterised and compared only where needed;
-``associate`` picks the best candidate by mask IoU x motion likelihood.
+tracklet NMS and selection share. ``project_many`` + ``rasterise`` predict hypotheses' masks
+from their moved 3D points; ``gate_many`` applies CAMOT's cheap gates (on the projected boxes,
+which equal the closed masks' boxes) so that masks are rasterised and compared only where needed;
+``associate`` picks the best candidate by mask IoU x motion likelihood. The tracker calls the
+``_many`` functions for all hypotheses between two frames at once.
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.config import TrackletConfig
 from fleetmine.mining.types import FrameData, Mask, Observation
 
-__all__ = ["Association", "Candidates", "FrameContext", "PointSpacing", "Projection", "associate", "box_iou_matrix", "gate",
-           "gate_many", "project_many", "project_points", "rasterise"]
+__all__ = ["Association", "Candidates", "FrameContext", "PointSpacing", "Projection", "associate", "box_iou_matrix",
+           "gate_many", "project_many", "rasterise"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -88,21 +89,6 @@ class FrameContext:
     @property
     def index(self) -> int:
         return self.frame.index
-
-    def mahalanobis_sq(self, xz: FloatArray, extra_cov: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
-        """(n,) squared Mahalanobis distance of every observation footpoint from a world (x, z) and
-        (n,) the Gaussian's normaliser ``1 / (2 pi sqrt(det))``; the covariance is the observation's
-        ground covariance + prior, plus ``extra_cov`` (2, 2) when given (the prediction's)."""
-        dx, dz = self.ground_xz[0] - xz[0], self.ground_xz[1] - xz[1]
-        if extra_cov is None:
-            a, b2, c = self._inv_terms
-            return a * dx * dx + b2 * dx * dz + c * dz * dz, self.ground_norm
-        sxx = self._ground_cov[:, 0, 0] + extra_cov[0, 0]
-        sxz = self._ground_cov[:, 0, 1] + extra_cov[0, 1]
-        szz = self._ground_cov[:, 1, 1] + extra_cov[1, 1]
-        det = sxx * szz - sxz * sxz
-        d2 = (szz * dx * dx - 2.0 * sxz * dx * dz + sxx * dz * dz) / det
-        return d2, 1.0 / (2.0 * math.pi * np.sqrt(det))
 
     def mask_iou(self, i: int, j: int) -> float:
         """Mask IoU of observations i and j (1 for i == j, 0 when their boxes barely overlap)."""
@@ -193,28 +179,11 @@ class Projection:
     mean_camera: FloatArray  # (3,) mean camera-frame point
 
 
-def project_points(points_world: FloatArray, context: FrameContext) -> Projection | None:
-    """Project world points into ``context``'s image; None when no point lands in it."""
-    calib = context.frame.calibration
-    homo = points_world @ context.projection[:, :3].T + context.projection[:, 3]
-    z = homo[:, 2]
-    front = z > 0.1
-    if not front.any():
-        return None
-    homo, z = homo[front], z[front]
-    uf, vf = homo[:, 0] / z, homo[:, 1] / z
-    inside = (uf >= 0) & (uf < calib.width) & (vf >= 0) & (vf < calib.height)
-    if not inside.any():
-        return None
-    u, v = uf[inside].astype(np.int64), vf[inside].astype(np.int64)
-    box = np.array([u.min(), v.min(), u.max() + 1, v.max() + 1], dtype=np.float64)
-    cam = points_world[front][inside][:: max(1, int(inside.sum()) // 50)]
-    mean_camera = (cam @ context.pose_inv[:3, :3].T + context.pose_inv[:3, 3]).mean(axis=0)
-    return Projection(u=u, v=v, box=box, mean_camera=mean_camera)
-
-
 def project_many(points: list[FloatArray], context: FrameContext) -> list[Projection | None]:
-    """``project_points`` of several point sets into one frame, with one matrix product for all."""
+    """Project several sets of world points into ``context``'s image with one matrix product: per
+    set the pixels (integer, inside the image) of its points in front of the camera (z > 0.1 m),
+    their box and the mean camera-frame point (of at most ~50, evenly strided); None for a set
+    with no point in the image."""
     if not points:
         return []
     calib = context.frame.calibration
@@ -245,19 +214,30 @@ def project_many(points: list[FloatArray], context: FrameContext) -> list[Projec
 
 
 def gate_many(boxes: FloatArray, ground_xz: FloatArray, prev_boxes: FloatArray, context: FrameContext,
-              config: TrackletConfig) -> list[Candidates]:
-    """``gate`` (without the prediction covariance) of m predictions at once: (m, 4) boxes, (m, 2)
-    ground positions and (m, 4) previous boxes; the same element-wise arithmetic, so the same result."""
+              config: TrackletConfig, prediction_cov: FloatArray | None = None) -> list[Candidates]:
+    """The box-IoU, Mahalanobis and size-similarity gates of 2.4 (all but mask IoU), and the motion
+    likelihood above the minimum score (score = mask IoU x likelihood cannot pass otherwise), for m
+    predictions at once: (m, 4) predicted boxes, (m, 2) world ground positions, (m, 4) boxes in the
+    previous frame. The Mahalanobis distance uses the observation's ground covariance + prior,
+    plus the prediction's (m, 2, 2) ``prediction_cov`` when given."""
     m = len(boxes)
     if len(context.observations) == 0 or m == 0:
         return [Candidates(index=np.zeros(0, np.int64), mahalanobis_sq=np.zeros(0), likelihood=np.zeros(0))
                 for _ in range(m)]
     dx = context.ground_xz[0][None, :] - ground_xz[:, 0:1]
     dz = context.ground_xz[1][None, :] - ground_xz[:, 1:2]
-    a, b2, c = context._inv_terms
-    d2 = a * dx * dx + b2 * dx * dz + c * dz * dz
+    if prediction_cov is None:
+        a, b2, c = context._inv_terms
+        d2, norm = a * dx * dx + b2 * dx * dz + c * dz * dz, context.ground_norm[None, :]
+    else:
+        cov = context._ground_cov
+        sxx = cov[None, :, 0, 0] + prediction_cov[:, 0, 0:1]
+        sxz = cov[None, :, 0, 1] + prediction_cov[:, 0, 1:2]
+        szz = cov[None, :, 1, 1] + prediction_cov[:, 1, 1:2]
+        det = sxx * szz - sxz * sxz
+        d2, norm = (szz * dx * dx - 2.0 * sxz * dx * dz + sxx * dz * dz) / det, 1.0 / (2.0 * math.pi * np.sqrt(det))
     with np.errstate(under="ignore"):
-        lik = np.exp(-0.5 * d2) * context.ground_norm
+        lik = np.exp(-0.5 * d2) * norm
     b = context.boxes
     iw = np.minimum(b[None, :, 2], boxes[:, 2:3]) - np.maximum(b[None, :, 0], boxes[:, 0:1])
     ih = np.minimum(b[None, :, 3], boxes[:, 3:4]) - np.maximum(b[None, :, 1], boxes[:, 1:2])
@@ -342,35 +322,6 @@ class Candidates:
     index: npt.NDArray[np.int64]
     mahalanobis_sq: FloatArray
     likelihood: FloatArray
-
-
-def gate(box: FloatArray, ground_xz: FloatArray, prev_box: FloatArray, context: FrameContext,
-         config: TrackletConfig, prediction_cov: FloatArray | None = None) -> Candidates:
-    """The box-IoU, Mahalanobis and size-similarity gates of 2.4 (all but mask IoU), and the
-    motion likelihood above the minimum score (score = mask IoU x likelihood cannot pass otherwise)."""
-    if len(context.observations) == 0:
-        return Candidates(index=np.zeros(0, np.int64), mahalanobis_sq=np.zeros(0), likelihood=np.zeros(0))
-    d2, norm = context.mahalanobis_sq(ground_xz, prediction_cov)
-    near = np.flatnonzero(d2 < config.gate_mahalanobis ** 2)
-    if len(near):
-        d2n = d2[near]
-        lik = np.exp(-0.5 * d2n) * norm[near]
-        likely = lik > config.min_association_score
-        near, d2n, lik = near[likely], d2n[likely], lik[likely]
-    if len(near):
-        b = context.boxes[near]
-        iw = np.minimum(b[:, 2], box[2]) - np.maximum(b[:, 0], box[0])
-        ih = np.minimum(b[:, 3], box[3]) - np.maximum(b[:, 1], box[1])
-        inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
-        w, h = context._box_wh[0, near], context._box_wh[1, near]
-        union = w * h + (box[2] - box[0]) * (box[3] - box[1]) - inter
-        w0, h0 = prev_box[2] - prev_box[0], prev_box[3] - prev_box[1]
-        size = 1.0 - np.abs(h - h0) / (2 * (h + h0) + 1e-9) - np.abs(w - w0) / (2 * (w + w0) + 1e-9)
-        ok = (inter > config.gate_box_iou * union) & (size > config.gate_size_similarity)
-        near, d2n, lik = near[ok], d2n[ok], lik[ok]
-    else:
-        d2n, lik = np.zeros(0), np.zeros(0)
-    return Candidates(index=near, mahalanobis_sq=d2n, likelihood=lik)
 
 
 def associate(mask: Mask, candidates: Candidates, context: FrameContext, config: TrackletConfig) -> Association | None:

@@ -5,7 +5,7 @@ each of the first ``early_reject_frames`` previous frames. A seed starts with ze
 first backward prediction keeps its footpoint and its 3D points where they are: the exit-zone,
 mask-size and gate tests of that step are evaluated here for all seeds of a frame at once, then
 masks are rasterised and compared only for the seeds with gated candidates, exactly as
-``TrackletTracker._step`` would decide. Seeds whose first step does not associate are dropped
+``TrackletTracker._steps`` would decide. Seeds whose first step does not associate are dropped
 (early reject); the survivors go through the per-seed path unchanged.
 """
 
@@ -40,7 +40,7 @@ class _Projected:
     cam_z: np.ndarray  # camera depth of the inside points
 
     def depth(self, k: int) -> float:
-        """Mean camera depth of seed k's inside points, strided exactly as ``project_points`` does."""
+        """Mean camera depth of seed k's inside points, strided exactly as ``project_many`` does."""
         lo, hi = self.bounds[k], self.bounds[k + 1]
         return float(self.cam_z[lo:hi][:: max(1, (hi - lo) // 50)].mean())
 

@@ -19,8 +19,8 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
-from fleetmine.mining.association import (FrameContext, PointSpacing, Projection, associate, box_iou_matrix, gate, gate_many,
-                                          project_many, project_points, rasterise)
+from fleetmine.mining.association import (FrameContext, PointSpacing, Projection, associate, box_iou_matrix, gate_many,
+                                          project_many, rasterise)
 from fleetmine.mining.config import SelectionConfig, TrackletConfig
 from fleetmine.mining.kalman import GroundKalman, KalmanState
 from fleetmine.mining.seeding import first_step_survivors
@@ -188,48 +188,13 @@ class TrackletTracker:
         left, right = (0.0 - calib.cx) / calib.fx * z, (calib.width - calib.cx) / calib.fx * z
         return x < left - c.exit_lateral or x > right + c.exit_lateral
 
-    def _step(self, tracklet: Tracklet, ctx_prev: FrameContext, ctx: FrameContext,
-              prev_box: tuple[float, float, float, float], *,
-              mask_on_miss: bool = True) -> tuple[KalmanState, TrackletFrame | None, int] | None:
-        """Predict ``tracklet`` from ``ctx_prev`` into ``ctx`` (backwards when ``ctx`` is older) and
-        associate; ``prev_box`` is its box in ``ctx_prev``. None when the hypothesis must end; a
-        None frame when nothing passes the gates and ``mask_on_miss`` is False (early reject)."""
-        dt = self._dt(ctx_prev, ctx)
-        kf = self.kalman.predict(tracklet.kf, dt)
-        if self._outside(kf, ctx):
-            return None
-        moved = tracklet.points + np.array([kf.mean[3] * dt, 0.0, kf.mean[4] * dt])
-        projection = project_points(moved, ctx)
-        if projection is None:
-            return None
-        box = projection.box
-        min_pixels = self._min_pixels(ctx)
-        if (box[2] - box[0]) * (box[3] - box[1]) <= min_pixels:
-            return None  # the mask cannot be larger than its box
-        candidates = gate(box, kf.ground_xz, np.asarray(prev_box), ctx, self.config,
-                          kf.ground_cov if self.config.gate_prediction_covariance else None)
-        if len(candidates.index) == 0 and not mask_on_miss:
-            return kf, None, -1
-        mask = rasterise(projection, ctx, kernel=self.config.closing_kernel,
-                         spacing=tracklet.spacing if self.config.adaptive_closing else None)
-        if mask.area <= min_pixels:
-            return None
-        assoc = associate(mask, candidates, ctx, self.config) if len(candidates.index) else None
-        if assoc is None:
-            tracklet.points = moved
-            return kf, self._predicted_frame(ctx, mask, projection, kf), -1
-        obs = ctx.observations[assoc.obs]
-        kf = self.kalman.update(kf, ctx.foot_world[assoc.obs], ctx.cov_world[assoc.obs], obs.extent)
-        points = ctx.points_world(assoc.obs)
-        tracklet.points, tracklet.spacing = points, ctx.spacing(assoc.obs)
-        return kf, self._observed_frame(ctx, assoc.obs, assoc.score), assoc.obs
-
     def _steps(self, items: Sequence[tuple[Tracklet, tuple[float, float, float, float]]], ctx_prev: FrameContext,
                ctx: FrameContext, *, mask_on_miss: bool = True) -> list[tuple[KalmanState, TrackletFrame | None, int] | None]:
-        """``_step`` of several hypotheses between the same two frames, with their projections and
-        gates computed together (``project_many``, ``gate_many``); the same decisions, one by one."""
-        if self.config.gate_prediction_covariance:
-            return [self._step(t, ctx_prev, ctx, box, mask_on_miss=mask_on_miss) for t, box in items]
+        """Predict each hypothesis from ``ctx_prev`` into ``ctx`` (backwards when ``ctx`` is older)
+        and associate; each item is a hypothesis and its box in ``ctx_prev``. Per item: None when the
+        hypothesis must end, (state, frame, observation index or -1), with a None frame when nothing
+        passes the gates and ``mask_on_miss`` is False (early reject). Projections and gates are
+        computed for all items together (``project_many``, ``gate_many``)."""
         dt = self._dt(ctx_prev, ctx)
         min_pixels = self._min_pixels(ctx)
         results: list[tuple[KalmanState, TrackletFrame | None, int] | None] = [None] * len(items)
@@ -249,7 +214,8 @@ class TrackletTracker:
         boxes = np.array([projections[n].box for n in gated])  # type: ignore[union-attr]
         feet = np.array([kfs[n].ground_xz for n in gated])
         prev = np.array([items[live[n]][1] for n in gated], dtype=np.float64)
-        for n, candidates in zip(gated, gate_many(boxes, feet, prev, ctx, self.config), strict=True):
+        covs = np.array([kfs[n].ground_cov for n in gated]) if self.config.gate_prediction_covariance else None
+        for n, candidates in zip(gated, gate_many(boxes, feet, prev, ctx, self.config, covs), strict=True):
             k, kf, projection = live[n], kfs[n], projections[n]
             assert projection is not None
             tracklet = items[k][0]

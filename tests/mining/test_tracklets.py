@@ -133,9 +133,10 @@ def test_selected_predicted_frames_trimmed_at_termination() -> None:
     assert max(track.frames) == 19 and track.frames[19].obs >= 0
 
 
-def test_batched_steps_decide_as_one_step_at_a_time(monkeypatch: pytest.MonkeyPatch) -> None:
-    """``TrackletTracker._steps`` (projections and gates of all hypotheses at once) against the
-    reference ``_step`` one hypothesis at a time: the same tracks, frames, boxes and ids."""
+@pytest.mark.parametrize("prediction_covariance", [False, True])
+def test_batched_steps_decide_as_one_step_at_a_time(monkeypatch: pytest.MonkeyPatch, prediction_covariance: bool) -> None:
+    """``TrackletTracker._steps`` with all hypotheses of a frame at once (one projection product,
+    one gate) against calling it for one hypothesis at a time: the same tracks, frames, boxes and ids."""
     boxes = [Box(x=-3, z=12), Box(x=3, z=20, vz=3.0), Box(x=0.5, z=15, vx=-1.0, w=0.6, h=1.7), Box(x=-1, z=30)]
     frames = scene(boxes, 25, ego_speed=2.0, duplicates=2, drop={(8, 1), (9, 1), (15, 2)})
 
@@ -143,12 +144,15 @@ def test_batched_steps_decide_as_one_step_at_a_time(monkeypatch: pytest.MonkeyPa
         return [(t.id, t.members, [(f, tf.obs, tuple(np.round(tf.box, 9))) for f, tf in sorted(t.frames.items())])
                 for t in result.tracks]
 
-    batched = run(frames)
+    config = MiningConfig.from_mapping({"tracklets": {"gate_prediction_covariance": prediction_covariance}}, source="test")
+    batched = run(frames, config)
+
+    batched_steps = TrackletTracker._steps
 
     def one_at_a_time(self, items, ctx_prev, ctx, *, mask_on_miss=True):
-        return [self._step(t, ctx_prev, ctx, box, mask_on_miss=mask_on_miss) for t, box in items]
+        return [batched_steps(self, [item], ctx_prev, ctx, mask_on_miss=mask_on_miss)[0] for item in items]
 
     monkeypatch.setattr(TrackletTracker, "_steps", one_at_a_time)
-    reference = run(frames)
+    reference = run(frames, config)
     assert len(reference.tracks) >= 4 and digest(batched) == digest(reference)
     assert batched.tracklets == reference.tracklets
