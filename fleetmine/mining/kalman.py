@@ -91,3 +91,36 @@ class GroundKalman:
         ikh[:, m] -= gain  # I - K H
         cov_new = ikh @ state.cov @ ikh.T + gain @ r @ gain.T  # Joseph form: stays symmetric positive
         return KalmanState(mean=mean, cov=cov_new)
+
+    def predict_many(self, states: list[KalmanState], dt: float) -> list[KalmanState]:
+        """``predict`` of several states by the same ``dt`` (stacked products)."""
+        if not states:
+            return []
+        f = np.eye(8)
+        f[0, 3] = f[2, 4] = dt
+        scale = abs(dt) / self._nominal_dt if self._nominal_dt > 0 else 1.0
+        means = (f[None] @ np.stack([s.mean for s in states])[:, :, None])[:, :, 0]
+        covs = f[None] @ np.stack([s.cov for s in states]) @ f.T[None] + self._q * scale
+        return [KalmanState(mean=m, cov=c) for m, c in zip(means, covs, strict=True)]
+
+    def update_many(self, states: list[KalmanState], footpoints: FloatArray, covs: FloatArray,
+                    sizes: FloatArray) -> list[KalmanState]:
+        """``update`` of several states, each with its measurement: (k, 3) footpoints, (k, 3, 3)
+        covariances, (k, 3) sizes (stacked products and one batched solve)."""
+        if not states:
+            return []
+        k, m = len(states), _MEASURED
+        z = np.concatenate([footpoints, np.clip(sizes, 0.0, self._max_size)], axis=1)
+        r = np.zeros((k, 6, 6))
+        r[:, 0:3, 0:3] = covs
+        r[:, 3:6, 3:6] = self._size_r
+        mean, cov = np.stack([s.mean for s in states]), np.stack([s.cov for s in states])
+        ph = cov[:, :, m]
+        s = ph[:, m] + r
+        gain = np.linalg.solve(s, ph.transpose(0, 2, 1)).transpose(0, 2, 1)
+        new_mean = mean + (gain @ (z - mean[:, m])[:, :, None])[:, :, 0]
+        ikh = np.broadcast_to(np.eye(8), (k, 8, 8)).copy()
+        ikh[:, :, m] -= gain
+        new_cov = ikh @ cov @ ikh.transpose(0, 2, 1) + gain @ r @ gain.transpose(0, 2, 1)
+        return [KalmanState(mean=a, cov=b) for a, b in zip(new_mean, new_cov, strict=True)]
+

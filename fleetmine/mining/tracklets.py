@@ -199,8 +199,8 @@ class TrackletTracker:
         min_pixels = self._min_pixels(ctx)
         results: list[tuple[KalmanState, TrackletFrame | None, int] | None] = [None] * len(items)
         live, kfs, moved = [], [], []
-        for k, (tracklet, _) in enumerate(items):
-            kf = self.kalman.predict(tracklet.kf, dt)
+        for k, ((tracklet, _), kf) in enumerate(zip(items, self.kalman.predict_many([t.kf for t, _ in items], dt),
+                                                     strict=True)):
             if self._outside(kf, ctx):
                 continue
             live.append(k)
@@ -212,6 +212,7 @@ class TrackletTracker:
         if not gated:
             return results
         boxes = np.array([projections[n].box for n in gated])  # type: ignore[union-attr]
+        associated: list[tuple[int, KalmanState, int, float]] = []
         feet = np.array([kfs[n].ground_xz for n in gated])
         prev = np.array([items[live[n]][1] for n in gated], dtype=np.float64)
         covs = np.array([kfs[n].ground_cov for n in gated]) if self.config.gate_prediction_covariance else None
@@ -231,10 +232,14 @@ class TrackletTracker:
                 tracklet.points = moved[n]
                 results[k] = (kf, self._predicted_frame(ctx, mask, projection, kf), -1)
                 continue
-            obs = ctx.observations[assoc.obs]
-            kf = self.kalman.update(kf, ctx.foot_world[assoc.obs], ctx.cov_world[assoc.obs], obs.extent)
             tracklet.points, tracklet.spacing = ctx.points_world(assoc.obs), ctx.spacing(assoc.obs)
-            results[k] = (kf, self._observed_frame(ctx, assoc.obs, assoc.score), assoc.obs)
+            associated.append((k, kf, assoc.obs, assoc.score))
+        if associated:  # the Kalman updates of all associated hypotheses at once
+            obs_idx = [a[2] for a in associated]
+            updated = self.kalman.update_many([a[1] for a in associated], ctx.foot_world[obs_idx], ctx.cov_world[obs_idx],
+                                              np.array([ctx.observations[i].extent for i in obs_idx], dtype=np.float64))
+            for (k, _, i, score), kf in zip(associated, updated, strict=True):
+                results[k] = (kf, self._observed_frame(ctx, i, score), i)
         return results
 
     def _observed_frame(self, ctx: FrameContext, i: int, association: float) -> TrackletFrame:

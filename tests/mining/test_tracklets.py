@@ -32,6 +32,25 @@ def test_kalman_constant_velocity() -> None:
     assert back.mean[2] == pytest.approx(state.mean[2] - state.velocity[1], abs=1e-9)
 
 
+def test_kalman_batched_predict_and_update_equal_the_single_ones() -> None:
+    kf, rng = GroundKalman(TrackletConfig()), np.random.default_rng(3)
+    states = []
+    for _ in range(12):
+        a = rng.normal(size=(3, 3))
+        state = kf.initiate(rng.normal(size=3), a @ a.T + 0.1 * np.eye(3), np.abs(rng.normal(size=3)) + 0.5)
+        states.append(kf.predict(state, 0.1))
+    for one, many in zip([kf.predict(s, -0.1) for s in states], kf.predict_many(states, -0.1), strict=True):
+        np.testing.assert_array_equal(one.mean, many.mean)
+        np.testing.assert_array_equal(one.cov, many.cov)
+    feet, sizes = rng.normal(size=(12, 3)), np.abs(rng.normal(size=(12, 3))) + 0.3
+    covs = np.array([np.eye(3) * (0.1 + 0.02 * i) for i in range(12)])
+    singles = [kf.update(s, f, c, z) for s, f, c, z in zip(states, feet, covs, sizes, strict=True)]
+    for one, many in zip(singles, kf.update_many(states, feet, covs, sizes), strict=True):
+        np.testing.assert_array_equal(one.mean, many.mean)
+        np.testing.assert_array_equal(one.cov, many.cov)
+    assert kf.predict_many([], 0.1) == [] and kf.update_many([], feet[:0], covs[:0], sizes[:0]) == []
+
+
 def test_static_and_moving_objects_become_one_track_each() -> None:
     boxes = [Box(x=-3, z=12), Box(x=3, z=20, vz=3.0), Box(x=0.5, z=15, vx=-1.0, w=0.6, h=1.7)]
     result = run(scene(boxes, 30, ego_speed=2.0))
