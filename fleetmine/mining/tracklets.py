@@ -193,8 +193,9 @@ class TrackletTracker:
         """Predict each hypothesis from ``ctx_prev`` into ``ctx`` (backwards when ``ctx`` is older)
         and associate; each item is a hypothesis and its box in ``ctx_prev``. Per item: None when the
         hypothesis must end, (state, frame, observation index or -1), with a None frame when nothing
-        passes the gates and ``mask_on_miss`` is False (early reject). Projections and gates are
-        computed for all items together (``project_many``, ``gate_many``)."""
+        passes the gates and ``mask_on_miss`` is False (early reject). Kalman steps, projections and
+        gates are computed for all items together (``predict_many``, ``project_many``, ``gate_many``,
+        ``update_many``); mask closing and association go item by item."""
         dt = self._dt(ctx_prev, ctx)
         min_pixels = self._min_pixels(ctx)
         results: list[tuple[KalmanState, TrackletFrame | None, int] | None] = [None] * len(items)
