@@ -23,7 +23,6 @@ from fleetmine.mining.association import (FrameContext, PointSpacing, Projection
                                           project_many, rasterise)
 from fleetmine.mining.config import SelectionConfig, TrackletConfig
 from fleetmine.mining.kalman import GroundKalman, KalmanState
-from fleetmine.mining.seeding import first_step_survivors
 from fleetmine.mining.types import FrameData, Mask, Observation
 
 __all__ = ["Tracklet", "TrackletFrame", "TrackletTracker"]
@@ -290,8 +289,6 @@ class TrackletTracker:
         lo, hi = self.config.init_depth_range
         seeds: list[Tracklet] = []
         fresh = [i for i, o in enumerate(ctx.observations) if i not in used and lo <= float(o.footpoint[2]) <= hi]
-        if self.history:
-            fresh = first_step_survivors(ctx, self.history[-1], fresh, self.config, self._min_pixels(self.history[-1]))
         for probe in self._track_back(ctx, fresh):
             if probe is not None and probe.n_inliers >= self.config.min_inliers_init:
                 seeds.append(self._refilter(probe, ctx))

@@ -119,18 +119,6 @@ def test_constructor_validates() -> None:
         TrackletTracker({"dt": 0.1}, SelectionConfig())  # type: ignore[arg-type]
 
 
-def test_vectorised_seeding_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
-    import fleetmine.mining.tracklets as tracklets
-
-    boxes = [Box(x=-3, z=12), Box(x=3, z=20, vz=3.0), Box(x=0.5, z=15, vx=-1.0, w=0.6, h=1.7), Box(x=6, z=9)]
-    frames = scene(boxes, 25, ego_speed=2.0, duplicates=2, drop={(7, 1), (8, 3)})
-    batched = run(frames)
-    monkeypatch.setattr(tracklets, "first_step_survivors", lambda ctx, prev, seeds, config, min_pixels: seeds)
-    plain = run(frames)
-    assert batched.tracklets == plain.tracklets
-    assert [(t.members, sorted(t.frames)) for t in batched.tracks] == [(t.members, sorted(t.frames)) for t in plain.tracks]
-
-
 def test_gap_linking_joins_the_tracklets_around_a_dropout() -> None:
     """4 unobserved frames end the tracklet (allowed hole 2); the next one is linked to it."""
     from fleetmine.mining.config import MergeConfig
