@@ -299,6 +299,7 @@ class TrackletTracker:
         (``_steps``); a seed must associate in each of the first ``early_reject_frames`` frames
         (else None) and stops at the first frame it cannot be followed into."""
         probes: list[Tracklet | None] = []
+        ctx.prepare_points(fresh)  # all seeds' prediction points in one pass
         for i in fresh:
             o = ctx.observations[i]
             probes.append(Tracklet(id=0, created=ctx.index, frames={ctx.index: self._observed_frame(ctx, i, 0.0)},
