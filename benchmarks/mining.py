@@ -137,8 +137,7 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
         start, cpu = time.perf_counter(), time.process_time()
         result = mine_recording(mcap, out, config=config, overwrite=True, keep_proposals=True)
         runs.append((time.perf_counter() - start, time.process_time() - cpu, baseline, result))
-    order = sorted(range(len(runs)), key=lambda i: runs[i][0])
-    wall, cpu, baseline, result = runs[order[len(order) // 2]]  # the median run by wall time
+    wall, cpu, baseline, result = sorted(runs, key=lambda r: r[0])[len(runs) // 2]  # the median run by wall time
     frames = result.statistics.frames
     console.print(timing_table(result.seconds, frames, result.cpu_seconds))
     if result.overlapped:
