@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install bench
+.PHONY: demo test install bench mutation
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -24,3 +24,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
+
+# Mutation testing of the modules the figures rest on (tools/mutation.py; slow: not in `make test`).
+mutation: $(STAMP)
+	$(BIN)/pip install --quiet '.[mutation]' --no-deps 2>/dev/null || true
+	$(BIN)/pip install --quiet 'mutmut==3.8.1'
+	$(BIN)/python tools/listed_mutations.py
+	$(BIN)/python tools/mutation.py

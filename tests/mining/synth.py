@@ -81,3 +81,29 @@ def scene(boxes: list[Box], frames: int, *, ego_speed: float = 0.0, drop: set[tu
                           depth=depth, points=points, ground=GROUND, pose=pose, baseline=0.54)
         out.append((frame, obs))
     return out
+
+
+def rect_mask(x0: int, y0: int, x1: int, y1: int) -> Mask:
+    """A filled rectangle [x0, x1) x [y0, y1) on the synthetic camera's image."""
+    full = np.zeros((HEIGHT, WIDTH), bool)
+    full[y0:y1, x0:x1] = True
+    return Mask.from_full(full)
+
+
+def rect_observation(box: tuple[float, float, float, float] = (100.0, 40.0, 140.0, 80.0), *,
+                     foot_xz: tuple[float, float] = (0.0, 10.0), var: float = 0.3) -> Observation:
+    """An observation whose mask is the rectangle ``box`` and whose footpoint (x, z) and (x, z)
+    position variance ``var`` are given, independent of the box (for gate tests)."""
+    x0, y0, x1, y1 = (int(v) for v in box)
+    position = np.array([foot_xz[0], 1.0, foot_xz[1]])
+    return Observation(frame_index=0, timestamp_ns=0, mask=rect_mask(x0, y0, x1, y1),
+                       points=np.tile(position, (4, 1)).astype(np.float32), position=position,
+                       footpoint=GROUND.project(position), covariance=np.diag([var, 0.05, var]),
+                       extent=np.array([1.0, 1.5, 0.5]), score=0.9)
+
+
+def empty_frame(index: int = 0) -> FrameData:
+    """A frame of the synthetic camera with no pixels, identity pose, 10 Hz timestamps."""
+    return FrameData(index=index, timestamp_ns=index * 100_000_000, camera="cam_left", calibration=CALIB,
+                     image=np.zeros((HEIGHT, WIDTH, 3), np.uint8), depth=np.full((HEIGHT, WIDTH), np.nan, np.float32),
+                     points=np.full((HEIGHT, WIDTH, 3), np.nan, np.float32), ground=GROUND)

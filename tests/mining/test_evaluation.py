@@ -95,3 +95,78 @@ def test_label_02_errors(tmp_path: Path) -> None:
     path.write_text("0 1 Car 0 0\n")
     with pytest.raises(MiningError, match="line 1"):
         load_label_02(path)
+
+
+# -- hand-computed figures with fractional IoUs and ignore regions ------------------------------
+# HOTA averages over alpha = 0.05, 0.10, ..., 0.95 (19 thresholds); a match with IoU s counts as a
+# true positive for every alpha <= s. With IoU 0.62 in every frame, 12 of the 19 thresholds
+# (0.05 ... 0.60) see the matches and 7 see none.
+ALPHAS_BELOW_062 = 12 / 19
+SHORT = (0.0, 0.0, 10.0, 6.2)  # IoU with A = 62 / 100
+
+
+def one_track(pred_ids: list[int], pred_box=SHORT, n: int = 10, **kw) -> Sequence:
+    gt = [frame([1], [A]) for _ in range(n)]
+    pred = [FrameBoxes(ids=np.array([i], np.int64), boxes=np.array([pred_box], np.float64)) for i in pred_ids]
+    return Sequence(gt=gt, pred=pred, gt_tracks={1: GroundTruthTrack(track_id=1, cls="car", known=True)}, **kw)
+
+
+def test_hota_is_the_mean_over_the_iou_thresholds() -> None:
+    m = clear_hota_identity(one_track([7] * 10))
+    assert m["DetA"] == pytest.approx(ALPHAS_BELOW_062)
+    assert m["AssA"] == pytest.approx(ALPHAS_BELOW_062)
+    assert m["HOTA"] == pytest.approx(ALPHAS_BELOW_062)
+    # LocA is the mean IoU of the true positives, and 1 by TrackEval's convention where there are none
+    assert m["LocA"] == pytest.approx((12 * 0.62 + 7 * 1.0) / 19)
+    assert m["MOTA"] == 1.0 and m["IDF1"] == 1.0  # CLEAR and Identity match at IoU >= 0.5
+
+
+def test_hota_association_of_a_track_split_in_two() -> None:
+    # GT 1 is covered by 7 in frames 0-4 and by 8 in frames 5-9: each TP's association IoU is
+    # TPA / (TPA + FNA + FPA) = 5 / (5 + 5 + 0)
+    m = clear_hota_identity(one_track([7] * 5 + [8] * 5))
+    assert m["DetA"] == pytest.approx(ALPHAS_BELOW_062)
+    assert m["AssA"] == pytest.approx(ALPHAS_BELOW_062 * 0.5)
+    assert m["HOTA"] == pytest.approx(ALPHAS_BELOW_062 * np.sqrt(0.5))
+    assert m["OWTA"] == pytest.approx(ALPHAS_BELOW_062 * np.sqrt(0.5))  # DetRe = DetA here: no false positives
+    assert m["IDSW"] == 1.0
+
+
+def ignore_case(extra_box, *, region=(30.0, 0.0, 50.0, 10.0), visible_second: bool = True) -> Sequence:
+    """GT 1 at A (matched exactly by 7) and a second prediction 9 at ``extra_box``; an ignore region,
+    and optionally an invisible GT 2 at (60, 0, 70, 10)."""
+    gt, pred, ignore = [], [], []
+    for _ in range(4):
+        gt.append(FrameBoxes(ids=np.array([1, 2], np.int64), boxes=np.array([A, (60.0, 0.0, 70.0, 10.0)]),
+                             distance=np.array([10.0, 10.0]), visible=np.array([True, visible_second])))
+        pred.append(FrameBoxes(ids=np.array([7, 9], np.int64), boxes=np.array([A, extra_box], np.float64)))
+        ignore.append(np.array([region]))
+    tracks = {1: GroundTruthTrack(track_id=1, cls="car", known=True),
+              2: GroundTruthTrack(track_id=2, cls="car", known=True)}
+    return Sequence(gt=gt, pred=pred, gt_tracks=tracks, ignore=ignore)
+
+
+def test_predictions_in_ignore_regions_are_neither_true_nor_false_positives() -> None:
+    # 9 lies 60 % inside the region (intersection over its own area > 0.5): removed; GT 2 is missed
+    inside = clear_hota_identity(ignore_case((36.0, 0.0, 46.0, 10.0)))
+    assert inside["DetPr"] == pytest.approx(1.0) and inside["DetRe"] == pytest.approx(0.5)
+    assert inside["MOTA"] == pytest.approx(1 - 4 / 8)  # 4 misses of GT 2, no false positive
+    # 40 % inside: kept, a false positive in each frame
+    outside = clear_hota_identity(ignore_case((24.0, 0.0, 34.0, 10.0)))
+    assert outside["DetPr"] == pytest.approx(0.5)
+    assert outside["MOTA"] == pytest.approx(1 - (4 + 4) / 8)
+
+
+def test_an_invisible_gt_box_is_an_ignore_region_and_no_miss() -> None:
+    # GT 2 invisible: not counted; 9 sits on it: dropped, not a false positive
+    m = clear_hota_identity(ignore_case((60.0, 0.0, 70.0, 10.0), visible_second=False))
+    assert m["DetRe"] == pytest.approx(1.0) and m["DetPr"] == pytest.approx(1.0) and m["MOTA"] == 1.0
+    # a prediction that matches a visible GT box inside a region is kept: GT 2 visible and inside the region
+    m = clear_hota_identity(ignore_case((60.0, 0.0, 70.0, 10.0), region=(55.0, 0.0, 75.0, 10.0)))
+    assert m["DetRe"] == pytest.approx(1.0) and m["MOTA"] == 1.0
+
+
+@pytest.mark.parametrize(("pred_box", "recalled"), [((0.0, 0.0, 10.0, 5.0), True),     # IoU 0.5
+                                                    ((0.0, 0.0, 10.0, 4.0), False)])   # IoU 0.4
+def test_track_recall_needs_box_iou_of_one_half(pred_box, recalled: bool) -> None:
+    assert track_recall(one_track([7] * 10, pred_box=pred_box))["known"] == (int(recalled), 1)

@@ -174,3 +174,66 @@ def test_gap_linking_only_compares_tracks_near_in_time(monkeypatch: pytest.Monke
     tracks = merge_tracklets(items, MergeConfig(link_gap=5))
     assert len(tracks) == 600  # nothing links: every next track is 10 m away
     assert 0 < len(calls) <= 600  # one candidate per track (the next one), not 600 x 600
+
+
+# -- gap-linking gates, worked out from MergeConfig's definitions ------------------------------
+def mined(frames: dict[int, tuple[float, float]], height: float = 1.5, length: float = 0.5):
+    """A MinedTrack at (x, z) camera positions per frame (10 Hz timestamps, identity poses)."""
+    from fleetmine.mining.merging import MinedTrack
+
+    states = {f: TrackletFrame(frame=f, timestamp_ns=f * 100_000_000, mask=box_mask(10), obs=0,
+                               position=np.array([x, 1.0, z]), extent=np.array([1.0, height, length]))
+              for f, (x, z) in frames.items()}
+    return MinedTrack(id=0, frames=states, members=(min(frames),), posterior=None, score=1.0)
+
+
+def test_the_depth_gate_grows_with_the_square_of_the_depth() -> None:
+    from fleetmine.mining.merging import _gate_cost
+
+    config = MergeConfig()  # lateral 0.5 + 0.02 z, depth 1.0 + 0.004 z^2
+    # observed at z = 40: lateral gate 1.3 m, depth gate 7.4 m; predicted 1 m aside and 5 m nearer
+    cost = _gate_cost(np.array([1.0, 1.0, 35.0]), np.array([0.0, 1.0, 40.0]), None, config)
+    assert cost == pytest.approx(max(1.0 / 1.3, 5.0 / 7.4))
+    # at z = 10 the depth gate is 1.4 m: 1.2 m off in depth alone costs 1.2 / 1.4
+    assert _gate_cost(np.array([0.0, 1.0, 8.8]), np.array([0.0, 1.0, 10.0]), None, config) == pytest.approx(1.2 / 1.4)
+    # slack widens both gates; a pose maps the world prediction into the observing camera's frame
+    assert _gate_cost(np.array([1.0, 1.0, 35.0]), np.array([0.0, 1.0, 40.0]), None, config,
+                      (0.7, 0.0)) == pytest.approx(max(1.0 / 2.0, 5.0 / 7.4))
+    pose = np.eye(4)
+    pose[2, 3] = 100.0  # the camera stands 100 m further along z in the world
+    assert _gate_cost(np.array([1.0, 1.0, 135.0]), np.array([0.0, 1.0, 40.0]), pose, config) == pytest.approx(cost)
+
+
+def test_backward_extrapolation_links_a_track_that_sped_away() -> None:
+    from fleetmine.mining.merging import _link_cost, link_tracks
+
+    # A stands at z = 20 in frames 0-9; B starts 0.6 s later at z = 24.8 moving at 8 m/s. A's
+    # forward (and static) prediction misses B by 4.8 m (> the 3.71 m depth gate at z = 24.8), B's
+    # backward extrapolation lands exactly on A's last position
+    a = mined({f: (0.0, 20.0) for f in range(0, 10)})
+    b = mined({f: (0.0, 24.8 + 0.8 * (f - 15)) for f in range(15, 25)})
+    config = MergeConfig()
+    assert _link_cost(a, b, {}, config) == pytest.approx(0.0, abs=1e-9)
+    assert link_tracks([a, b], {}, config) == [[0, 1]]
+    # moving away from A instead (B backwards lands at 29.6): no link
+    c = mined({f: (0.0, 24.8 - 0.8 * (f - 15)) for f in range(15, 25)})
+    assert _link_cost(a, c, {}, config) is None
+
+
+def test_forward_and_static_hypotheses_and_the_height_check() -> None:
+    from fleetmine.mining.merging import _link_cost
+
+    config = MergeConfig()
+    # A moves at 2 m/s and disappears; B continues where A's constant velocity puts it
+    a = mined({f: (0.0, 10.0 + 0.2 * f) for f in range(0, 10)})
+    b = mined({f: (0.0, 10.0 + 0.2 * f) for f in range(16, 26)}, height=1.5)
+    assert _link_cost(a, b, {}, config) == pytest.approx(0.0, abs=1e-9)
+    # a parked object seen through partial masks: A's last two positions jump 3 m (velocity fit
+    # 2.9 m/s), B's first two likewise; over the 1.2 s gap both extrapolations miss by 3.5 m
+    # (depth gate at z = 18: 2.55 m), and only "it stood still" joins them
+    parked = mined({f: (0.0, 18.0 if f > 7 else 15.0) for f in range(0, 10)})
+    after = mined({f: (0.0, 18.0 if f < 23 else 15.0) for f in range(21, 31)})
+    assert _link_cost(parked, after, {}, config) is not None
+    assert _link_cost(parked, after, {}, MergeConfig(link_static=False)) is None
+    # heights 1.5 vs 2.4 m: ratio 1.6 > link_size_ratio 1.5
+    assert _link_cost(a, mined({f: (0.0, 10.0 + 0.2 * f) for f in range(16, 26)}, height=2.4), {}, config) is None

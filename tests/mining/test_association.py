@@ -1,0 +1,123 @@
+"""Gated association (tracking.md 2.4) on hand-built frames: each gate is put on both sides of its
+threshold, with the expected distances and scores worked out from the definitions.
+
+Observations are rectangles on the synthetic 320 x 120 camera (tests/mining/synth.py) whose
+footpoints and covariances are chosen so that one gate decides at a time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fleetmine.mining.association import Candidates, FrameContext, associate, gate_many
+from fleetmine.mining.config import TrackletConfig
+from mining_synth import empty_frame, rect_mask, rect_observation
+
+CONFIG = TrackletConfig()  # gate_mahalanobis 5, min_association_score 0.02, gate_box_iou 0.3,
+#                            gate_size_similarity 0.6, gate_mask_iou 0.25
+BOX = (100.0, 40.0, 140.0, 80.0)  # 40 x 40 px
+
+
+def observation(box=BOX, *, foot_xz=(0.0, 10.0), var: float = 0.3):
+    return rect_observation(box, foot_xz=foot_xz, var=var)
+
+
+def context(observations, cov_prior: float = 0.2) -> FrameContext:
+    return FrameContext(frame=empty_frame(), observations=observations, cov_prior=cov_prior)
+
+
+def gate(ctx: FrameContext, *, box=BOX, foot_xz=(0.0, 10.0), prev=BOX, prediction_cov=None) -> Candidates:
+    (out,) = gate_many(np.array([box], float), np.array([foot_xz], float), np.array([prev], float), ctx, CONFIG,
+                       prediction_cov)
+    return out
+
+
+def test_motion_gate_is_a_mahalanobis_distance_of_5() -> None:
+    # ground covariance 1e-5 I (no prior): the likelihood stays far above the minimum score, so
+    # only the distance gate d^2 < 25 decides
+    ctx = context([observation(var=1e-5)], cov_prior=0.0)
+    inside = gate(ctx, foot_xz=(math.sqrt(24 * 1e-5), 10.0))
+    assert inside.index.tolist() == [0]
+    assert inside.mahalanobis_sq[0] == pytest.approx(24.0)
+    assert inside.likelihood[0] == pytest.approx(math.exp(-12.0) / (2 * math.pi * 1e-5))
+    outside = gate(ctx, foot_xz=(math.sqrt(26 * 1e-5), 10.0))
+    assert math.exp(-13.0) / (2 * math.pi * 1e-5) > CONFIG.min_association_score  # the likelihood would pass
+    assert outside.index.tolist() == []
+
+
+def test_motion_gate_uses_the_prediction_covariance_when_given() -> None:
+    ctx = context([observation(var=1e-5)], cov_prior=0.0)
+    # with 1e-5 more variance on x the same offset is half the squared distance
+    cov = np.array([[[1e-5, 0.0], [0.0, 0.0]]])
+    inside = gate(ctx, foot_xz=(math.sqrt(40 * 1e-5), 10.0), prediction_cov=cov)
+    assert inside.index.tolist() == [0] and inside.mahalanobis_sq[0] == pytest.approx(20.0)
+    assert inside.likelihood[0] == pytest.approx(math.exp(-10.0) / (2 * math.pi * math.sqrt(2e-10)))
+    assert gate(ctx, foot_xz=(math.sqrt(40 * 1e-5), 10.0)).index.tolist() == []  # d^2 = 40 without it
+
+
+def test_motion_likelihood_below_the_minimum_score_fails() -> None:
+    # var 0.3 + prior 0.2 = 0.5 I: likelihood = exp(-d2 / 2) / (2 pi 0.5); d2 = 5 gives 0.0261, d2 = 6 0.0158
+    ctx = context([observation(var=0.3)])
+    norm = 1.0 / (2 * math.pi * 0.5)
+    passed = gate(ctx, foot_xz=(math.sqrt(5 * 0.5), 10.0))
+    assert passed.index.tolist() == [0] and passed.likelihood[0] == pytest.approx(norm * math.exp(-2.5))
+    assert gate(ctx, foot_xz=(math.sqrt(6 * 0.5), 10.0)).index.tolist() == []  # d2 = 6 < 25: the score fails
+
+
+@pytest.mark.parametrize(("shift", "passes"), [(21, True), (22, False)])
+def test_box_iou_gate(shift: int, passes: bool) -> None:
+    # a 40 x 40 box moved sideways by s: IoU = 40 (40 - s) / (3200 - 40 (40 - s)); s = 21: 0.311, s = 22: 0.290
+    ctx = context([observation(var=1e-3)])
+    moved = (BOX[0] + shift, BOX[1], BOX[2] + shift, BOX[3])
+    assert (gate(ctx, box=moved, prev=moved).index.tolist() == [0]) is passes
+
+
+@pytest.mark.parametrize(("prev_width", "passes"), [(5, True), (4, False)])
+def test_size_similarity_gate(prev_width: int, passes: bool) -> None:
+    # 1 - |h - h0| / (2 (h + h0)) - |w - w0| / (2 (w + w0)) with h = h0 = w = 40: w0 = 5 gives 0.611, 4 gives 0.591
+    ctx = context([observation(var=1e-3)])
+    prev = (BOX[0], BOX[1], BOX[0] + prev_width, BOX[3])
+    assert (gate(ctx, prev=prev).index.tolist() == [0]) is passes
+
+
+def candidates(likelihoods: list[float]) -> Candidates:
+    return Candidates(index=np.arange(len(likelihoods)), mahalanobis_sq=np.zeros(len(likelihoods)),
+                      likelihood=np.array(likelihoods, float))
+
+
+@pytest.mark.parametrize(("shift", "iou"), [(23, 17 / 63), (25, 15 / 65)])
+def test_mask_iou_gate(shift: int, iou: float) -> None:
+    # equal areas (the area-ratio shortcut cannot decide): IoU of 40 x 40 squares moved by s = (40 - s) / (40 + s)
+    ctx = context([observation()])
+    predicted = rect_mask(100 + shift, 40, 140 + shift, 80)
+    assoc = associate(predicted, candidates([1.0]), ctx, CONFIG)
+    if iou > CONFIG.gate_mask_iou:
+        assert assoc is not None and assoc.mask_iou == pytest.approx(iou) and assoc.score == pytest.approx(iou)
+    else:
+        assert assoc is None
+
+
+def test_association_takes_the_best_mask_iou_times_likelihood() -> None:
+    # candidate 0: IoU 1 x 0.1 = 0.1; candidate 1: IoU 30 / 50 = 0.6 x 0.5 = 0.3; candidate 2: IoU 0.6 x 0.03 = 0.018
+    # is under the minimum score 0.02 on its own
+    ctx = context([observation((100, 40, 140, 80)), observation((110, 40, 150, 80)), observation((110, 40, 150, 80))])
+    predicted = rect_mask(100, 40, 140, 80)
+    assoc = associate(predicted, Candidates(index=np.array([0, 1]), mahalanobis_sq=np.array([3.0, 1.0]),
+                                            likelihood=np.array([0.1, 0.5])), ctx, CONFIG)
+    assert assoc is not None and assoc.obs == 1
+    assert assoc.mask_iou == pytest.approx(30 / 50) and assoc.score == pytest.approx(0.3)
+    assert assoc.likelihood == 0.5 and assoc.mahalanobis_sq == 1.0
+    alone = Candidates(index=np.array([2]), mahalanobis_sq=np.array([0.0]), likelihood=np.array([0.03]))
+    assert associate(predicted, alone, ctx, CONFIG) is None
+
+
+def test_area_ratio_shortcut_agrees_with_the_mask_iou_gate() -> None:
+    # a 40 x 10 observation inside the 40 x 40 prediction: IoU = area ratio = 0.25, not above the gate
+    ctx = context([observation((100, 40, 140, 50))])
+    assert associate(rect_mask(100, 40, 140, 80), candidates([1.0]), ctx, CONFIG) is None
+    ctx = context([observation((100, 40, 140, 51))])  # 11 rows: 0.275 passes
+    assoc = associate(rect_mask(100, 40, 140, 80), candidates([1.0]), ctx, CONFIG)
+    assert assoc is not None and assoc.mask_iou == pytest.approx(440 / 1600)

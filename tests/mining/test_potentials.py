@@ -1,0 +1,171 @@
+"""CAMOT's potentials and the tracklet life cycle on hand-built tracklets: the unary with its time
+decay, the pairwise overlap penalty that alone decides a selection, online tracklet NMS and the
+allowed hole. Expected values are written out from the definitions (tracking.md 2.6-2.7)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fleetmine.mining.association import FrameContext
+from fleetmine.mining.config import MergeConfig, MiningConfig, SelectionConfig, TrackletConfig
+from fleetmine.mining.selection import pairwise_matrix, select_frame
+from fleetmine.mining.session import MiningSession
+from fleetmine.mining.tracklets import Tracklet, TrackletFrame, TrackletTracker
+
+from mining_synth import Box, empty_frame, rect_observation, scene
+
+
+def tracker_with(frames: range, boxes: list[tuple[int, int, int, int]], config: TrackletConfig | None = None,
+                 selection: SelectionConfig | None = None) -> TrackletTracker:
+    """A tracker whose frame contexts hold one rectangular observation per box in every frame."""
+    tracker = TrackletTracker(config or TrackletConfig(), selection or SelectionConfig())
+    for f in frames:
+        tracker.contexts[f] = FrameContext(frame=empty_frame(f), observations=[rect_observation(b) for b in boxes], cov_prior=0.2)
+    return tracker
+
+
+def tracklet(tid: int, tracker: TrackletTracker, obs: int, frames, *, objectness: float = 0.9, association: float = 0.5,
+             predicted=(), created: int = 0) -> Tracklet:
+    out = {}
+    for f in frames:
+        o = tracker.contexts[f].observations[obs]
+        miss = f in predicted
+        out[f] = TrackletFrame(frame=f, timestamp_ns=f * 100_000_000, mask=o.mask, obs=-1 if miss else obs,
+                               position=o.position, extent=o.extent, objectness=0.0 if miss else objectness,
+                               association=0.0 if miss else association)
+    inliers = [f for f in frames if f not in predicted]
+    return Tracklet(id=tid, created=created, frames=out, kf=None, points=np.zeros((0, 3)), spacing=None,  # type: ignore[arg-type]
+                    posterior=None, last_inlier=max(inliers), n_inliers=len(inliers))
+
+
+def test_unary_decays_with_the_distance_to_the_frame() -> None:
+    tracker = tracker_with(range(0, 16), [(100, 40, 140, 80)])
+    t = tracklet(1, tracker, 0, [0, 2, 5, 7, 9, 10, 11, 15], predicted={7}, objectness=0.6, association=0.4)
+    s = SelectionConfig()  # window 10 (+-5 frames), tau 30, w1 0.8, w2 0.2
+    per_inlier = s.w1 * 0.6 + s.w2 * 0.4
+    # t = 10: inliers 5, 9, 10, 11, 15 lie in [5, 15]; 7 is predicted (no inlier data), 0 and 2 are outside
+    expected = per_inlier * sum(math.exp(-abs(10 - f) / s.tau) for f in (5, 9, 10, 11, 15))
+    assert tracker.unary(t, 10) == pytest.approx(expected)
+    past_only = per_inlier * sum(math.exp(-abs(10 - f) / s.tau) for f in (5, 9, 10))
+    assert tracker.unary(t, 10, future=False) == pytest.approx(past_only)
+    faster = TrackletTracker(TrackletConfig(), SelectionConfig(tau=2.0))
+    faster.contexts = tracker.contexts
+    assert faster.unary(t, 10) == pytest.approx(per_inlier * sum(math.exp(-abs(10 - f) / 2.0) for f in (5, 9, 10, 11, 15)))
+
+
+def test_pairwise_penalty_is_the_summed_mask_iou_of_common_inlier_frames() -> None:
+    # two 30 x 40 rectangles 10 px apart: IoU 20 / 40 = 0.5; in frames 0-10 both are inliers, except 3 (b predicted)
+    tracker = tracker_with(range(0, 11), [(100, 40, 130, 80), (110, 40, 140, 80)])
+    a = tracklet(1, tracker, 0, range(0, 11))
+    b = tracklet(2, tracker, 1, range(0, 11), predicted={3})
+    b.frames[3] = TrackletFrame(frame=3, timestamp_ns=0, mask=b.frames[2].mask, obs=-1, position=np.zeros(3),
+                                extent=np.ones(3))
+    q = pairwise_matrix([a, b], 5, tracker, SelectionConfig())
+    common = 10  # frames 0..10 in the window [0, 10], without 3
+    assert q[0, 1] == q[1, 0] == pytest.approx(-0.5 * 0.5 * common * 0.5)
+    assert q[0, 0] == q[1, 1] == 0.0
+
+
+def _decays(t: int, frames) -> float:
+    return sum(math.exp(-abs(t - f) / 30.0) for f in frames)
+
+
+@pytest.mark.parametrize(("boxes", "both"), [
+    ([(100, 40, 130, 80), (100, 40, 130, 80)], False),   # the same mask: the penalty decides
+    ([(100, 40, 130, 80), (110, 40, 140, 80)], False),   # IoU 0.5
+    ([(100, 40, 130, 80), (200, 40, 230, 80)], True),    # apart: no penalty
+])
+def test_only_the_pairwise_term_keeps_two_overlapping_tracklets_apart(boxes, both: bool) -> None:
+    tracker = tracker_with(range(0, 11), boxes)
+    a = tracklet(1, tracker, 0, range(0, 11), objectness=0.32, association=0.2)
+    b = tracklet(2, tracker, 1, range(0, 11), objectness=0.3, association=0.2)
+    chosen, unary = select_frame([a, b], 5, tracker, SelectionConfig())
+    # each alone: unary = decays * (0.8 objectness + 0.2 association) - e1 > 0
+    expected = [_decays(5, range(0, 11)) * (0.8 * o + 0.2 * 0.2) - 2.0 for o in (0.32, 0.3)]
+    assert unary.tolist() == pytest.approx(expected) and min(expected) > 0
+    assert [t.id for t in chosen] == ([1, 2] if both else [1])
+
+
+def test_negative_unaries_are_never_selected() -> None:
+    tracker = tracker_with(range(0, 11), [(100, 40, 130, 80)])
+    weak = tracklet(1, tracker, 0, range(0, 11), objectness=0.1, association=0.0)
+    chosen, unary = select_frame([weak], 5, tracker, SelectionConfig())
+    assert chosen == [] and unary[0] == pytest.approx(_decays(5, range(0, 11)) * 0.08 - 2.0)
+
+
+def _nms_tracker(boxes, lengths, scores, *, created=(0, 0), threshold: float = 0.8) -> tuple[TrackletTracker, list[Tracklet]]:
+    tracker = tracker_with(range(0, 12), boxes, TrackletConfig(nms_threshold=threshold))
+    tracklets = []
+    for k, (n, score) in enumerate(zip(lengths, scores, strict=True)):
+        t = tracklet(k + 1, tracker, k, range(12 - n, 12), created=created[k])
+        t.score = score
+        tracklets.append(t)
+    tracker.active = list(tracklets)
+    return tracker, tracklets
+
+
+def test_nms_suppresses_the_weaker_of_two_overlapping_hypotheses() -> None:
+    # IoU 36 / 44 = 0.818 in each of 10 common frames: summed IoU / longer length 0.818 > 0.8
+    tracker, (a, b) = _nms_tracker([(100, 40, 140, 80), (104, 40, 144, 80)], (10, 10), (1.0, 2.0))
+    tracker._nms(tracker.contexts[11])
+    assert tracker.active == [b] and tracker.suppressed == 1
+
+
+@pytest.mark.parametrize("case", ["overlap below the threshold", "lengths too different", "one is still young"])
+def test_nms_keeps_hypotheses_it_must_not_compare(case: str) -> None:
+    boxes, lengths, created = [(100, 40, 140, 80), (104, 40, 144, 80)], (10, 10), (0, 0)
+    if case == "overlap below the threshold":
+        boxes = [(100, 40, 140, 80), (105, 40, 145, 80)]  # IoU 35 / 45 = 0.778
+    elif case == "lengths too different":
+        lengths = (10, 6)  # 6 / 10 < nms_length_ratio 0.7
+    else:
+        created = (0, 8)  # created 8 > 11 - nms_front (4): not passive yet
+    tracker, both = _nms_tracker(boxes, lengths, (1.0, 2.0), created=created)
+    tracker._nms(tracker.contexts[11])
+    assert tracker.active == both and tracker.suppressed == 0
+
+
+def test_nms_in_the_tracker_removes_near_duplicate_hypotheses() -> None:
+    # two proposals per frame on one object, 0.2 m apart: two hypotheses start together in frame 2;
+    # once passive (4 frames later) NMS drops the weaker one, which without NMS lives to the end
+    frames = scene([Box(x=-2.0, z=10), Box(x=-2.2, z=10)], 20)
+
+    def run_tracker(nms: bool) -> TrackletTracker:
+        tracker = TrackletTracker(TrackletConfig(nms=nms), SelectionConfig())
+        for frame, obs in frames:
+            tracker.update(frame, obs)
+        return tracker
+
+    with_nms, without = run_tracker(True), run_tracker(False)
+    assert with_nms.suppressed >= 1 and without.suppressed == 0
+    assert sorted(t.id for t in without.active) == [1, 2]
+    assert 2 not in {t.id for t in with_nms.active} and 1 in {t.id for t in with_nms.active}
+
+
+@pytest.mark.parametrize(("inliers", "allowed"), [(1, 1), (4, 1), (8, 2), (12, 2), (13, 3), (18, 4), (40, 5)])
+def test_allowed_hole_grows_with_the_inliers(inliers: int, allowed: int) -> None:
+    # min(max_hole 5, max(1, round(0.2 n)))
+    assert TrackletTracker(TrackletConfig(), SelectionConfig())._allowed_hole(inliers) == allowed
+
+
+def run(frames, config: MiningConfig):
+    session = MiningSession(config)
+    for frame, obs in frames:
+        session.update(frame, obs)
+    return session.finish()
+
+
+@pytest.mark.parametrize(("hole", "tracks"), [(2, 1), (3, 2)])
+def test_a_hole_within_the_allowed_length_is_bridged_without_gap_linking(hole: int, tracks: int) -> None:
+    # 12 inliers before the hole: allowed hole round(0.2 x 12) = 2; gap linking off, so only the
+    # tracklet's own prediction can bridge it
+    drop = {(k, 0) for k in range(12, 12 + hole)}
+    config = MiningConfig(merging=MergeConfig(link_gap=0))
+    result = run(scene([Box(x=-2, z=10)], 30, ego_speed=1.0, drop=drop), config)
+    assert len(result.tracks) == tracks
+    if tracks == 1:
+        (track,) = result.tracks
+        assert [track.frames[k].obs for k in range(12, 12 + hole)] == [-1] * hole and track.frames[12 + hole].obs >= 0

@@ -1,0 +1,114 @@
+"""The mutations that issue 15 found surviving, applied one at a time to a scratch copy of the
+package; each must make its tests fail. Prints one line per mutation and exits 1 if any survives.
+
+    .venv/bin/python tools/listed_mutations.py            # all
+    .venv/bin/python tools/listed_mutations.py -k nms     # those whose name contains "nms"
+
+Each entry: a name, the file, the exact source text and its replacement, and the tests to run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Mutation:
+    name: str
+    path: str
+    old: str
+    new: str
+    tests: tuple[str, ...]
+
+
+M = "fleetmine/mining/"
+LISTED = (
+    Mutation("selection: pairwise penalty deleted", M + "selection.py",
+             "q[np.ix_(present, present)] += ctx.iou_submatrix(sub)", "pass",
+             ("tests/mining/test_potentials.py",)),
+    Mutation("association: Mahalanobis gate and minimum score removed", M + "association.py",
+             "ok = ((d2 < config.gate_mahalanobis ** 2) & (lik > config.min_association_score)\n          & ",
+             "ok = (", ("tests/mining/test_association.py",)),
+    Mutation("association: mask-IoU gate removed", M + "association.py",
+             "        if miou <= config.gate_mask_iou:\n            continue\n", "",
+             ("tests/mining/test_association.py",)),
+    Mutation("tracklets: online NMS removed", M + "tracklets.py",
+             "        if self.config.nms:\n            self._nms(ctx)\n", "",
+             ("tests/mining/test_potentials.py",)),
+    Mutation("tracklets: the unary's time decay removed", M + "tracklets.py",
+             "total += math.exp(-abs(t - f.frame) / s.tau) * (", "total += (",
+             ("tests/mining/test_potentials.py",)),
+    Mutation("tracklets: _allowed_hole forced to 1", M + "tracklets.py",
+             "return min(self.config.max_hole, max(1, round(self.config.hole_ratio * n_inliers)))", "return 1",
+             ("tests/mining/test_potentials.py", "tests/mining/test_tracklets.py")),
+    Mutation("merging: the depth gate's z^2 term removed", M + "merging.py",
+             "dep = config.link_depth_m[0] + config.link_depth_m[1] * z * z + slack[1]",
+             "dep = config.link_depth_m[0] + slack[1]", ("tests/mining/test_merging.py",)),
+    Mutation("merging: backward extrapolation removed", M + "merging.py",
+             "cost = min(forward, backward)", "cost = forward", ("tests/mining/test_merging.py",)),
+    Mutation("evaluation: HOTA / AssA the max over IoU thresholds", M + "evaluation.py",
+             "out = {k: float(np.mean(hota[k]))", "out = {k: float(np.max(hota[k]))",
+             ("tests/mining/test_evaluation.py",)),
+    Mutation("evaluation: ignore-region rule inverted", M + "evaluation.py",
+             "keep = ~inside | matched", "keep = inside | matched", ("tests/mining/test_evaluation.py",)),
+    Mutation("evaluation: track-recall IoU 0.5 -> 0.3", M + "evaluation.py",
+             "def track_recall(seq: Sequence, *, iou: float = 0.5,", "def track_recall(seq: Sequence, *, iou: float = 0.3,",
+             ("tests/mining/test_evaluation.py",)),
+    Mutation("ledger: the epoch guard a no-op", "fleetmine/fleet/ledger_sql.py",
+             "_GUARD = \"log_id = ? AND owner = ? AND epoch = ? AND state = 'running'\"",
+             "_GUARD = \"log_id = ? AND owner = ? AND (epoch = ? OR 1 = 1) AND state = 'running'\"",
+             ("tests/fleet/test_ledger.py",)),
+    Mutation("passthrough: chunk end time = start time", "fleetmine/ingest/passthrough.py",
+             "start, end = min(p.log_time_ns for p in pending), max(p.log_time_ns for p in pending)",
+             "start = end = min(p.log_time_ns for p in pending)",
+             ("tests/ingest/test_passthrough.py", "tests/core/test_check.py")),
+)
+
+
+def run(mutation: Mutation, python: str) -> tuple[bool, str]:
+    """(killed, detail) for one mutation applied to a scratch copy of the repository."""
+    with tempfile.TemporaryDirectory(prefix="fleetmine-mutation-") as tmp:
+        root = Path(tmp) / "repo"
+        for part in ("fleetmine", "tests", "samples", "pyproject.toml"):
+            src = REPO / part
+            if src.is_dir():
+                shutil.copytree(src, root / part, ignore=shutil.ignore_patterns("__pycache__", "node_modules"))
+            elif src.exists():
+                shutil.copy2(src, root / part)
+        target = root / mutation.path
+        text = target.read_text()
+        if text.count(mutation.old) != 1:
+            return False, f"source text not found once in {mutation.path}: the list is out of date"
+        target.write_text(text.replace(mutation.old, mutation.new))
+        env = {**os.environ, "PYTHONPATH": str(root), "FLEETMINE_REAL_DATA": str(REPO.parent / "shared" / "data" / "real")}
+        proc = subprocess.run([python, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *mutation.tests],
+                              cwd=root, env=env, capture_output=True, text=True)
+        last = (proc.stdout.strip().splitlines() or [""])[-1]
+        return proc.returncode == 1, last
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("-k", default="", help="run only mutations whose name contains this text")
+    args = parser.parse_args(argv)
+    survived = 0
+    for mutation in LISTED:
+        if args.k and args.k not in mutation.name:
+            continue
+        killed, detail = run(mutation, sys.executable)
+        survived += not killed
+        print(f"{'killed  ' if killed else 'SURVIVED'} {mutation.name:<55} {detail}", flush=True)
+    return 1 if survived else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
