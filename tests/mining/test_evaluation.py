@@ -170,3 +170,66 @@ def test_an_invisible_gt_box_is_an_ignore_region_and_no_miss() -> None:
                                                     ((0.0, 0.0, 10.0, 4.0), False)])   # IoU 0.4
 def test_track_recall_needs_box_iou_of_one_half(pred_box, recalled: bool) -> None:
     assert track_recall(one_track([7] * 10, pred_box=pred_box))["known"] == (int(recalled), 1)
+
+
+def test_proposal_recall_edges() -> None:
+    # frame 0: proposals as a plain list, IoU exactly 0.5 counts; frame 1 has no proposals at all;
+    # frame 2: the first proposal has IoU 0.4 (no hit), the second 1.0 (hit at rank 2)
+    gt = [frame([1], [A], [29.0]), frame([1], [A], [10.0]), frame([1], [A], [30.0])]
+    seq = Sequence(gt=gt, pred=[FrameBoxes.empty()] * 3, gt_tracks={1: GroundTruthTrack(track_id=1, cls="car", known=True)})
+    proposals = {0: [[0.0, 0.0, 10.0, 5.0]], 2: np.array([(0.0, 0.0, 10.0, 4.0), A])}
+    recall = proposal_recall(seq, proposals, budgets=(2, 1))
+    assert recall["known"] == {1: pytest.approx(1 / 3), 2: pytest.approx(2 / 3)}
+    assert recall["all"] == recall["known"]
+    assert np.isnan(recall["unknown"][1]) and np.isnan(recall["unknown"][2])  # no unknown GT box at all
+    # max_distance: 29 m and 10 m count, 30 m is not < 30
+    near = proposal_recall(seq, proposals, budgets=(1,), max_distance=30.0)
+    assert near["known"] == {1: pytest.approx(1 / 2)}
+    # an invisible GT box is not counted
+    hidden = Sequence(gt=[FrameBoxes(ids=np.array([1]), boxes=np.array([A]), distance=np.array([5.0]),
+                                     visible=np.array([False]))], pred=[FrameBoxes.empty()], gt_tracks={})
+    assert np.isnan(proposal_recall(hidden, {0: np.array([A])}, budgets=(1,))["all"][1])
+    # a GT id without a track entry is unknown
+    stranger = Sequence(gt=[frame([5], [A])], pred=[FrameBoxes.empty()], gt_tracks={})
+    assert proposal_recall(stranger, {0: np.array([A])}, budgets=(1,))["unknown"] == {1: 1.0}
+
+
+def test_track_recall_eligibility_and_coverage_boundaries() -> None:
+    # exactly 5 visible frames: eligible; covered in exactly half of 6 frames: recalled
+    assert track_recall(one_track([7] * 5, n=5, pred_box=A))["known"] == (1, 1)
+    assert track_recall(one_track([7] * 3 + [8] * 3, n=6, pred_box=A))["known"] == (1, 1)
+    # 7 covers 2 of 6 and 8 covers 4 of 6: recalled through 8 with coverage 0.6, not with 0.7
+    seq = one_track([7] * 2 + [8] * 4, n=6, pred_box=A)
+    assert track_recall(seq, coverage=0.6)["known"] == (1, 1) and track_recall(seq, coverage=0.7)["known"] == (0, 1)
+    # distance bands: 30 m is "far"; without distances only all / known are reported
+    far = Sequence(gt=[frame([1], [A], [30.0]) for _ in range(5)],
+                   pred=[FrameBoxes(ids=np.array([7]), boxes=np.array([A])) for _ in range(5)],
+                   gt_tracks={1: GroundTruthTrack(track_id=1, cls="car", known=True)})
+    assert track_recall(far) == {"all": (1, 1), "far": (1, 1), "known": (1, 1), "known_far": (1, 1)}
+    nodist = Sequence(gt=[FrameBoxes(ids=np.array([1]), boxes=np.array([A])) for _ in range(5)],
+                      pred=[FrameBoxes(ids=np.array([7]), boxes=np.array([A])) for _ in range(5)], gt_tracks={})
+    assert track_recall(nodist) == {"all": (1, 1), "unknown": (1, 1)}
+    # fewer prediction frames than GT frames: the missing ones cover nothing
+    short = Sequence(gt=[frame([1], [A]) for _ in range(6)], pred=[FrameBoxes(ids=np.array([7]), boxes=np.array([A]))] * 2,
+                     gt_tracks={1: GroundTruthTrack(track_id=1, cls="car", known=True)})
+    assert track_recall(short)["known"] == (0, 1)
+
+
+def test_report_counts_and_text() -> None:
+    from fleetmine.mining.evaluation import TrackingReport, evaluate_sequence
+
+    seq = one_track([7] * 5 + [8] * 5, pred_box=A)
+    report = evaluate_sequence(seq, proposals={t: np.array([A]) for t in range(10)})
+    assert (report.frames, report.gt_tracks, report.pred_tracks) == (10, 1, 2)
+    assert report.recall["known"] == (1, 1) and report.recall_of("known") == 1.0
+    assert np.isnan(report.recall_of("unknown"))
+    assert report.proposal_recall["known"][10] == 1.0
+    assert report.metrics["HOTA"] == pytest.approx(np.sqrt(0.5))
+    text = str(report).splitlines()
+    assert text[0] == "frames 10, GT tracks 1, predicted tracks 2"
+    assert text[1].startswith("HOTA 0.707  DetA 1.000  AssA 0.500")
+    assert "track recall known            1/1    = 1.000" in text
+    assert evaluate_sequence(seq).proposal_recall == {}
+    empty = FrameBoxes.empty()
+    assert empty.boxes.shape == (0, 4) and empty.ids.dtype == np.int64 and len(empty.distance) == 0
+    assert TrackingReport(metrics={}, recall={}).recall_of("all") != TrackingReport(metrics={}, recall={}).recall_of("all")
