@@ -233,3 +233,115 @@ def test_report_counts_and_text() -> None:
     empty = FrameBoxes.empty()
     assert empty.boxes.shape == (0, 4) and empty.ids.dtype == np.int64 and len(empty.distance) == 0
     assert TrackingReport(metrics={}, recall={}).recall_of("all") != TrackingReport(metrics={}, recall={}).recall_of("all")
+
+
+def ignore_frames(preds: list[tuple[float, float, float, float]], region, gt_boxes=((0.0, 20.0, 10.0, 30.0),),
+                  visible=True) -> Sequence:
+    """2 frames; GT 1 (visible unless told) at ``gt_boxes``; predictions 7, 8, ... at ``preds``."""
+    gt = [FrameBoxes(ids=np.arange(1, len(gt_boxes) + 1), boxes=np.array(gt_boxes, float).reshape(-1, 4),
+                     distance=np.full(len(gt_boxes), 10.0), visible=None if visible is None else np.full(len(gt_boxes), visible))
+          for _ in range(2)]
+    pred = [FrameBoxes(ids=np.arange(7, 7 + len(preds)), boxes=np.array(preds, float).reshape(-1, 4)) for _ in range(2)]
+    return Sequence(gt=gt, pred=pred, gt_tracks={}, ignore=[np.array([region], float)] * 2)
+
+
+def false_positives(seq: Sequence) -> float:
+    m = clear_hota_identity(seq)
+    return round((1 - m["MOTA"]) * sum(len(f.ids) for f in seq.gt) - (sum(len(f.ids) for f in seq.gt) * (1 - m["DetRe"])))
+
+
+REGION = (100.0, 50.0, 140.0, 90.0)
+
+
+@pytest.mark.parametrize(("box", "ignored"), [
+    ((110.0, 60.0, 120.0, 70.0), True),        # wholly inside
+    ((130.0, 60.0, 140.0, 70.0), True),        # inside, touching the region's right edge
+    ((135.0, 60.0, 145.0, 70.0), False),       # exactly half inside: not more than half
+    ((134.0, 60.0, 144.0, 70.0), True),        # 60 % inside
+    ((110.0, 85.0, 120.0, 95.0), False),       # half inside vertically
+    ((110.0, 84.0, 120.0, 94.0), True),        # 60 % inside vertically
+    ((80.0, 30.0, 90.0, 40.0), False),         # beside the region, diagonally: no overlap at all
+    ((140.0, 60.0, 141.0, 70.0), False),       # a 1 px sliver touching the edge from outside
+    ((110.2, 60.2, 110.7, 60.7), True),        # a sub-pixel box wholly inside
+])
+def test_ignore_region_rule_on_single_predictions(box, ignored: bool) -> None:
+    # one prediction per frame (no GT match): it is a false positive unless more than half of its
+    # area lies inside the region
+    assert false_positives(ignore_frames([box], REGION)) == (0 if ignored else 2)
+
+
+def test_ignore_regions_judge_each_prediction_on_its_own() -> None:
+    inside, outside = (110.0, 60.0, 120.0, 70.0), (200.0, 60.0, 210.0, 70.0)
+    assert false_positives(ignore_frames([inside, outside], REGION)) == 2
+    # a prediction inside the region that matches a GT box with IoU exactly 0.5 stays (a true positive)
+    seq = ignore_frames([(110.0, 60.0, 120.0, 70.0)], REGION, gt_boxes=((110.0, 60.0, 120.0, 80.0),))
+    m = clear_hota_identity(seq)
+    assert m["DetRe"] == pytest.approx(ALPHAS_BELOW_050) and m["MOTA"] == 1.0
+    # a frame with a region but no GT box at all
+    empty_gt = Sequence(gt=[FrameBoxes.empty(), FrameBoxes.empty()],
+                        pred=[FrameBoxes(ids=np.array([7, 8]), boxes=np.array([inside, outside]))] * 2,
+                        gt_tracks={}, ignore=[np.array([REGION])] * 2)
+    assert clear_hota_identity(empty_gt)["DetPr"] == 0.0
+    data = __import__("fleetmine.mining.evaluation", fromlist=["_trackeval_data"])._trackeval_data(empty_gt)
+    assert data["num_tracker_dets"] == 2 and data["gt_ids"][0].dtype.kind == "i"
+
+
+ALPHAS_BELOW_050 = 10 / 19  # IoU exactly 0.5: alpha 0.05 ... 0.50
+
+
+def test_gt_without_visibility_flags_and_fewer_ignore_lists_than_frames() -> None:
+    # visible = None: every GT box counts; the ignore list covers frame 0 only
+    seq = ignore_frames([(110.0, 60.0, 120.0, 70.0)], REGION, visible=None)
+    seq = Sequence(gt=seq.gt, pred=seq.pred, gt_tracks={}, ignore=seq.ignore[:1])
+    m = clear_hota_identity(seq)
+    assert m["DetRe"] == 0.0 and false_positives(seq) == 1  # dropped in frame 0 only
+    assert m["MOTA"] == pytest.approx(1 - (2 + 1) / 2)
+
+
+def test_an_empty_gt_frame_and_a_misaligned_sequence() -> None:
+    gt = [frame([1], [A]), FrameBoxes(ids=np.zeros(0, np.int64), boxes=np.zeros((0, 4)), distance=np.zeros(0),
+                                      visible=np.zeros(0, bool)), frame([1], [A])]
+    pred = [FrameBoxes(ids=np.array([7]), boxes=np.array([A]))] * 3
+    m = clear_hota_identity(Sequence(gt=gt, pred=pred, gt_tracks={}))
+    assert m["DetPr"] == pytest.approx(2 / 3) and m["DetRe"] == pytest.approx(1.0)
+    with pytest.raises(ValueError):
+        clear_hota_identity(Sequence(gt=gt, pred=pred[:2], gt_tracks={}))
+
+
+def test_a_group_too_short_does_not_hide_the_later_groups() -> None:
+    # 3 frames near (< 5: the near groups are not eligible), then 6 far
+    dist = [10.0] * 3 + [40.0] * 6
+    seq = Sequence(gt=[frame([1], [A], [d]) for d in dist],
+                   pred=[FrameBoxes(ids=np.array([7]), boxes=np.array([A]))] * 9,
+                   gt_tracks={1: GroundTruthTrack(track_id=1, cls="car", known=True)})
+    recall = track_recall(seq)
+    assert recall == {"all": (1, 1), "far": (1, 1), "known": (1, 1), "known_far": (1, 1)}
+
+
+def test_proposal_recall_looks_at_every_row_of_a_frame() -> None:
+    # row 0 is invisible (skipped), row 1 visible; with max_distance, row 0 is far (skipped), row 1 near
+    gt = [FrameBoxes(ids=np.array([1, 2]), boxes=np.array([B, A]), distance=np.array([50.0, 10.0]),
+                     visible=np.array([False, True]))]
+    seq = Sequence(gt=gt, pred=[FrameBoxes.empty()], gt_tracks={})
+    assert proposal_recall(seq, {0: np.array([A])}, budgets=(1,))["all"] == {1: 1.0}
+    gt = [FrameBoxes(ids=np.array([1, 2]), boxes=np.array([B, A]), distance=np.array([50.0, 10.0]),
+                     visible=np.array([True, True]))]
+    seq = Sequence(gt=gt, pred=[FrameBoxes.empty()], gt_tracks={})
+    assert proposal_recall(seq, {0: np.array([A])}, budgets=(1,), max_distance=30.0)["all"] == {1: 1.0}
+
+
+def test_report_recall_fraction_and_every_line_of_its_text() -> None:
+    from fleetmine.mining.evaluation import TrackingReport
+
+    metrics = {"HOTA": 0.5, "DetA": 0.25, "AssA": 1.0, "DetRe": 0.125, "OWTA": 0.75, "MOTA": -0.5, "IDF1": 0.0625}
+    report = TrackingReport(metrics=metrics, recall={"known": (1, 2)}, proposal_recall={"all": {10: 0.5, 20: 0.75}},
+                            frames=3, gt_tracks=2, pred_tracks=1)
+    assert report.recall_of("known") == 0.5
+    assert str(report).splitlines() == [
+        "frames 3, GT tracks 2, predicted tracks 1",
+        "HOTA 0.500  DetA 0.250  AssA 1.000  DetRe 0.125  OWTA 0.750  MOTA -0.500  IDF1 0.062",
+        "track recall known            1/2    = 0.500",
+        "proposal recall all     @10: 0.500  @20: 0.750",
+    ]
+    empty = FrameBoxes.empty()
+    assert len(empty.ids) == 0 and empty.visible is not None and empty.visible.dtype == bool and len(empty.visible) == 0
