@@ -237,3 +237,128 @@ def test_forward_and_static_hypotheses_and_the_height_check() -> None:
     assert _link_cost(parked, after, {}, MergeConfig(link_static=False)) is None
     # heights 1.5 vs 2.4 m: ratio 1.6 > link_size_ratio 1.5
     assert _link_cost(a, mined({f: (0.0, 10.0 + 0.2 * f) for f in range(16, 26)}, height=2.4), {}, config) is None
+
+
+def _reference_link_cost(a, b, poses, config: MergeConfig):
+    """"B continues A" written out from the merging module's docstring, independently of its code:
+    world positions through the frame poses, least-squares velocities (np.polyfit), the three
+    hypotheses (A forward, B backward, A standing still) judged in the observing camera's frame."""
+    n = config.link_velocity_frames
+    fa, fb = sorted(a.frames)[-n:], sorted(b.frames)[:n]
+    ha = np.median([a.frames[f].extent[1] for f in fa[-5:]])
+    hb = np.median([b.frames[f].extent[1] for f in fb[:5]])
+    if not (1 / config.link_size_ratio <= max(ha, 1e-3) / max(hb, 1e-3) <= config.link_size_ratio):
+        return None
+    wa, wb = np.median([a.frames[f].extent for f in fa[-5:]], axis=0), np.median([b.frames[f].extent for f in fb[:5]], axis=0)
+    s_lat, s_dep = config.link_extent_slack * max(wa[0], wb[0]), config.link_extent_slack * max(wa[2], wb[2])
+
+    def world(track, f):
+        pose = poses.get(f, np.eye(4))
+        return (pose @ np.append(track.frames[f].position, 1.0))[:3]
+
+    def velocity(track, frames):
+        t = np.array([track.frames[f].timestamp_ns for f in frames]) / 1e9
+        if len(set(t)) < 2:
+            return np.zeros(3)
+        pts = np.array([world(track, f) for f in frames])
+        return np.array([np.polyfit(t - t[0], pts[:, k], 1)[0] for k in range(3)])
+
+    def cost(pred_world, track, f):
+        cam = np.linalg.inv(poses.get(f, np.eye(4))) @ np.append(pred_world, 1.0)
+        obs = track.frames[f].position
+        z = max(obs[2], 0.0)
+        lat = config.link_lateral_m[0] + config.link_lateral_m[1] * z + s_lat
+        dep = config.link_depth_m[0] + config.link_depth_m[1] * z ** 2 + s_dep
+        return max(abs(cam[0] - obs[0]) / lat, abs(cam[2] - obs[2]) / dep)
+
+    gap = (b.frames[fb[0]].timestamp_ns - a.frames[fa[-1]].timestamp_ns) / 1e9
+    options = [cost(world(a, fa[-1]) + velocity(a, fa) * gap, b, fb[0]),
+               cost(world(b, fb[0]) - velocity(b, fb) * gap, a, fa[-1])]
+    if config.link_static:
+        options.append(cost(world(a, fa[-1]), b, fb[0]))
+    best = min(options)
+    return best if best <= 1.0 else None
+
+
+def _random_pair(rng: np.random.Generator):
+    """Tracks A (frames 0..k) and B (after a gap) of one object seen from a turning, moving camera,
+    with noisy positions and sizes; the poses of every frame."""
+    from fleetmine.mining.merging import MinedTrack
+
+    len_a, gap, len_b = int(rng.integers(2, 14)), int(rng.integers(1, 13)), int(rng.integers(2, 14))
+    frames = list(range(len_a)) + list(range(len_a + gap, len_a + gap + len_b))
+    start, vel = np.array([rng.uniform(-6, 6), 1.0, rng.uniform(6, 45)]), np.array([rng.normal(0, 2), 0.0, rng.normal(0, 4)])
+    size = np.array([rng.uniform(0.4, 2.5), rng.uniform(0.5, 2.5), rng.uniform(0.3, 5.0)])
+    poses, states = {}, {}
+    for f in frames:
+        yaw, t = 0.02 * f * rng.normal(), 0.1 * f
+        c, s = np.cos(yaw), np.sin(yaw)
+        pose = np.eye(4)
+        pose[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        pose[:3, 3] = [0.3 * t * rng.normal(), 0.0, rng.uniform(0, 1.5) * t]
+        poses[f] = pose
+        world = start + vel * t + rng.normal(0, 0.6, 3) * [1, 0, 1]
+        camera = np.linalg.inv(pose) @ np.append(world, 1.0)
+        states[f] = TrackletFrame(frame=f, timestamp_ns=f * 100_000_000, mask=box_mask(10), obs=0, position=camera[:3],
+                                  extent=size * rng.uniform(0.75, 1.35, 3))
+
+    def track(fs):
+        return MinedTrack(id=0, frames={f: states[f] for f in fs}, members=(fs[0],), posterior=None, score=1.0)
+    return track(frames[:len_a]), track(frames[len_a:]), poses
+
+
+@pytest.mark.parametrize("static", [True, False])
+def test_link_cost_agrees_with_the_written_out_definition(static: bool) -> None:
+    from fleetmine.mining.merging import _link_cost
+
+    rng = np.random.default_rng(11)
+    config = MergeConfig(link_static=static)
+    linked = refused = 0
+    for _ in range(300):
+        a, b, poses = _random_pair(rng)
+        if rng.random() < 0.2:
+            poses = {}
+        expected = _reference_link_cost(a, b, poses, config)
+        got = _link_cost(a, b, poses, config)
+        if expected is None:
+            assert got is None
+            refused += 1
+        else:
+            assert got == pytest.approx(expected, rel=1e-6, abs=1e-9)
+            linked += 1
+    assert linked >= 50 and refused >= 50  # both outcomes are exercised
+
+
+def test_velocity_edge_cases() -> None:
+    from fleetmine.mining.merging import _velocity
+
+    assert _velocity(np.array([1.0]), np.zeros((1, 3))).tolist() == [0.0, 0.0, 0.0]
+    assert _velocity(np.array([1.0, 1.0]), np.array([[0.0, 0, 0], [1.0, 0, 0]])).tolist() == [0.0, 0.0, 0.0]
+    assert _velocity(np.array([0.0, 0.5]), np.array([[0.0, 0, 1], [1.0, 0, 2]])) == pytest.approx([2.0, 0.0, 2.0])
+
+
+def test_gate_cost_near_the_camera_and_with_depth_slack() -> None:
+    from fleetmine.mining.merging import _gate_cost
+
+    config = MergeConfig()
+    # z = 0.5: lateral 0.51 m, depth 1.001 m; 0.2 m aside
+    assert _gate_cost(np.array([0.2, 1.0, 0.5]), np.array([0.0, 1.0, 0.5]), None, config) == pytest.approx(0.2 / 0.51)
+    # behind the camera (z < 0) the gates are those at z = 0
+    assert _gate_cost(np.array([0.25, 1.0, -1.0]), np.array([0.0, 1.0, -1.0]), None, config) == pytest.approx(0.5)
+    # z = 10, 0.35 m aside: lateral gate 0.7 m; 1.5 m deep with 0.6 m depth slack: depth gate 2.0 m
+    assert _gate_cost(np.array([0.35, 1.0, 11.5]), np.array([0.0, 1.0, 10.0]), None, config,
+                      (0.0, 0.6)) == pytest.approx(max(0.5, 1.5 / 2.0))
+    # gates that collapse to zero do not divide by zero
+    zero = MergeConfig(link_lateral_m=(0.0, 0.0), link_depth_m=(0.0, 0.0))
+    assert _gate_cost(np.array([0.0, 1.0, 5.0]), np.array([0.0, 1.0, 5.0]), None, zero) == 0.0
+    assert _gate_cost(np.array([1e-7, 1.0, 5.0]), np.array([0.0, 1.0, 5.0]), None, zero) == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize(("ha", "hb", "linked"), [(1.5, 1.0, True), (1.0, 1.5, True), (1.51, 1.0, False),
+                                                  (0.5, 0.9, False), (0.9, 0.5, False), (0.5, 0.7, True)])
+def test_height_ratio_bounds(ha: float, hb: float, linked: bool) -> None:
+    from fleetmine.mining.merging import _link_cost
+
+    a = mined({f: (0.0, 10.0) for f in range(0, 10)}, height=ha)
+    b = mined({f: (0.0, 10.0) for f in range(12, 22)}, height=hb)
+    assert (_link_cost(a, b, {}, MergeConfig()) is not None) is linked

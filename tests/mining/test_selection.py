@@ -69,3 +69,13 @@ def test_rejects_bad_input() -> None:
         multi_branch_search(np.zeros((2, 3)), (1,))
     with pytest.raises(MiningError):
         brute_force(np.zeros((17, 17)))
+
+
+@pytest.mark.parametrize(("n", "branching"), [
+    (1, (50, 50, 5, 2, 1, 1)), (49, (50, 50, 5, 2, 1, 1)), (50, (70, 25, 5, 2, 1, 1)), (69, (70, 25, 5, 2, 1, 1)),
+    (70, (50, 20, 5, 2, 1, 1)), (99, (50, 20, 5, 2, 1, 1)), (100, (50, 10, 5, 2, 1, 1)), (249, (50, 10, 5, 2, 1, 1)),
+    (250, (50, 5, 5, 2, 1, 1)), (900, (50, 5, 5, 2, 1, 1)),
+])
+def test_camot_branching_table(n: int, branching: tuple[int, ...]) -> None:
+    # CAMOT's size-dependent branching factors (tracking.md 2.7)
+    assert camot_branching(n) == branching
