@@ -27,7 +27,6 @@ bench: $(STAMP)
 
 # Mutation testing of the modules the figures rest on (tools/mutation.py; slow: not in `make test`).
 mutation: $(STAMP)
-	$(BIN)/pip install --quiet '.[mutation]' --no-deps 2>/dev/null || true
 	$(BIN)/pip install --quiet 'mutmut==3.8.1'
 	$(BIN)/python tools/listed_mutations.py
 	$(BIN)/python tools/mutation.py
