@@ -14,6 +14,7 @@ __all__ = [
     "FleetmineError",
     "IngestError",
     "MiningError",
+    "ReportError",
     "SamplesError",
 ]
 
@@ -48,3 +49,7 @@ class AdaptationError(FleetmineError):
 
 class FleetError(FleetmineError):
     """The worker pool, ledger, blob store or transport failed (fleetmine.fleet)."""
+
+
+class ReportError(FleetmineError):
+    """A report or viewer layout cannot be made from the given outputs (fleetmine.report)."""

@@ -29,6 +29,7 @@ from fleetmine.mining.collection import write_collection
 from fleetmine.mining.config import MiningConfig, load_config
 from fleetmine.mining.records import build_records
 from fleetmine.mining.session import MiningSession, SessionResult, Statistics
+from fleetmine.mining.summary import write_summary
 from fleetmine.mining.types import FrameData, Observation
 from fleetmine.mining.writeback import write_sidecar
 
@@ -268,7 +269,8 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
                    config: MiningConfig | None = None, progress: ProgressCallback | None = None,
                    camera: str | None = None, overwrite: bool = False, keep_proposals: bool = False) -> MiningResult:
     """Mine one unified MCAP recording into ``out_dir``: ``<recording>.tracks.mcap`` and the
-    collection rows under ``out_dir/collection`` (partition ``recording=<file stem>``)."""
+    collection rows under ``out_dir/collection`` (partition ``recording=<file stem>``), and the
+    run's counts and timings in ``<recording>.mining.json`` (``fleetmine.mining.summary``)."""
     path = Path(mcap_path)
     if not path.is_file():
         raise FileNotFoundError(f"recording {str(path)!r} does not exist")
@@ -295,7 +297,9 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
             stream.close()
     seconds, cpu_seconds = dict(result.seconds), dict(result.cpu_seconds)
     seconds["total"], cpu_seconds["total"] = time.perf_counter() - start, time.process_time() - cpu
-    return MiningResult(sidecar=result.sidecar, collection=result.collection, recording=result.recording,
+    final = MiningResult(sidecar=result.sidecar, collection=result.collection, recording=result.recording,
                         statistics=result.statistics, seconds=seconds, config_digest=result.config_digest,
                         classes=result.classes, sensors=dataclasses.replace(setup, egomotion=egomotion[0] if egomotion else ""),
                         proposal_boxes=result.proposal_boxes, cpu_seconds=cpu_seconds, overlapped=result.overlapped)
+    write_summary(final, out_dir, source=str(path))
+    return final
