@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "fleetmine.ingest.cli",    # ingest ...
     "fleetmine.mining.cli",    # mine, merge, eval
     "fleetmine.fleet.cli",     # upload, worker, status, pool
+    "fleetmine.report.cli",    # report, layout
     "fleetmine.demo",          # demo
 )
 

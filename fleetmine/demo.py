@@ -1,7 +1,8 @@
 """``fleetmine demo``: one seeded synthetic drive pushed through every stage, outputs printed.
 
 samples (KITTI Raw tree + ground truth) -> ingest (unified MCAP) -> check -> mine (sidecar MCAP,
-Parquet collection, Table-1 statistics) -> evaluate against the ground truth.
+Parquet collection, Table-1 statistics) -> evaluate against the ground truth -> the HTML report
+(``fleetmine report``) of the whole output folder, whose path ends the run.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from rich.console import Console
 from rich.table import Table
 
 from fleetmine.core.check import validate
+from fleetmine.core.terminal import no_cut
 
 
-_DEMO_OUTPUTS = ("kitti_raw", "ground_truth", "drive.mcap", "mined")
+_DEMO_OUTPUTS = ("kitti_raw", "ground_truth", "drive.mcap", "mined", "report.html", "layout.json")
 
 
 def _clear_previous_run(out: Path) -> None:
@@ -67,32 +69,56 @@ def demo(
     problems = [p for p in validate(mcap_path) if p.severity == "error"]
     console.print("[green]contract holds[/green]" if not problems else "\n".join(map(str, problems)))
 
-    _run_mining(console, mcap_path, out, gt_dir, outputs)
+    mining_s = _run_mining(console, mcap_path, out, gt_dir, outputs)
+    report = _write_report(console, out, mcap_path, outputs)
 
     table = Table("output", "path")
     for name, path in outputs:
-        table.add_row(name, str(path))
+        table.add_row(name, str(path), overflow="fold")
     console.rule("[bold]outputs")
-    console.print(table)
-    console.print("Open the MCAP and its .tracks.mcap sidecar together in Foxglove to see the tracks.")
+    console.print(no_cut(table))
+    console.print("Open the MCAP and its .tracks.mcap sidecar together in Foxglove to see the tracks "
+                  "(layout.json arranges the panels: Layouts -> Import from file).")
+    if report is not None:
+        from fleetmine.report.cli import print_report_path
+
+        console.rule("[bold]report")
+        print_report_path(console, report, reference_s=mining_s)
 
 
-def _run_mining(console: Console, mcap_path: Path, out: Path, gt_dir: Path, outputs: list[tuple[str, Path]]) -> None:
+def _write_report(console: Console, out: Path, mcap_path: Path, outputs: list[tuple[str, Path]]):
+    try:
+        from fleetmine.report import build_report, write_layout
+    except ImportError:
+        return None
+    _step(console, "6. report and Foxglove layout")
+    layout = write_layout(mcap_path, out / "layout.json")
+    report = build_report(out, out / "report.html")
+    outputs += [("Foxglove layout", layout.path), ("HTML report", report.path)]
+    console.print(f"sections: {', '.join(report.sections)}", soft_wrap=True)
+    return report
+
+
+def _run_mining(console: Console, mcap_path: Path, out: Path, gt_dir: Path,
+                outputs: list[tuple[str, Path]]) -> float | None:
+    """Mine and evaluate; the mining seconds (None when the mining stage is not installed)."""
     try:
         from fleetmine.mining import mine_recording
     except ImportError:
         console.print("[yellow]mining stage not installed; stopping after ingest[/yellow]")
-        return
+        return None
     t0 = _step(console, "4. mine category-agnostic tracks")
     result = mine_recording(mcap_path, out / "mined")
-    console.print(f"mined in {time.perf_counter() - t0:.1f} s: {result.statistics}")
+    seconds = time.perf_counter() - t0
+    console.print(f"mined in {seconds:.1f} s: {result.statistics}")
     outputs += [("tracks sidecar MCAP", Path(result.sidecar)), ("track collection", Path(result.collection))]
     try:
         from fleetmine.mining import evaluate_tracking
     except ImportError:
-        return
+        return seconds
     _step(console, "5. evaluate against the synthetic ground truth")
-    console.print(str(evaluate_tracking(Path(result.sidecar), gt_dir)), markup=False)
+    console.print(str(evaluate_tracking(Path(result.sidecar), gt_dir)), markup=False, soft_wrap=True)
+    return seconds
 
 
 def register(app: typer.Typer) -> None:

@@ -11,6 +11,7 @@ from rich.table import Table
 from fleetmine.core.check import info as mcap_info
 from fleetmine.core.check import validate
 from fleetmine.core.errors import FleetmineError
+from fleetmine.core.terminal import no_cut
 from fleetmine.core.time import format_iso_ns
 
 
@@ -50,11 +51,11 @@ def info(file: Path = typer.Argument(..., exists=True, dir_okay=False, help="An 
     table = Table("topic", "schema", "encoding", "messages", "Hz")
     for ch in summary.channels:
         table.add_row(ch.topic, ch.schema, ch.message_encoding, str(ch.count), f"{ch.count / duration:.2f}")
-    console.print(table)
+    console.print(no_cut(table))
     chunks = Table("compression", "chunks", "compressed MB", "uncompressed MB")
     for name, (n, comp, raw) in sorted(summary.chunks.items()):
         chunks.add_row(name, str(n), f"{comp / 1e6:.2f}", f"{raw / 1e6:.2f}")
-    console.print(chunks)
+    console.print(no_cut(chunks))
     console.print(f"attachments: {', '.join(summary.attachments) or '-'}   metadata: {', '.join(summary.metadata) or '-'}")
 
 

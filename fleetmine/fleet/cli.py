@@ -13,6 +13,7 @@ from pathlib import Path
 import typer
 
 from fleetmine.core.errors import FleetmineError
+from fleetmine.core.terminal import no_cut
 from fleetmine.fleet.ledger import Ledger, open_ledger
 from fleetmine.fleet.pool import run_pool, run_slots, slot_configs, stop_on_signals
 from fleetmine.fleet.status import PoolStatus, collect_status
@@ -178,13 +179,13 @@ def _render(status: PoolStatus) -> None:
         for job in status.running:
             left = (job.lease_until or 0.0) - status.ledger_now
             table.add_row(job.log_id[:16], job.owner or "", str(job.epoch), f"{job.progress:.0%}", f"{left:.1f}")
-        console.print(table)
+        console.print(no_cut(table))
     for title, jobs in (("failed", status.failures), ("retrying", status.retrying)):
         if jobs:
             table = Table("log", "vehicle", "attempts", "error", title=title)
             for job in jobs:
                 table.add_row(job.log_id[:16], job.vehicle, str(job.attempts), job.error or "")
-            console.print(table)
+            console.print(no_cut(table))
 
 
 def status_cmd(

@@ -22,6 +22,7 @@ from rich.progress import (
 from rich.table import Table
 
 from fleetmine.core.errors import FleetmineError
+from fleetmine.core.terminal import no_cut
 from fleetmine.ingest.api import detect_format, ingest_path
 from fleetmine.ingest.base import IngestOptions, IngestSummary
 from fleetmine.ingest.base import Progress as IngestProgress
@@ -115,7 +116,7 @@ def summary_table(summary: IngestSummary) -> Table:
         table.add_row(f"  [dim]not converted: {stream} ({kind})[/dim]", "", "")
     table.caption = (f"duration {summary.duration_ns / 1e9:.3f} s   output {summary.bytes / 1e6:.1f} MB   "
                      f"{summary.seconds:.2f} s wall   {summary.mb_per_s:.1f} MB/s")
-    return table
+    return no_cut(table)
 
 
 @ingest_app.command(_AUTO, hidden=True)

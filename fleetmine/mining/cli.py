@@ -11,6 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from fleetmine.core.errors import FleetmineError
+from fleetmine.core.terminal import no_cut
 
 __all__ = ["register", "statistics_table", "timing_table"]
 
@@ -25,12 +26,12 @@ def _fail(err: Exception) -> typer.Exit:
 
 
 def statistics_table(stats: Any, title: str = "mining statistics (Table 1)") -> Table:
-    """The KTC-style counts as a rich table."""
-    table = Table("frames", "proposals", "tracklets", "selected", "tracks", "known", "unknown", "proposals/track",
+    """The KTC-style counts as a rich table (fits 80 columns; never cuts a value)."""
+    table = Table("frames", "proposals", "tracklets", "selected", "tracks", "known", "unknown", "prop. / track",
                   title=title)
     table.add_row(*(str(getattr(stats, k)) for k in ("frames", "proposals", "tracklets", "selected", "tracks",
                                                      "known", "unknown")), f"{stats.compression:.1f}")
-    return table
+    return no_cut(table)
 
 
 def timing_table(seconds: dict[str, float], frames: int, cpu: dict[str, float] | None = None) -> Table:
@@ -44,7 +45,7 @@ def timing_table(seconds: dict[str, float], frames: int, cpu: dict[str, float] |
         if cpu:
             row.append(f"{1000.0 * cpu[name] / max(frames, 1):.1f}" if name in cpu else "")
         table.add_row(*row)
-    return table
+    return no_cut(table)
 
 
 def _config(config_path: Path | None, proposals: str | None, weights: Path | None, egomotion: str | None = None):
@@ -80,6 +81,8 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
              None, "--egomotion", help="Pose source: auto (/tf, else precise /gps, else visual odometry; the "
              "default), tf, gps, vo or none."),
          overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sidecar."),
+         report: bool = typer.Option(True, "--report/--no-report", help="Write <recording>.report.html beside the "
+                                     "outputs (fleetmine report)."),
          ) -> None:
     """Mine category-agnostic object tracks from a recording; writes <recording>.tracks.mcap and the collection."""
     from fleetmine.mining.pipeline import mine_recording
@@ -100,7 +103,22 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
         console.print(f"sensors    {result.sensors.kind}: {result.sensors.camera}{right}; ego-motion from "
                       f"{EGOMOTION_NAMES.get(result.sensors.egomotion, result.sensors.egomotion)}")
     console.print(f"sidecar    {result.sidecar}\ncollection {result.collection}  (recording={result.recording})\n"
-                  f"{result.frames_per_second:.2f} frames/s overall; config {result.config_digest}")
+                  f"{result.frames_per_second:.2f} frames/s overall; config {result.config_digest}", soft_wrap=True)
+    if report:
+        _write_report(Path(result.sidecar).parent, result)
+
+
+def _write_report(folder: Path, result: Any) -> None:
+    try:
+        from fleetmine.report import build_report
+        from fleetmine.report.cli import print_report_path
+    except ImportError:
+        return
+    try:
+        built = build_report(folder, folder / f"{result.recording}.report.html", recording=result.recording)
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    print_report_path(console, built, reference_s=result.seconds.get("total"))
 
 
 def merge(inputs: list[Path] = typer.Argument(..., help="MCAP files to merge (recording, sidecars)."),
@@ -116,19 +134,25 @@ def merge(inputs: list[Path] = typer.Argument(..., help="MCAP files to merge (re
 
 
 def report_tables(report: Any) -> list[Table]:
-    """The figures of a TrackingReport as rich tables."""
-    metrics = Table(*report.metrics.keys(), title="tracking metrics (class-agnostic, box IoU)")
-    metrics.add_row(*(f"{v:.3f}" if k != "IDSW" else f"{v:.0f}" for k, v in report.metrics.items()))
+    """The figures of a TrackingReport as rich tables that fit 80 columns (the metrics wrapped into
+    rows of four metric/value pairs, never cut)."""
+    per_row = 4
+    metrics = Table(*(["metric", "value"] * per_row), title="tracking metrics (class-agnostic, box IoU)")
+    items = [(k, f"{v:.0f}" if k == "IDSW" else f"{v:.3f}") for k, v in report.metrics.items()]
+    for start in range(0, len(items), per_row):
+        chunk = items[start:start + per_row]
+        chunk += [("", "")] * (per_row - len(chunk))
+        metrics.add_row(*(cell for pair in chunk for cell in pair))
     recall = Table("group", "recalled", "eligible", "recall", title="track recall (IoU >= 0.5, >= 50 % of >= 5 frames)")
     for group, (hit, total) in report.recall.items():
         recall.add_row(group, str(hit), str(total), f"{report.recall_of(group):.3f}")
-    tables = [metrics, recall]
+    tables = [no_cut(metrics), no_cut(recall)]
     if report.proposal_recall:
         budgets = next(iter(report.proposal_recall.values())).keys()
         prop = Table("group", *(f"@{b}" for b in budgets), title="proposal recall (IoU >= 0.5) vs proposals per frame")
         for group, values in report.proposal_recall.items():
             prop.add_row(group, *(f"{v:.3f}" for v in values.values()))
-        tables.append(prop)
+        tables.append(no_cut(prop))
     return tables
 
 

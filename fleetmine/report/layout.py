@@ -49,18 +49,20 @@ def find_sidecar(recording: Path) -> Path | None:
 
 
 def _topics(paths: Iterable[Path]) -> tuple[dict[str, str], str | None]:
+    """The files' channels, and the optical frame of the (first) camera that has tracks."""
     topics: dict[str, str] = {}
-    frame_id = None
+    calibrations = {}
     for path in paths:
         try:
             with RecordingReader(path) as reader:
                 topics.update(reader.topics())
-                if frame_id is None:
-                    frame_id = next(iter(reader.calibrations().values()), None)
-                    frame_id = frame_id.frame_id if frame_id is not None else None
+                calibrations.update(reader.calibrations())
         except ContractError as err:
             raise ReportError(str(err)) from err
-    return topics, frame_id
+    annotated = sorted(cam for t in topics if t.endswith("/tracks") and (cam := c.camera_of(t)))
+    chosen = next((calibrations[cam] for cam in annotated if cam in calibrations), None)
+    chosen = chosen or next(iter(calibrations.values()), None)
+    return topics, chosen.frame_id if chosen is not None else None
 
 
 def _split(items: list[str], direction: str) -> str | dict:
@@ -90,7 +92,7 @@ def foxglove_layout(topics: Mapping[str, str], *, follow_frame: str | None = Non
         images.append(pid)
     bottom = []
     if c.TRACKS_SCENE in topics or c.TF in topics:
-        scene_topics = {t: {"visible": True} for t in (c.TRACKS_SCENE,) if t in topics}
+        scene_topics = {t: {"visible": True} for t in (c.TRACKS_SCENE, c.TF, c.TF_STATIC) if t in topics}
         three = {"topics": scene_topics, "followMode": "follow-pose", "scene": {"transforms": {"showLabel": False}},
                  "cameraState": {"distance": 40, "perspective": True, "phi": 55, "thetaOffset": 0,
                                  "targetOffset": [0, 0, 0]}}

@@ -14,7 +14,6 @@ __all__ = ["EGOMOTION_NAMES", "collection_section", "mining_section", "recording
 
 EGOMOTION_NAMES = {"tf": "/tf transforms", "gps": "/gps fixes", "vo": "stereo visual odometry",
                    "none": "none (identity poses)"}
-DISTANCE_BINS = (0, 5, 10, 15, 20, 25, 30, 40, 50, 70)
 
 
 def _sensors(data: RunData) -> str:
@@ -93,7 +92,8 @@ def _track_figures(data: RunData) -> list:
     with_dist = [t for t in tracks if math.isfinite(t.distance_m)]
     if with_dist:
         far = max(t.distance_m for t in with_dist)
-        bins_d = [b for b in DISTANCE_BINS if b < far] + [max(far + 1e-6, DISTANCE_BINS[-1])]
+        step = 5.0 if far <= 80 else 10.0
+        bins_d = [step * k for k in range(int(far // step) + 2)]
         figures.append(plots.histogram([], bins=bins_d, caption="distance to the camera (median per track)",
                                        xlabel="metres", groups={"known": [t.distance_m for t in with_dist if t.known],
                                                                 "unknown": [t.distance_m for t in with_dist

@@ -6,6 +6,7 @@ missing. A folder holding only files fleetmine did not write is a ReportError (o
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import logging
 import os
@@ -150,14 +151,17 @@ def _write(path: Path, text: str) -> None:
 
 def build_report(folder: str | os.PathLike[str], out: str | os.PathLike[str] | None = None, *,
                  ground_truth: str | os.PathLike[str] | None = None, ledger: str | None = None,
-                 frames: int = 6) -> ReportResult:
+                 frames: int = 6, recording: str | None = None) -> ReportResult:
     """Write the HTML report of ``folder`` to ``out`` (default ``folder/report.html``).
 
     ``ground_truth`` (a synthetic GT folder or KITTI ``label_02`` file) and ``ledger`` (a fleet
-    ledger URL) override what the folder search finds; ``frames`` is the number of frames drawn.
+    ledger URL) override what the folder search finds; ``frames`` is the number of frames drawn;
+    ``recording`` keeps only that recording's mining output (the others in the folder are left out).
     """
     start = time.perf_counter()
     contents = scan_folder(folder)
+    if recording is not None:
+        contents = dataclasses.replace(contents, runs=tuple(r for r in contents.runs if r.recording == recording))
     if ledger is None and contents.ledgers:
         ledger = f"sqlite:///{contents.ledgers[0].resolve()}"
     if contents.empty and not ledger and contents.others:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import typer
 
+from fleetmine.core.terminal import no_cut
+
 __all__ = ["register"]
 
 
@@ -105,7 +107,7 @@ def make(
     table.add_column("size", justify="right")
     for (label, _), path in zip(sinks, paths, strict=True):
         table.add_row(label, str(path), f"{_size_of(path) / 1e6:.1f} MB")
-    console.print(table)
+    console.print(no_cut(table))
 
 
 @app.command("domains")
@@ -118,7 +120,7 @@ def domains() -> None:
 
     shown = ("ambient", "diffuse", "colour_cast", "fog_density", "noise_sigma", "blur_sigma", "texture_style")
     table = Table(title="domain presets (fleetmine.samples.DOMAINS)")
-    table.add_column("name", no_wrap=True)
+    table.add_column("name")
     names = [f.name for f in fields(Domain)]
     for col in shown:
         if col in names:
@@ -130,7 +132,7 @@ def domains() -> None:
             cells.append(", ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else
                          (f"{v:g}" if isinstance(v, float) else str(v)))
         table.add_row(name, *cells)
-    Console().print(table)
+    Console().print(no_cut(table))
 
 
 def register(root: typer.Typer) -> None:
