@@ -1,0 +1,149 @@
+"""Discovery, adaptation and fleet sections from summaries and a ledger built here, and bad input."""
+
+from __future__ import annotations
+
+import json
+import re
+from html import unescape
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
+from fleetmine.core.errors import ReportError
+from fleetmine.report import build_report
+
+
+def _png(path: Path, seed: int, size: tuple[int, int] = (320, 64)) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    Image.fromarray(rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)).save(path)
+    return path.name
+
+
+def _discovery(folder: Path) -> dict:
+    data = {
+        "fleetmine": "discovery", "version": 1, "collection": "../mined/collection", "embedder": "triplet-small",
+        "method": "hdbscan", "min_cluster_size": 14, "min_samples": 14, "tracks": 120, "clusters": 3, "noise": 20,
+        "outlier_share": 20 / 120, "cluster_sizes": {"0": 50, "1": 30, "2": 20},
+        "cluster_labels": {"0": {"label": "car", "share": 0.9}, "1": {"label": "pedestrian", "share": 0.7}},
+        "evaluation": [{"method": "triplet-hdbscan", "outlier_fraction": f, "ami": 0.4 + f, "homogeneity": 0.6 + f,
+                        "completeness": 0.5, "subset": "all"} for f in (0.0, 0.1, 0.2)],
+        "galleries": {"0": "galleries/cluster_000.png", "1": "galleries/cluster_001.png",
+                      "2": "galleries/cluster_002.png"},
+        "embedding_map": "embedding_map.png", "seconds": {"crops": 1.2, "embed": 3.4, "cluster": 0.5},
+        "a_key_from_the_future": {"ignored": True},
+    }
+    for k in ("0", "1"):  # cluster 2's gallery is missing on purpose
+        _png(folder / data["galleries"][k], int(k))
+    _png(folder / "embedding_map.png", 7, (200, 200))
+    (folder / "discovery.json").write_text(json.dumps(data))
+    return data
+
+
+def _adaptation(folder: Path) -> dict:
+    curve = lambda base: [{"step": s, "ap": {"car": base + s / 1000, "pedestrian": base / 2 + s / 2000},  # noqa: E731
+                           "map": 0.75 * base + s / 1333} for s in (0, 100, 200)]
+    data = {"fleetmine": "adaptation", "version": 1, "classes": ["car", "pedestrian"],
+            "iou": {"car": 0.7, "default": 0.5},
+            "setups": {"source_only": {"description": "no adaptation", "curve": curve(0.3)},
+                       "tracks_subselection": {"description": "mined tracks, anchor subselection", "curve": curve(0.4)}},
+            "plot": "ap_curves.png", "seconds": 42.0}
+    (folder / "adaptation.json").write_text(json.dumps(data))
+    return data
+
+
+def _cells(html: str, caption: str) -> list[list[str]]:
+    start = html.index(f"<caption>{caption}")
+    body = html[start: html.index("</table>", start)]
+    return [[unescape(c) for c in re.findall(r"<td>(.*?)</td>", r, re.S)] for r in re.findall(r"<tr>(.*?)</tr>", body, re.S)
+            if "<td>" in r]
+
+
+def test_discovery_and_adaptation_sections(tmp_path: Path) -> None:
+    disc_dir, adapt_dir = tmp_path / "discovered", tmp_path / "adapted"
+    disc_dir.mkdir()
+    adapt_dir.mkdir()
+    _discovery(disc_dir)
+    _adaptation(adapt_dir)
+    result = build_report(tmp_path)
+    assert {"discovery", "adaptation"} <= set(result.sections)
+    html = result.path.read_text()
+    sizes = _cells(html, "clusters by size")
+    assert [r[:3] for r in sizes] == [["0", "50", "car"], ["1", "30", "pedestrian"], ["2", "20", "-"]]
+    assert any("galleries/cluster_002.png" in m and "not found" in m for m in result.missing)
+    section = html[html.index('id="galleries"'):html.index('id="adaptation"')]
+    assert section.count("<img") == 2 and "cluster 0 · 50 tracks · mostly car" in section
+    evaluation = _cells(html, "clustering quality")
+    assert [r[2] for r in evaluation] == ["0.000", "0.100", "0.200"]
+    ap = {r[0]: r for r in _cells(html, "AP per class")}
+    assert ap["tracks_subselection"][3] == "0.400 → 0.600"  # car AP at steps 0 and 200
+    assert "car: AP vs update steps" in html and "mAP: AP vs update steps" in html
+
+
+def _ledger(tmp_path: Path) -> str:
+    from fleetmine.fleet.ledger import open_ledger
+    from fleetmine.fleet.model import Announcement
+
+    url = f"sqlite:///{tmp_path / 'ledger.db'}"
+    ledger = open_ledger(url)
+    try:
+        for k in range(5):
+            ledger.add_job(Announcement(log_id=f"{k:064x}", uri=f"logs/{k}.mcap", sha256=f"{k:064x}", vehicle="car7"))
+        for k, worker in enumerate(["w1", "w1", "w2", "w2"]):
+            claim = ledger.claim(f"{k:064x}", worker, 30.0)
+            assert claim is not None
+            if k < 3:
+                assert ledger.commit(claim, f"results/{k}")
+            else:
+                assert ledger.fail(claim, "IngestError: '/x/3.mcap' is truncated at byte 17")
+        ledger.heartbeat("w1", "host-a", None, 2)
+    finally:
+        ledger.close()
+    return url
+
+
+def test_fleet_section_from_a_ledger_in_the_folder(tmp_path: Path) -> None:
+    _ledger(tmp_path)
+    result = build_report(tmp_path)
+    assert "fleet" in result.sections
+    html = result.path.read_text()
+    workers = {r[0]: r for r in _cells(html, "per-worker throughput")}
+    assert workers["w1"][1:3] == ["host-a", "2"] and workers["w2"][2] == "1"
+    failures = _cells(html, "failures")
+    assert len(failures) == 1 and "truncated at byte 17" in failures[0][4]
+    assert "3 done" in html and "1 failed" in html and "1 pending" in html
+    assert "jobs by state over time" in html
+
+
+def test_empty_folder_is_a_report_of_what_is_missing(tmp_path: Path) -> None:
+    result = build_report(tmp_path)
+    assert result.sections == ("overview",)
+    assert any("mining output" in m for m in result.missing)
+    assert "Missing here" in result.path.read_text()
+
+
+def test_foreign_folder_is_a_one_line_error(tmp_path: Path) -> None:
+    from fleetmine.cli import app
+
+    (tmp_path / "notes.txt").write_text("not fleetmine's")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "x.json").write_text("{}")
+    with pytest.raises(ReportError, match="holds nothing fleetmine wrote"):
+        build_report(tmp_path)
+    assert not (tmp_path / "report.html").exists()
+    result = CliRunner().invoke(app, ["report", str(tmp_path)], env={"COLUMNS": "200"})
+    assert result.exit_code == 1
+    assert result.output.strip().count("\n") == 0 and result.output.startswith("error:")
+
+
+def test_a_broken_summary_spoils_only_its_section(tmp_path: Path) -> None:
+    (tmp_path / "discovery.json").write_text(json.dumps({"fleetmine": "discovery", "version": 1,
+                                                         "cluster_sizes": {"0": "many"}}))
+    _adaptation(tmp_path)
+    result = build_report(tmp_path)
+    html = result.path.read_text()
+    assert {"discovery", "adaptation"} <= set(result.sections)
+    assert "could not be made" in html[html.index('id="discovery"'):html.index('id="adaptation"')]
