@@ -1,5 +1,7 @@
 """The import DAG of DESIGN.md 1: core imports no stage (and no torch/zenoh/rosbags); a stage
-imports only core, samples and *earlier* stages; samples imports only core."""
+imports only core, samples and *earlier* stages; samples imports only core. ``report`` comes last
+(it reads every stage's outputs); a stage's ``cli.py`` may also import ``fleetmine.report``, so
+that ``fleetmine mine`` (or discover, adapt) can write the report of what it just wrote."""
 
 from __future__ import annotations
 
@@ -9,7 +11,8 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "fleetmine"
-ORDER = ["core", "samples", "ingest", "mining", "discovery", "adaptation", "fleet"]
+ORDER = ["core", "samples", "ingest", "mining", "discovery", "adaptation", "fleet", "report"]
+CLI_MAY_IMPORT = {"report"}
 HEAVY = {"torch", "torchvision", "zenoh", "rosbags"}
 
 
@@ -38,6 +41,8 @@ def _violations(stage_dir: Path, stage: str) -> list[str]:
         for name in _imports(path):
             parts = name.split(".")
             if parts[0] == "fleetmine" and len(parts) > 1 and parts[1] in ORDER and parts[1] not in _allowed(stage):
+                if path.name == "cli.py" and parts[1] in CLI_MAY_IMPORT:
+                    continue
                 found.append(f"{path} imports {name}")
             if stage == "core" and parts[0] in HEAVY:
                 found.append(f"{path} imports {name}")
@@ -66,5 +71,25 @@ def test_core_import_loads_no_heavy_module() -> None:
 
     code = ("import sys, fleetmine.core, fleetmine.core.check, fleetmine.core.collection;"
             "print(','.join(sorted(m for m in %r if m in sys.modules)))" % sorted(HEAVY))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
+
+
+def test_cli_exception_is_only_for_cli_modules(tmp_path: Path) -> None:
+    stage = tmp_path / "mining"
+    stage.mkdir()
+    (stage / "cli.py").write_text("from fleetmine.report import build_report\n")
+    (stage / "pipeline.py").write_text("from fleetmine.report import build_report\n")
+    assert _violations(stage, "mining") == [f"{stage / 'pipeline.py'} imports fleetmine.report"]
+
+
+def test_report_import_loads_no_heavy_module() -> None:
+    """fleetmine.report reads outputs: importing it loads neither torch nor the plotting stack."""
+    import subprocess
+    import sys
+
+    heavy = sorted(HEAVY | {"matplotlib", "jinja2", "trackeval"})
+    code = ("import sys, fleetmine.report, fleetmine.report.cli;"
+            "print(','.join(sorted(m for m in %r if m in sys.modules)))" % heavy)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""

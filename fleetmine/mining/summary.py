@@ -47,7 +47,7 @@ def write_summary(result: MiningResult, out_dir: str | os.PathLike[str], *, sour
     final = summary_path(out, result.recording)
     tmp = final.with_name(f".{final.name}.partial-{os.getpid()}")
     try:
-        tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
+        tmp.write_text(json.dumps(data, indent=1))  # key order kept: stages in pipeline order
         os.replace(tmp, final)
     finally:
         tmp.unlink(missing_ok=True)

@@ -16,7 +16,9 @@ KNOWN_COLOR, UNKNOWN_COLOR = "#2563eb", "#f97316"
 def _figure(width: float = 5.4, height: float = 3.1):
     from matplotlib.figure import Figure as MplFigure
 
-    fig = MplFigure(figsize=(width, height), dpi=110, layout="constrained")
+    # fixed margins: a layout engine (constrained / tight) would draw every figure twice
+    fig = MplFigure(figsize=(width, height), dpi=110)
+    fig.subplots_adjust(left=0.12, right=0.98, top=0.96, bottom=0.2)
     ax = fig.add_subplot()
     ax.spines[["top", "right"]].set_visible(False)
     ax.grid(axis="y", color="#e5e7eb", linewidth=0.8)
@@ -30,7 +32,7 @@ def render(fig, caption: str, alt: str, *, wide: bool = False) -> Figure:
 
     FigureCanvasAgg(fig)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png")
+    fig.savefig(buf, format="png", pil_kwargs={"compress_level": 3})
     return Figure(caption=caption, src=data_uri(buf.getvalue(), "image/png"), alt=alt, wide=wide)
 
 
@@ -50,16 +52,20 @@ def bars(labels: Sequence[str], values: Sequence[float], *, caption: str, ylabel
 def histogram(values: Sequence[float], *, bins: Sequence[float] | int, caption: str, xlabel: str,
               groups: Mapping[str, Sequence[float]] | None = None) -> Figure:
     """A histogram of ``values`` (or, with ``groups``, stacked per group)."""
+    import numpy as np
+
     fig, ax = _figure()
+    # np.histogram + stairs: one filled outline per group (ax.hist draws a patch per bin, ~5x slower)
+    named = groups or {"": values}
+    base = None
+    for i, (name, vals) in enumerate(named.items()):
+        counts, edges = np.histogram(np.asarray(list(vals), dtype=float), bins=bins)
+        bottom = np.zeros(len(counts)) if base is None else base
+        color = KNOWN_COLOR if name == "known" else UNKNOWN_COLOR if name == "unknown" else PALETTE[i % len(PALETTE)]
+        ax.stairs(bottom + counts, edges, baseline=bottom, fill=True, color=color, label=name or None)
+        base = bottom + counts
     if groups:
-        names = list(groups)
-        colors = [KNOWN_COLOR if n == "known" else UNKNOWN_COLOR if n == "unknown" else PALETTE[i % len(PALETTE)]
-                  for i, n in enumerate(names)]
-        ax.hist([list(groups[n]) for n in names], bins=bins, stacked=True, label=names, color=colors,
-                edgecolor="white")
         ax.legend(frameon=False)
-    else:
-        ax.hist(list(values), bins=bins, color=PALETTE[0], edgecolor="white")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("tracks")
     return render(fig, caption, f"histogram: {caption}")
