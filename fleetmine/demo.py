@@ -74,7 +74,7 @@ def demo(
 
     table = Table("output", "path")
     for name, path in outputs:
-        table.add_row(name, str(path), overflow="fold")
+        table.add_row(name, str(path))
     console.rule("[bold]outputs")
     console.print(no_cut(table))
     console.print("Open the MCAP and its .tracks.mcap sidecar together in Foxglove to see the tracks "
@@ -117,7 +117,7 @@ def _run_mining(console: Console, mcap_path: Path, out: Path, gt_dir: Path,
     except ImportError:
         return seconds
     _step(console, "5. evaluate against the synthetic ground truth")
-    console.print(str(evaluate_tracking(Path(result.sidecar), gt_dir)), markup=False, soft_wrap=True)
+    console.print(str(evaluate_tracking(Path(result.sidecar), gt_dir)), markup=False)
     return seconds
 
 

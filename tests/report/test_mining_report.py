@@ -100,3 +100,21 @@ def test_one_recording_of_many(mined_drive, tmp_path: Path) -> None:
 def test_frame_count(mined_drive, tmp_path: Path, frames: int) -> None:
     html = build_report(mined_drive.mined, tmp_path / "r.html", frames=frames).path.read_text()
     assert len(re.findall(r'data:image/jpeg;base64,', html)) == frames
+
+
+@pytest.mark.slow
+def test_demo_ends_with_the_report(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from fleetmine.cli import app
+
+    out = tmp_path / "demo"
+    result = CliRunner().invoke(app, ["demo", "-o", str(out), "--frames", "8", "--seed", "2"], env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    last = [line for line in result.output.splitlines() if line.strip()][-1]
+    assert last.startswith("report ") and str(out / "report.html") in last and "% of mining's" in last
+    html = (out / "report.html").read_text()
+    for section in ("overview", "recording-drive", "mining-drive", "evaluation-drive"):
+        assert f'id="{section}"' in html
+    assert (out / "layout.json").is_file() and (out / "mined" / "drive.mining.json").is_file()
+    assert "…" not in result.output
