@@ -4,13 +4,14 @@ A folder may hold any mix of: unified recordings (``*.mcap``), tracks sidecars
 (``*.tracks.mcap``), mining summaries (``*.mining.json``), track collections (a folder with
 ``tracks/``, ``observations/`` or ``statistics/`` partitions), a synthetic ground-truth folder or
 KITTI ``label_02`` file, ``discovery.json``, ``adaptation.json`` and a fleet ledger (an SQLite file
-with the ``fleet_jobs`` table). The search goes ``MAX_DEPTH`` folders down.
+with the ``fleet_jobs`` table). The search goes ``MAX_DEPTH`` folders down (a fleet store's ``results/<sha>/<processor>/``).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ from fleetmine.core.errors import ReportError
 
 __all__ = ["MAX_DEPTH", "FolderContents", "MiningRun", "scan_folder"]
 
-MAX_DEPTH = 3
+MAX_DEPTH = 4
 _COLLECTION_TABLES = ("tracks", "observations", "statistics")
 _SIDE = ".tracks.mcap"
 
@@ -29,10 +30,20 @@ class MiningRun:
     """One mined recording: its id and the files found for it (None where absent)."""
 
     recording: str
+    label: str = ""  # unique within the folder: the id, or <folder>/<id> where ids repeat
     sidecar: Path | None = None
     summary: Path | None = None
     source: Path | None = None  # the recording MCAP the sidecar annotates
     collection: Path | None = None
+
+    @property
+    def name(self) -> str:
+        return self.label or self.recording
+
+    @property
+    def slug(self) -> str:
+        """The name as an HTML id."""
+        return re.sub(r"[^A-Za-z0-9_.\-]", "-", self.name)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -109,6 +120,7 @@ def _sidecar_source(sidecar: Path) -> Path | None:
         meta = {}
     candidates = [Path(meta["source_recording"])] if meta.get("source_recording") else []
     candidates += [sidecar.with_name(f"{stem}.mcap"), sidecar.parent.parent / f"{stem}.mcap"]
+    candidates += [up / "logs" / f"{stem}.mcap" for up in list(sidecar.parents)[1:4]]  # a fleet store
     for path in candidates:
         full = path if path.is_absolute() else sidecar.parent / path
         if full.is_file():
@@ -124,21 +136,26 @@ def _summary_field(summary: Path, key: str) -> str | None:
     return value if isinstance(value, str) else None
 
 
-def _runs(sidecars: list[Path], summaries: list[Path], collections: list[Path]) -> tuple[MiningRun, ...]:
-    ids = sorted({p.name[: -len(_SIDE)] for p in sidecars} | {p.name[: -len(".mining.json")] for p in summaries})
+def _runs(root: Path, sidecars: list[Path], summaries: list[Path], collections: list[Path]) -> tuple[MiningRun, ...]:
+    """One run per (folder, recording id): a fleet store holds many ``results/<sha>/...`` folders,
+    each perhaps with the same id (``recording``); their labels then carry the folder."""
+    keys = sorted({(p.parent, p.name[: -len(_SIDE)]) for p in sidecars}
+                  | {(p.parent, p.name[: -len(".mining.json")]) for p in summaries})
+    ids = [rec for _, rec in keys]
     runs = []
-    for rec in ids:
-        sidecar = next((p for p in sidecars if p.name == f"{rec}{_SIDE}"), None)
-        summary = next((p for p in summaries if p.name == f"{rec}.mining.json"), None)
-        home = (sidecar or summary).parent  # type: ignore[union-attr]
-        collection = next((c for c in collections if (c / "tracks" / f"recording={rec}").is_dir()
-                           or (c / "statistics" / f"recording={rec}").is_dir()), None)
+    for home, rec in keys:
+        sidecar = next((p for p in sidecars if p.parent == home and p.name == f"{rec}{_SIDE}"), None)
+        summary = next((p for p in summaries if p.parent == home and p.name == f"{rec}.mining.json"), None)
+        local = home / "collection"
+        collection = local if _is_collection(local) else next(
+            (c for c in collections if (c / "tracks" / f"recording={rec}").is_dir()
+             or (c / "statistics" / f"recording={rec}").is_dir()), None)
         source = _sidecar_source(sidecar) if sidecar is not None else None
         if source is None and summary is not None and (src := _summary_field(summary, "source")):
             source = Path(src) if Path(src).is_file() else None
-        runs.append(MiningRun(recording=rec, sidecar=sidecar, summary=summary, source=source,
-                              collection=collection if collection is not None else
-                              (home / "collection" if _is_collection(home / "collection") else None)))
+        label = rec if ids.count(rec) == 1 else f"{home.relative_to(root).as_posix()}/{rec}"
+        runs.append(MiningRun(recording=rec, label=label, sidecar=sidecar, summary=summary, source=source,
+                              collection=collection))
     return tuple(runs)
 
 
@@ -167,7 +184,7 @@ def scan_folder(root: str | os.PathLike[str]) -> FolderContents:
     ground_truth = _ground_truth(plain)
     known = {*sidecars, *summaries, *ledgers, *recordings, discovery, adaptation}
     others = sum(1 for p in plain if p not in known and not _inside(p, collections, ground_truth))
-    return FolderContents(root=root, runs=_runs(sidecars, summaries, collections), recordings=recordings,
+    return FolderContents(root=root, runs=_runs(root, sidecars, summaries, collections), recordings=recordings,
                           collections=tuple(collections), ground_truth=ground_truth, discovery=discovery,
                           adaptation=adaptation, ledgers=ledgers, others=others)
 

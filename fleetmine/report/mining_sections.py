@@ -26,7 +26,7 @@ def _sensors(data: RunData) -> str:
 
 def recording_section(data: RunData, *, frames: int = 6) -> Section:
     run, rec = data.run, data.recording
-    facts: list[tuple[str, str]] = [("recording id", run.recording)]
+    facts: list[tuple[str, str]] = [("recording id", run.name)]
     missing: list[str] = []
     figures = []
     if rec is not None:
@@ -50,7 +50,7 @@ def recording_section(data: RunData, *, frames: int = 6) -> Section:
         figures = frame_strip(read_shots(rec.path, run.sidecar, camera=camera, count=frames))
     elif run.sidecar is None:
         missing.append(f"{run.recording}.tracks.mcap: the frames with tracks drawn")
-    return Section(id=f"recording-{run.recording}", title=f"Recording {run.recording}", facts=tuple(facts),
+    return Section(id=f"recording-{run.slug}", title=f"Recording {run.name}", facts=tuple(facts),
                    figures=tuple(figures), missing=tuple(missing),
                    intro="Frames spread over the drive, each the busiest of its stretch; outlines, labels and "
                          "colours as the sidecar's /<cam>/tracks channel draws them in Foxglove." if figures else "")
@@ -126,7 +126,7 @@ def mining_section(data: RunData) -> Section:
         missing.append("the collection and the sidecar: no track statistics")
     else:
         facts.append(("tracks", "0"))
-    return Section(id=f"mining-{run.recording}", title=f"Mining {run.recording}", facts=tuple(facts),
+    return Section(id=f"mining-{run.slug}", title=f"Mining {run.name}", facts=tuple(facts),
                    tables=tuple(tables), figures=tuple(figures), missing=tuple(missing), notes=data.problems)
 
 

@@ -42,7 +42,7 @@ def _overview(contents: FolderContents, ledger: str | None, gt: Path | None) -> 
     for run in contents.runs:
         parts = [name for name, p in (("sidecar", run.sidecar), ("summary", run.summary),
                                       ("collection", run.collection), ("recording", run.source)) if p is not None]
-        held.append((f"mined {run.recording}", ", ".join(parts)))
+        held.append((f"mined {run.name}", ", ".join(parts)))
     if contents.recordings:
         held.append(("recordings", ", ".join(p.name for p in contents.recordings[:6])
                      + (" …" if len(contents.recordings) > 6 else "")))
@@ -82,15 +82,15 @@ def _mining_sections(contents: FolderContents, gt: Path | None, frames: int) -> 
     sections = []
     for run in contents.runs[:MAX_RUNS]:
         data = load_run(run)
-        sections.append(_safe(lambda d=data: recording_section(d, frames=frames), f"recording-{run.recording}",
-                              f"Recording {run.recording}"))
-        sections.append(_safe(lambda d=data: mining_section(d), f"mining-{run.recording}", f"Mining {run.recording}"))
+        sections.append(_safe(lambda d=data: recording_section(d, frames=frames), f"recording-{run.slug}",
+                              f"Recording {run.name}"))
+        sections.append(_safe(lambda d=data: mining_section(d), f"mining-{run.slug}", f"Mining {run.name}"))
         pred = run.sidecar or run.collection
         if gt is not None and pred is not None:
             rec = run.recording if pred == run.collection else None
             sections.append(_safe(lambda p=pred, r=rec: evaluation_section(p, gt, recording=r,
-                                                                           section_id=f"evaluation-{run.recording}"),
-                                  f"evaluation-{run.recording}", "Evaluation against ground truth"))
+                                                                           section_id=f"evaluation-{run.slug}"),
+                                  f"evaluation-{run.slug}", "Evaluation against ground truth"))
     return sections
 
 

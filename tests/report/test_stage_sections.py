@@ -147,3 +147,24 @@ def test_a_broken_summary_spoils_only_its_section(tmp_path: Path) -> None:
     html = result.path.read_text()
     assert {"discovery", "adaptation"} <= set(result.sections)
     assert "could not be made" in html[html.index('id="discovery"'):html.index('id="adaptation"')]
+
+
+def test_fleet_store_results_with_repeated_ids(mined_drive, tmp_path: Path) -> None:
+    """A fleet folder: ledger + store/results/<sha>/mine-x/ folders that all name their recording
+    ``recording``; each run gets its own sections (and its frames)."""
+    import shutil
+
+    _ledger(tmp_path)
+    for sha in ("aa11", "bb22"):
+        res = tmp_path / "store" / "results" / sha / "mine-0.1.0"
+        res.mkdir(parents=True)
+        for suffix in (".tracks.mcap", ".mining.json"):
+            shutil.copy(mined_drive.mined / f"drive{suffix}", res / f"recording{suffix}")
+    (tmp_path / "store" / "logs").mkdir()
+    shutil.copy(mined_drive.recording, tmp_path / "store" / "logs" / "recording.mcap")
+    result = build_report(tmp_path)
+    mining = [s for s in result.sections if s.startswith("mining-")]
+    assert mining == ["mining-store-results-aa11-mine-0.1.0-recording", "mining-store-results-bb22-mine-0.1.0-recording"]
+    assert "fleet" in result.sections
+    html = result.path.read_text()
+    assert html.count('data:image/jpeg;base64,') == 12  # the frames of both runs
