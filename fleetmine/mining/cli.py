@@ -25,12 +25,22 @@ def _fail(err: Exception) -> typer.Exit:
     return typer.Exit(code=1)
 
 
-def statistics_table(stats: Any, title: str = "mining statistics (Table 1)") -> Table:
-    """The KTC-style counts as a rich table (fits 80 columns; never cuts a value)."""
-    table = Table("frames", "proposals", "tracklets", "selected", "tracks", "known", "unknown", "prop. / track",
-                  title=title)
-    table.add_row(*(str(getattr(stats, k)) for k in ("frames", "proposals", "tracklets", "selected", "tracks",
-                                                     "known", "unknown")), f"{stats.compression:.1f}")
+TABLE1_COLUMNS = ("frames", "proposals", "tracklets", "selected", "tracks", "known", "unknown")
+
+
+def statistics_table(stats: Any, title: str = "mining statistics (Table 1)", *, transpose: bool = False) -> Table:
+    """The KTC-style counts as a rich table: one row (the paper's layout, 90 columns wide) or, with
+    ``transpose``, one count per row (fits 80 columns); values are never cut."""
+    values = [str(getattr(stats, k)) for k in TABLE1_COLUMNS] + [f"{stats.compression:.1f}"]
+    names = [*TABLE1_COLUMNS, "proposals / track"]
+    if transpose:
+        table = Table("count", "value", title=title)
+        for name, value in zip(names, values, strict=True):
+            table.add_row(name, value)
+        table.columns[1].justify = "right"
+        return no_cut(table)
+    table = Table(*names, title=title)
+    table.add_row(*values)
     return no_cut(table)
 
 
@@ -97,7 +107,7 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
     except (FleetmineError, OSError) as err:
         raise _fail(err) from err
     console.print(timing_table(result.seconds, result.statistics.frames, result.cpu_seconds))
-    console.print(statistics_table(result.statistics))
+    console.print(statistics_table(result.statistics, transpose=console.width < 100))
     if result.sensors is not None:
         right = f" + {result.sensors.right}" if result.sensors.right else ""
         console.print(f"sensors    {result.sensors.kind}: {result.sensors.camera}{right}; ego-motion from "

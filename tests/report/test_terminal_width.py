@@ -40,8 +40,10 @@ def test_mining_tables_fit_80_columns_without_ellipsis() -> None:
                        unknown=634)
     seconds = {f"frontend.{k}": 12.345 for k in ("depth", "ground", "proposals", "observations", "egomotion",
                                                  "classification")} | {"tracklets": 3.2, "total": 123.456}
-    text = _render(statistics_table(stats), timing_table(seconds, 1000, dict(seconds)))
+    text = _render(statistics_table(stats, transpose=True), timing_table(seconds, 1000, dict(seconds)))
     assert "…" not in text
+    assert max(len(line) for line in text.splitlines()) <= 80
+    assert "proposals / track" in text  # the header is not folded
     assert "classification" in text and "1234567" in text and "123.46" in text
 
 
