@@ -104,6 +104,7 @@ def _track_figures(data: RunData) -> list:
 def mining_section(data: RunData) -> Section:
     run = data.run
     tables, missing, facts = [], [], []
+    notes: list[str] = list(data.problems)
     if data.statistics is not None:
         tables.append(table1(data.statistics))
     else:
@@ -114,6 +115,9 @@ def mining_section(data: RunData) -> Section:
         fps = data.summary.get("frames_per_second") if data.summary else None
         if fps:
             facts.append(("overall", f"{fps:.2f} frames/s"))
+        if data.summary and data.summary.get("overlapped"):
+            notes.append("The front end's geometry ran in a background thread beside the other stages: each stage's "
+                         "wall seconds are those of its thread, so they add up to more than the total.")
     else:
         missing.append(f"{run.recording}.mining.json: the per-stage times (older mining outputs lack it)")
     figures = []
@@ -127,7 +131,7 @@ def mining_section(data: RunData) -> Section:
     else:
         facts.append(("tracks", "0"))
     return Section(id=f"mining-{run.slug}", title=f"Mining {run.name}", facts=tuple(facts),
-                   tables=tuple(tables), figures=tuple(figures), missing=tuple(missing), notes=data.problems)
+                   tables=tuple(tables), figures=tuple(figures), missing=tuple(missing), notes=tuple(notes))
 
 
 def collection_section(root, statistics) -> Section:
