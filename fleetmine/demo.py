@@ -45,7 +45,8 @@ def demo(
     seed: int = typer.Option(0, help="Seed of the synthetic world."),
     size: str = typer.Option("small", help="Image size: small (fast) or full (KITTI 1242x375)."),
 ) -> None:
-    """Generate a seeded synthetic KITTI-like drive and run ingest, check and mining on it."""
+    """Generate a seeded synthetic KITTI-like drive, run ingest, check, mining and evaluation on it, and end
+    with the HTML report of every output (and a Foxglove layout)."""
     from fleetmine.ingest import ingest_path
     from fleetmine.samples import GroundTruthSink, KittiRawSink, feed, generate
 

@@ -28,7 +28,8 @@ def _timeline(jobs) -> tuple[list[float], dict[str, list[float]]]:
     t0 = float(created.min())
     ends = [j.finished_at for j in jobs if j.finished_at is not None]
     t1 = max([float(created.max()), *ends, *(j.updated_at for j in jobs)])
-    grid = np.linspace(t0, t1 if t1 > t0 else t0 + 1.0, 120)
+    t1 = t1 if t1 > t0 else t0 + 1.0
+    grid = np.append(np.linspace(t0, t1, 120), t1 + 0.05 * (t1 - t0))  # a last step shows the final state
     done = np.array([j.finished_at if j.state.value == "done" and j.finished_at else np.inf for j in jobs])
     failed = np.array([j.finished_at if j.state.value == "failed" and j.finished_at else np.inf for j in jobs])
     layers = {"done": [float((done <= t).sum()) for t in grid], "failed": [float((failed <= t).sum()) for t in grid]}

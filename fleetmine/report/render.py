@@ -163,7 +163,7 @@ def build_report(folder: str | os.PathLike[str], out: str | os.PathLike[str] | N
     if recording is not None:
         contents = dataclasses.replace(contents, runs=tuple(r for r in contents.runs if r.recording == recording))
     if ledger is None and contents.ledgers:
-        ledger = f"sqlite:///{contents.ledgers[0].resolve()}"
+        ledger = f"sqlite://{contents.ledgers[0].resolve()}"  # sqlite:///abs/path (fleetmine.fleet.ledger)
     if contents.empty and not ledger and contents.others:
         raise ReportError(f"{str(contents.root)!r} holds nothing fleetmine wrote ({contents.others} other files): "
                           "no recording, tracks sidecar, collection, stage summary JSON or fleet ledger.")
