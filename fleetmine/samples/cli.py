@@ -118,21 +118,25 @@ def domains() -> None:
 
     from fleetmine.samples import DOMAINS, Domain
 
-    shown = ("ambient", "diffuse", "colour_cast", "fog_density", "noise_sigma", "blur_sigma", "texture_style")
-    table = Table(title="domain presets (fleetmine.samples.DOMAINS)")
-    table.add_column("name")
-    names = [f.name for f in fields(Domain)]
-    for col in shown:
-        if col in names:
-            table.add_column(col.replace("_", " "), justify="right")
-    for name, d in DOMAINS.items():
-        cells = []
+    # two tables of at most five columns, so that each fits an 80-column terminal with names whole
+    groups = (("lighting and colour", ("ambient", "diffuse", "colour_cast", "fog_density")),
+              ("sensor and texture", ("noise_sigma", "blur_sigma", "texture_style")))
+    names = {f.name for f in fields(Domain)}
+    console = Console()
+    for title, wanted in groups:
+        shown = [col for col in wanted if col in names]
+        table = Table(title=f"domain presets (fleetmine.samples.DOMAINS): {title}")
+        table.add_column("name", min_width=max(len(n) for n in DOMAINS))
         for col in shown:
-            v = getattr(d, col)
-            cells.append(", ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else
-                         (f"{v:g}" if isinstance(v, float) else str(v)))
-        table.add_row(name, *cells)
-    Console().print(no_cut(table))
+            table.add_column(col.replace("_", " "), justify="right")
+        for name, d in DOMAINS.items():
+            cells = []
+            for col in shown:
+                v = getattr(d, col)
+                cells.append(", ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else
+                             (f"{v:g}" if isinstance(v, float) else str(v)))
+            table.add_row(name, *cells)
+        console.print(no_cut(table))
 
 
 def register(root: typer.Typer) -> None:

@@ -69,3 +69,16 @@ def test_samples_domains_at_80_columns() -> None:
 
     result = CliRunner().invoke(app, ["samples", "domains"], env={"COLUMNS": "80"})
     assert result.exit_code == 0 and "…" not in result.output
+    assert max(len(line) for line in result.output.splitlines()) <= 80
+    assert "overcast_blue" in result.output and "1.12, 0.9, 0.7" in result.output
+
+
+def test_info_at_80_columns(mined_drive) -> None:
+    from fleetmine.cli import app
+
+    result = CliRunner().invoke(app, ["info", str(mined_drive.recording)], env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    table_lines = [line for line in result.output.splitlines() if line[:1] in "┏┃┡│└"]
+    assert "…" not in result.output and max(len(line) for line in table_lines) <= 80
+    flat = result.output.replace("\n", "").replace("│", "").replace(" ", "")
+    assert "foxglove.CameraCalibration" in flat  # folded over lines, never cut
