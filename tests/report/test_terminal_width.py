@@ -80,5 +80,10 @@ def test_info_at_80_columns(mined_drive) -> None:
     assert result.exit_code == 0, result.output
     table_lines = [line for line in result.output.splitlines() if line[:1] in "┏┃┡│└"]
     assert "…" not in result.output and max(len(line) for line in table_lines) <= 80
-    flat = result.output.replace("\n", "").replace("│", "").replace(" ", "")
-    assert "foxglove.CameraCalibration" in flat  # folded over lines, never cut
+    from fleetmine.core.mcapio import RecordingReader
+
+    with RecordingReader(mined_drive.recording) as reader:
+        schemas = set(reader.topics().values())
+    body = [line.split("│") for line in result.output.splitlines() if line.startswith("│")]
+    column = "".join(cells[2].strip() for cells in body if len(cells) == 7)  # the schema column, folded rows joined
+    assert all(name in column for name in schemas)  # folded over lines, never cut
