@@ -156,6 +156,12 @@ def _runs(root: Path, sidecars: list[Path], summaries: list[Path], collections: 
         label = rec if ids.count(rec) == 1 else f"{home.relative_to(root).as_posix()}/{rec}"
         runs.append(MiningRun(recording=rec, label=label, sidecar=sidecar, summary=summary, source=source,
                               collection=collection))
+    covered = {(r.collection, r.recording) for r in runs}
+    for c in collections:  # recordings known only from a collection (a fleet-level collection, say)
+        for part in sorted((c / "tracks").glob("recording=*")):
+            rec = part.name.split("=", 1)[1]
+            if (c, rec) not in covered:
+                runs.append(MiningRun(recording=rec, collection=c))
     return tuple(runs)
 
 

@@ -82,8 +82,9 @@ def _mining_sections(contents: FolderContents, gt: Path | None, frames: int) -> 
     sections = []
     for run in contents.runs[:MAX_RUNS]:
         data = load_run(run)
-        sections.append(_safe(lambda d=data: recording_section(d, frames=frames), f"recording-{run.slug}",
-                              f"Recording {run.name}"))
+        if run.sidecar is not None or run.source is not None:  # else a collection's rows are all there is
+            sections.append(_safe(lambda d=data: recording_section(d, frames=frames), f"recording-{run.slug}",
+                                  f"Recording {run.name}"))
         sections.append(_safe(lambda d=data: mining_section(d), f"mining-{run.slug}", f"Mining {run.name}"))
         pred = run.sidecar or run.collection
         if gt is not None and pred is not None:

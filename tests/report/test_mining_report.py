@@ -118,3 +118,14 @@ def test_demo_ends_with_the_report(tmp_path: Path) -> None:
         assert f'id="{section}"' in html
     assert (out / "layout.json").is_file() and (out / "mined" / "drive.mining.json").is_file()
     assert "…" not in result.output
+
+
+def test_collection_alone(mined_drive, tmp_path: Path) -> None:
+    """A bare collection folder: the mining section from its tables, Table 1 from its statistics."""
+    folder = tmp_path / "collection"
+    shutil.copytree(mined_drive.mined / "collection", folder)
+    result = build_report(folder)
+    assert result.sections == ("overview", "mining-drive")
+    stats = read_table(folder, "statistics").to_pylist()[0]
+    row = _table_after(result.path.read_text(), "mining statistics")[0]
+    assert row[4] == str(stats["tracks"]) and row[0] == str(stats["frames"])
