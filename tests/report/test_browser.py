@@ -91,6 +91,22 @@ def test_report_opens_cleanly_in_chromium(browser, mined_drive, tmp_path: Path) 
     print(f"screenshot: {shot}")
 
 
+def test_stage_sections_open_cleanly_in_chromium(browser, stage_writers, tmp_path: Path) -> None:
+    """Discovery, adaptation and fleet sections (summaries and a ledger written here): every
+    embedded gallery, map and plot loads."""
+    for name in ("discovered", "adapted"):
+        (tmp_path / name).mkdir()
+    stage_writers.discovery(tmp_path / "discovered")
+    stage_writers.adaptation(tmp_path / "adapted")
+    stage_writers.ledger(tmp_path)
+    result = build_report(tmp_path, tmp_path / "report.html")
+    check = _inspect(browser, result.path, tmp_path / "stages.png")
+    assert check.console_errors == []
+    assert [alt for alt, ok in check.images if not ok] == []
+    assert {"discovery", "galleries", "adaptation", "fleet"} <= set(check.sections)
+    assert len(check.images) >= 2 + 3 + 3 + 2  # galleries + sizes/evaluation/map + AP plots + fleet plots
+
+
 def test_the_check_catches_a_broken_page(browser, mined_drive, tmp_path: Path) -> None:
     """The same check fails on a page with a missing image, a console error and no sections."""
     page = tmp_path / "broken.html"

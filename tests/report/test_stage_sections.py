@@ -7,52 +7,11 @@ import re
 from html import unescape
 from pathlib import Path
 
-import numpy as np
 import pytest
-from PIL import Image
 from typer.testing import CliRunner
 
 from fleetmine.core.errors import ReportError
 from fleetmine.report import build_report
-
-
-def _png(path: Path, seed: int, size: tuple[int, int] = (320, 64)) -> str:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
-    Image.fromarray(rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)).save(path)
-    return path.name
-
-
-def _discovery(folder: Path) -> dict:
-    data = {
-        "fleetmine": "discovery", "version": 1, "collection": "../mined/collection", "embedder": "triplet-small",
-        "method": "hdbscan", "min_cluster_size": 14, "min_samples": 14, "tracks": 120, "clusters": 3, "noise": 20,
-        "outlier_share": 20 / 120, "cluster_sizes": {"0": 50, "1": 30, "2": 20},
-        "cluster_labels": {"0": {"label": "car", "share": 0.9}, "1": {"label": "pedestrian", "share": 0.7}},
-        "evaluation": [{"method": "triplet-hdbscan", "outlier_fraction": f, "ami": 0.4 + f, "homogeneity": 0.6 + f,
-                        "completeness": 0.5, "subset": "all"} for f in (0.0, 0.1, 0.2)],
-        "galleries": {"0": "galleries/cluster_000.png", "1": "galleries/cluster_001.png",
-                      "2": "galleries/cluster_002.png"},
-        "embedding_map": "embedding_map.png", "seconds": {"crops": 1.2, "embed": 3.4, "cluster": 0.5},
-        "a_key_from_the_future": {"ignored": True},
-    }
-    for k in ("0", "1"):  # cluster 2's gallery is missing on purpose
-        _png(folder / data["galleries"][k], int(k))
-    _png(folder / "embedding_map.png", 7, (200, 200))
-    (folder / "discovery.json").write_text(json.dumps(data))
-    return data
-
-
-def _adaptation(folder: Path) -> dict:
-    curve = lambda base: [{"step": s, "ap": {"car": base + s / 1000, "pedestrian": base / 2 + s / 2000},  # noqa: E731
-                           "map": 0.75 * base + s / 1333} for s in (0, 100, 200)]
-    data = {"fleetmine": "adaptation", "version": 1, "classes": ["car", "pedestrian"],
-            "iou": {"car": 0.7, "default": 0.5},
-            "setups": {"source_only": {"description": "no adaptation", "curve": curve(0.3)},
-                       "tracks_subselection": {"description": "mined tracks, anchor subselection", "curve": curve(0.4)}},
-            "plot": "ap_curves.png", "seconds": 42.0}
-    (folder / "adaptation.json").write_text(json.dumps(data))
-    return data
 
 
 def _cells(html: str, caption: str) -> list[list[str]]:
@@ -62,12 +21,12 @@ def _cells(html: str, caption: str) -> list[list[str]]:
             if "<td>" in r]
 
 
-def test_discovery_and_adaptation_sections(tmp_path: Path) -> None:
+def test_discovery_and_adaptation_sections(stage_writers, tmp_path: Path) -> None:
     disc_dir, adapt_dir = tmp_path / "discovered", tmp_path / "adapted"
     disc_dir.mkdir()
     adapt_dir.mkdir()
-    _discovery(disc_dir)
-    _adaptation(adapt_dir)
+    stage_writers.discovery(disc_dir)
+    stage_writers.adaptation(adapt_dir)
     result = build_report(tmp_path)
     assert {"discovery", "adaptation"} <= set(result.sections)
     html = result.path.read_text()
@@ -83,30 +42,8 @@ def test_discovery_and_adaptation_sections(tmp_path: Path) -> None:
     assert "car: AP vs update steps" in html and "mAP: AP vs update steps" in html
 
 
-def _ledger(tmp_path: Path) -> str:
-    from fleetmine.fleet.ledger import open_ledger
-    from fleetmine.fleet.model import Announcement
-
-    url = f"sqlite:///{tmp_path / 'ledger.db'}"
-    ledger = open_ledger(url)
-    try:
-        for k in range(5):
-            ledger.add_job(Announcement(log_id=f"{k:064x}", uri=f"logs/{k}.mcap", sha256=f"{k:064x}", vehicle="car7"))
-        for k, worker in enumerate(["w1", "w1", "w2", "w2"]):
-            claim = ledger.claim(f"{k:064x}", worker, 30.0)
-            assert claim is not None
-            if k < 3:
-                assert ledger.commit(claim, f"results/{k}")
-            else:
-                assert ledger.fail(claim, "IngestError: '/x/3.mcap' is truncated at byte 17")
-        ledger.heartbeat("w1", "host-a", None, 2)
-    finally:
-        ledger.close()
-    return url
-
-
-def test_fleet_section_from_a_ledger_in_the_folder(tmp_path: Path) -> None:
-    _ledger(tmp_path)
+def test_fleet_section_from_a_ledger_in_the_folder(stage_writers, tmp_path: Path) -> None:
+    stage_writers.ledger(tmp_path)
     result = build_report(tmp_path)
     assert "fleet" in result.sections
     html = result.path.read_text()
@@ -139,22 +76,22 @@ def test_foreign_folder_is_a_one_line_error(tmp_path: Path) -> None:
     assert result.output.strip().count("\n") == 0 and result.output.startswith("error:")
 
 
-def test_a_broken_summary_spoils_only_its_section(tmp_path: Path) -> None:
+def test_a_broken_summary_spoils_only_its_section(stage_writers, tmp_path: Path) -> None:
     (tmp_path / "discovery.json").write_text(json.dumps({"fleetmine": "discovery", "version": 1,
                                                          "cluster_sizes": {"0": "many"}}))
-    _adaptation(tmp_path)
+    stage_writers.adaptation(tmp_path)
     result = build_report(tmp_path)
     html = result.path.read_text()
     assert {"discovery", "adaptation"} <= set(result.sections)
     assert "could not be made" in html[html.index('id="discovery"'):html.index('id="adaptation"')]
 
 
-def test_fleet_store_results_with_repeated_ids(mined_drive, tmp_path: Path) -> None:
+def test_fleet_store_results_with_repeated_ids(stage_writers, mined_drive, tmp_path: Path) -> None:
     """A fleet folder: ledger + store/results/<sha>/mine-x/ folders that all name their recording
     ``recording``; each run gets its own sections (and its frames)."""
     import shutil
 
-    _ledger(tmp_path)
+    stage_writers.ledger(tmp_path)
     for sha in ("aa11", "bb22"):
         res = tmp_path / "store" / "results" / sha / "mine-0.1.0"
         res.mkdir(parents=True)
