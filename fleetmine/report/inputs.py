@@ -13,7 +13,7 @@ import json
 import os
 import re
 import sqlite3
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from fleetmine.core.errors import ReportError
@@ -59,7 +59,6 @@ class FolderContents:
     adaptation: Path | None = None
     ledgers: tuple[Path, ...] = ()
     others: int = 0  # files found that fleetmine did not write
-    notes: tuple[str, ...] = field(default_factory=tuple)
 
     @property
     def empty(self) -> bool:

@@ -37,7 +37,7 @@ class ReportResult:
     seconds: float
 
 
-def _overview(contents: FolderContents, ledger: str | None, gt: Path | None) -> tuple[Section, list[str]]:
+def _overview(contents: FolderContents, ledger: str | None, gt: Path | None) -> Section:
     held = [("folder", str(contents.root))]
     for run in contents.runs:
         parts = [name for name, p in (("sidecar", run.sidecar), ("summary", run.summary),
@@ -62,7 +62,7 @@ def _overview(contents: FolderContents, ledger: str | None, gt: Path | None) -> 
         missing.append("adaptation.json: no adaptation section")
     if not ledger:
         missing.append("a fleet ledger (SQLite with fleet_jobs): no fleet section")
-    return Section(id="overview", title="What this folder holds", facts=tuple(held), missing=tuple(missing)), missing
+    return Section(id="overview", title="What this folder holds", facts=tuple(held), missing=tuple(missing))
 
 
 def _safe(make: Callable[[], Section], section_id: str, title: str) -> Section:
@@ -115,8 +115,7 @@ def _collection_sections(contents: FolderContents) -> list[Section]:
 def _sections(contents: FolderContents, *, gt: Path | None, ledger: str | None, frames: int) -> list[Section]:
     from fleetmine.report.stage_sections import adaptation_section, discovery_section
 
-    overview, _ = _overview(contents, ledger, gt)
-    sections = [overview, *_mining_sections(contents, gt, frames), *_collection_sections(contents)]
+    sections = [_overview(contents, ledger, gt), *_mining_sections(contents, gt, frames), *_collection_sections(contents)]
     if contents.discovery is not None:
         sections.append(_safe(lambda: discovery_section(contents.discovery), "discovery", "Discovery"))
     if contents.adaptation is not None:
