@@ -16,7 +16,7 @@ from fleetmine.core.errors import FleetmineError
 from fleetmine.report import plots
 from fleetmine.report.model import Section, Table
 
-__all__ = ["BANDS_M", "evaluation_section"]
+__all__ = ["BANDS_M", "evaluation_section", "ground_truth_mismatch"]
 
 BANDS_M = ((0.0, 10.0), (10.0, 20.0), (20.0, 30.0), (30.0, 45.0), (45.0, float("inf")))
 _METRICS = ("HOTA", "DetA", "AssA", "DetRe", "DetPr", "OWTA", "MOTA", "IDF1", "IDSW")
@@ -47,6 +47,36 @@ def _recall_by_distance(seq) -> tuple[dict[str, list[float]], list[list[str]]]:
             row.append(f"{hit}/{total}" if total else "-")
         rows.append(row)
     return curves, rows
+
+
+def _gt_frames(gt: Path) -> tuple[int, str]:
+    """Frames the ground truth covers: the lines of a synthetic GT folder's timestamps.txt, else at
+    least the last frame index + 1 of its label_02 rows (a lower bound: trailing empty frames have no row)."""
+    stamps = gt / "timestamps.txt"
+    if gt.is_dir() and stamps.is_file():
+        return sum(1 for line in stamps.read_text().splitlines() if line.strip()), "exact"
+    label = gt / "label_02.txt" if gt.is_dir() else gt
+    last = -1
+    with open(label) as fh:
+        for line in fh:
+            head = line.split(maxsplit=1)
+            if head and head[0].lstrip("-").isdigit():
+                last = max(last, int(head[0]))
+    return last + 1, "at least"
+
+
+def ground_truth_mismatch(gt: Path, frames: int | None) -> str | None:
+    """Why ``gt`` cannot be the ground truth of a recording of ``frames`` frames, or None."""
+    if frames is None:
+        return None
+    try:
+        n, kind = _gt_frames(gt)
+    except OSError as err:
+        return f"the ground truth {str(gt)!r} cannot be read: {err}"
+    if (kind == "exact" and n != frames) or (kind == "at least" and n > frames):
+        return (f"the ground truth {str(gt)!r} covers {n} frames, the recording {frames}: it belongs to another "
+                "drive, so nothing was evaluated")
+    return None
 
 
 def evaluation_section(pred: Path, gt: Path, *, recording: str | None = None, section_id: str = "evaluation") -> Section:

@@ -75,7 +75,7 @@ def _safe(make: Callable[[], Section], section_id: str, title: str) -> Section:
 
 
 def _mining_sections(contents: FolderContents, gt: Path | None, frames: int) -> list[Section]:
-    from fleetmine.report.eval_section import evaluation_section
+    from fleetmine.report.eval_section import evaluation_section, ground_truth_mismatch
     from fleetmine.report.mining_data import load_run
     from fleetmine.report.mining_sections import mining_section, recording_section
 
@@ -87,7 +87,11 @@ def _mining_sections(contents: FolderContents, gt: Path | None, frames: int) -> 
                                   f"Recording {run.name}"))
         sections.append(_safe(lambda d=data: mining_section(d), f"mining-{run.slug}", f"Mining {run.name}"))
         pred = run.sidecar or run.collection
-        if gt is not None and pred is not None:
+        mismatch = ground_truth_mismatch(gt, (data.statistics or {}).get("frames")) if gt is not None else None
+        if mismatch is not None:
+            sections.append(Section(id=f"evaluation-{run.slug}", title="Evaluation against ground truth",
+                                    notes=(mismatch,)))
+        elif gt is not None and pred is not None:
             rec = run.recording if pred == run.collection else None
             sections.append(_safe(lambda p=pred, r=rec: evaluation_section(p, gt, recording=r,
                                                                            section_id=f"evaluation-{run.slug}"),

@@ -129,3 +129,13 @@ def test_collection_alone(mined_drive, tmp_path: Path) -> None:
     stats = read_table(folder, "statistics").to_pylist()[0]
     row = _table_after(result.path.read_text(), "mining statistics")[0]
     assert row[4] == str(stats["tracks"]) and row[0] == str(stats["frames"])
+
+
+def test_ground_truth_of_another_drive_is_not_used(mined_drive, tmp_path: Path) -> None:
+    folder = mined_drive.copy(tmp_path / "copy").root
+    stamps = folder / "ground_truth" / "timestamps.txt"
+    stamps.write_text(stamps.read_text() + "1780315299000000000\n")  # one frame more than the recording
+    result = build_report(folder)
+    html = result.path.read_text()
+    section = html[html.index('id="evaluation-drive"'):]
+    assert "belongs to another drive" in section and "tracking metrics" not in section
