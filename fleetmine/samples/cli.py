@@ -8,6 +8,8 @@ from pathlib import Path
 
 import typer
 
+from fleetmine.core.terminal import no_cut
+
 __all__ = ["register"]
 
 
@@ -105,7 +107,7 @@ def make(
     table.add_column("size", justify="right")
     for (label, _), path in zip(sinks, paths, strict=True):
         table.add_row(label, str(path), f"{_size_of(path) / 1e6:.1f} MB")
-    console.print(table)
+    console.print(no_cut(table))
 
 
 @app.command("domains")
@@ -116,21 +118,25 @@ def domains() -> None:
 
     from fleetmine.samples import DOMAINS, Domain
 
-    shown = ("ambient", "diffuse", "colour_cast", "fog_density", "noise_sigma", "blur_sigma", "texture_style")
-    table = Table(title="domain presets (fleetmine.samples.DOMAINS)")
-    table.add_column("name", no_wrap=True)
-    names = [f.name for f in fields(Domain)]
-    for col in shown:
-        if col in names:
-            table.add_column(col.replace("_", " "), justify="right")
-    for name, d in DOMAINS.items():
-        cells = []
+    # two tables of at most five columns, so that each fits an 80-column terminal with names whole
+    groups = (("lighting and colour", ("ambient", "diffuse", "colour_cast", "fog_density")),
+              ("sensor and texture", ("noise_sigma", "blur_sigma", "texture_style")))
+    names = {f.name for f in fields(Domain)}
+    console = Console()
+    for title, wanted in groups:
+        shown = [col for col in wanted if col in names]
+        table = Table(title=f"domain presets (fleetmine.samples.DOMAINS): {title}")
+        table.add_column("name", min_width=max(len(n) for n in DOMAINS))
         for col in shown:
-            v = getattr(d, col)
-            cells.append(", ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else
-                         (f"{v:g}" if isinstance(v, float) else str(v)))
-        table.add_row(name, *cells)
-    Console().print(table)
+            table.add_column(col.replace("_", " "), justify="right")
+        for name, d in DOMAINS.items():
+            cells = []
+            for col in shown:
+                v = getattr(d, col)
+                cells.append(", ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else
+                             (f"{v:g}" if isinstance(v, float) else str(v)))
+            table.add_row(name, *cells)
+        console.print(no_cut(table))
 
 
 def register(root: typer.Typer) -> None:
