@@ -121,3 +121,19 @@ def test_area_ratio_shortcut_agrees_with_the_mask_iou_gate() -> None:
     ctx = context([observation((100, 40, 140, 51))])  # 11 rows: 0.275 passes
     assoc = associate(rect_mask(100, 40, 140, 80), candidates([1.0]), ctx, CONFIG)
     assert assoc is not None and assoc.mask_iou == pytest.approx(440 / 1600)
+
+
+def test_observation_pair_iou_is_symmetric_cached_and_box_gated() -> None:
+    # 0 and 1: IoU 36 / 44; 0 and 2: IoU 30 / 50; 3 touches 0 with box IoU exactly 0.1 (not above:
+    # treated as 0); 4 is apart
+    ctx = context([observation((100, 40, 140, 80)), observation((104, 40, 144, 80)), observation((110, 40, 150, 80)),
+                   observation((109, 10, 120, 20)), observation((200, 40, 240, 80))])
+    ctx3 = context([observation((100, 10, 111, 20)), observation((109, 10, 120, 20))])
+    assert ctx.mask_iou(1, 0) == pytest.approx(36 / 44) and ctx.mask_iou(0, 1) == pytest.approx(36 / 44)
+    assert ctx.mask_iou(0, 2) == pytest.approx(30 / 50) and ctx.mask_iou(2, 0) == pytest.approx(30 / 50)
+    assert ctx.mask_iou(3, 3) == 1.0 and ctx.mask_iou(0, 4) == 0.0
+    assert ctx3.observations[0].mask.iou(ctx3.observations[1].mask) == pytest.approx(0.1)
+    assert ctx3.mask_iou(0, 1) == 0.0
+    sub = ctx.iou_submatrix(np.array([0, 1, 0, 4]))
+    np.testing.assert_allclose(sub, [[1, 36 / 44, 1, 0], [36 / 44, 1, 36 / 44, 0], [1, 36 / 44, 1, 0], [0, 0, 0, 1]])
+    assert ctx.iou_submatrix(np.zeros(0, np.int64)).shape == (0, 0)

@@ -169,3 +169,85 @@ def test_a_hole_within_the_allowed_length_is_bridged_without_gap_linking(hole: i
     if tracks == 1:
         (track,) = result.tracks
         assert [track.frames[k].obs for k in range(12, 12 + hole)] == [-1] * hole and track.frames[12 + hole].obs >= 0
+
+
+# -- the tracker's small rules, each on both sides ------------------------------------------------
+def _ctx_at(camera_z: float = 0.0, index: int = 0, timestamp_ns: int | None = None) -> FrameContext:
+    import dataclasses
+
+    frame = empty_frame(index)
+    pose = np.eye(4)
+    pose[2, 3] = camera_z
+    frame = dataclasses.replace(frame, pose=pose, timestamp_ns=frame.timestamp_ns if timestamp_ns is None else timestamp_ns)
+    return FrameContext(frame=frame, observations=[], cov_prior=0.2)
+
+
+def _state(x: float, z: float):
+    from fleetmine.mining.kalman import KalmanState
+
+    return KalmanState(mean=np.array([x, 1.65, z, 0.0, 0.0, 1.0, 1.5, 1.0]), cov=np.eye(8))
+
+
+@pytest.mark.parametrize(("x", "z", "outside"), [
+    (0.0, 1.3, False), (0.0, 1.29, True),        # exit_rear 1.3 m in front of the camera
+    (0.0, 80.0, False), (0.0, 80.01, True),      # exit_far 80 m
+    (10.2, 10.0, False), (10.4, 10.0, True),     # right image edge at x = z (cx 160, fx 160) + 0.3 m
+    (-10.2, 10.0, False), (-10.4, 10.0, True),   # left edge at x = -z
+])
+def test_exit_zones_in_the_camera_frame(x: float, z: float, outside: bool) -> None:
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    # the camera stands 10 m along the world z axis: the footpoint is given in the world frame
+    assert tracker._outside(_state(x, z + 10.0), _ctx_at(camera_z=10.0)) is outside
+
+
+def test_time_steps_and_minimum_mask_size() -> None:
+    tracker = TrackletTracker(TrackletConfig(dt=0.05), SelectionConfig())
+    assert tracker._dt(_ctx_at(index=3), _ctx_at(index=4)) == 0.1  # 100 ms between the log times
+    assert tracker._dt(_ctx_at(index=4), _ctx_at(index=3)) == -0.1  # backwards in time
+    # two frames with one timestamp: config.dt per frame step
+    same = tracker._dt(_ctx_at(index=3, timestamp_ns=7), _ctx_at(index=6, timestamp_ns=7))
+    assert same == pytest.approx(0.15)
+    # min_mask_pixels (100) is at KITTI's 1242 x 375; the 320 x 120 camera scales it by the area ratio
+    assert tracker._min_pixels(_ctx_at()) == pytest.approx(100 * 320 * 120 / (1242 * 375))
+
+
+def test_posterior_folding() -> None:
+    from fleetmine.mining.tracklets import _fold_posterior
+
+    assert _fold_posterior(None, None) is None
+    first = _fold_posterior(None, [0.5, 0.25, 0.25])
+    assert first.dtype == np.float64 and first.tolist() == [0.5, 0.25, 0.25]
+    assert _fold_posterior(first, np.array([0.0, 1.0, 0.0])).tolist() == [0.25, 0.625, 0.125]
+    # a miss pulls the posterior half way to uniform
+    assert _fold_posterior(np.array([1.0, 0.0]), None).tolist() == [0.75, 0.25]
+    source = np.array([0.2, 0.8])
+    assert _fold_posterior(None, source) is not source
+
+
+def test_inliers_overlap_and_termination() -> None:
+    tracker = tracker_with(range(0, 6), [(100, 40, 140, 80), (104, 40, 144, 80)])
+    a = tracklet(1, tracker, 0, range(0, 6), predicted={2})
+    b = tracklet(2, tracker, 1, range(1, 6), predicted={4})
+    assert [f.frame for f in a.inliers()] == [0, 1, 3, 4, 5]  # observation index 0 is an inlier
+    iou = 36 / 44
+    # common inlier frames: 1, 3, 5 (2: a predicted, 4: b predicted, 0: b absent)
+    assert tracker.overlap(a, b) == pytest.approx(3 * iou)
+    assert tracker.overlap(a, b, frames=[3, 5]) == pytest.approx(2 * iou)
+    assert tracker.overlap(a, b, frames=[0, 2, 4]) == 0.0
+    del tracker.contexts[5]  # a released frame context does not count
+    assert tracker.overlap(a, b) == pytest.approx(2 * iou)
+    a.last_inlier = 3
+    tracker._terminate(a)
+    assert a.active is False and sorted(a.frames) == [0, 1, 2, 3]
+
+
+def test_finish_counts_and_release_before() -> None:
+    frames = scene([Box(x=-2.0, z=10)], 8)
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    for frame, obs in frames:
+        tracker.update(frame, obs)
+    tracker.exported = 5
+    ended = tracker.finish()
+    assert len(ended) == 1 and tracker.exported == 6 and tracker.active == []
+    tracker.release_before(4)
+    assert sorted(tracker.contexts) == [4, 5, 6, 7]
