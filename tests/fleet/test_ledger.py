@@ -63,6 +63,28 @@ def test_expired_lease_is_taken_over_and_the_old_claim_is_fenced(ledger) -> None
     assert ledger.finished_since(60) == 1
 
 
+def test_the_same_worker_reclaiming_an_expired_lease_fences_its_old_claim(ledger) -> None:  # type: ignore[no-untyped-def]
+    """Only the epoch tells the two claims apart: same job, same owner (w1), lease expired in between.
+    The old claim's renew, commit, fail and release must all lose; the new claim's must win."""
+    ledger.add_job(_ann(1))
+    log_id = _ann(1).log_id
+    old = ledger.claim(log_id, "w1", 0.2)
+    assert old is not None and old.epoch == 1
+    time.sleep(0.3)
+    new = ledger.claim(log_id, "w1", 30.0)
+    assert new is not None and new.epoch == 2 and new.worker == old.worker == "w1"
+    assert ledger.renew(old, 30.0, 0.5) is None
+    assert ledger.commit(old, "/store/results/stale") is False
+    assert ledger.fail(old, "stale") is False
+    assert ledger.release(old, error="x", charge=True, backoff_s=0, max_attempts=1) is None
+    job = ledger.get(log_id)
+    assert job.state is JobState.RUNNING and job.epoch == 2 and job.result_uri is None and job.attempts == 0
+    assert ledger.renew(new, 30.0, 0.5) is not None
+    assert ledger.commit(new, "/store/results/x") is True
+    job = ledger.get(log_id)
+    assert job.state is JobState.DONE and job.result_uri == "/store/results/x" and job.epoch == 2
+
+
 def test_steal_from_a_gone_owner(ledger) -> None:  # type: ignore[no-untyped-def]
     ledger.add_job(_ann(1))
     ledger.claim(_ann(1).log_id, "w1", 30.0)
