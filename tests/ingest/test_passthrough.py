@@ -15,6 +15,7 @@ from fleetmine.core.check import validate
 from fleetmine.core.errors import IngestError
 from fleetmine.core.geometry import Transform
 from fleetmine.core.mcapio import RecordingInfo, RecordingReader
+from fleetmine.core.time import TimeWindow
 from fleetmine.ingest import ingest_path
 from fleetmine.ingest.passthrough import PassthroughWriter
 
@@ -108,3 +109,35 @@ def test_read_write_fallback_where_sendfile_is_unsupported(tmp_path: Path, monke
     with RecordingReader(out) as reader:
         assert [im.data for im in reader.images("cam_left")] == tree.images["image_02"]
     assert [p for p in validate(out) if p.severity == "error"] == []
+
+
+@pytest.mark.parametrize("chunk_size", [None, 8000])
+def test_windowed_image_read_returns_exactly_the_frames_in_the_half_open_window(tmp_path: Path,
+                                                                                chunk_size: int | None) -> None:
+    """Frames 5-14 of a 20-frame drive, whether the window falls inside one chunk or crosses several:
+    the reader skips chunks by their [start, end] times, so a chunk whose range is wrong loses frames."""
+    files = _files(tmp_path, 20)
+    out = tmp_path / "w.mcap"
+    kwargs = {} if chunk_size is None else {"chunk_size": chunk_size}
+    times = [1_000_000 + 100_000 * i for i in range(20)]
+    with PassthroughWriter(out, recording=RecordingInfo(source_format="test", source_path="x"), **kwargs) as w:
+        for f, t in zip(files, times):
+            _queue(w, f, "cam_left", t)
+    with RecordingReader(out) as reader:
+        assert (len(reader.summary.chunk_indexes) > 3) == (chunk_size is not None)
+        window = TimeWindow(start_ns=times[5], stop_ns=times[15])
+        got = [(im.log_time_ns, im.data) for im in reader.images("cam_left", window)]
+        assert got == [(t, f.read_bytes()) for t, f in zip(times[5:15], files[5:15])]
+        assert [im.data for im in reader.images("cam_left", TimeWindow(start_ns=times[19]))] == [files[19].read_bytes()]
+        assert list(reader.images("cam_left", TimeWindow(start_ns=times[0], stop_ns=times[0]))) == []
+
+
+def test_windowed_read_of_an_ingested_kitti_drive(tmp_path: Path) -> None:
+    tree = write_kitti(tmp_path / "raw", frames=20, oxts=False, velodyne=False)
+    out = tmp_path / "k.mcap"
+    ingest_path(tree.drive, out)
+    with RecordingReader(out) as reader:
+        times = [m.log_time_ns for m in reader.messages(["/cam_left/image"])]
+        assert len(times) == 20
+        window = TimeWindow(start_ns=times[5], stop_ns=times[15])
+        assert [im.data for im in reader.images("cam_left", window)] == tree.images["image_02"][5:15]
