@@ -1,9 +1,14 @@
 """Validation of MCAP files against the unified contract, and an ``mcap info``-like summary.
 
 ``validate(path)`` returns a list of ``Problem`` (empty when the file holds to the contract):
-readable summary and footer, exact schema names per topic, schemas that decode, per-channel log
-time order, calibration for every camera with matching image size, the ``fleetmine.recording``
-metadata on recordings, statistics that match the messages, and chunk CRCs.
+readable summary and footer, exact schema names per topic, that the first message of each topic
+decodes, per-channel log time order, calibration for every camera with matching image size, the
+``fleetmine.recording`` metadata on recordings, statistics that match the messages, and the byte-level
+checks of ``fleetmine.core.integrity``: chunk and data-section CRCs where the writer computed them
+(CRC 0 = not computed: the zero-copy image chunks of ingest carry 0), the PNG chunk CRC32s of every
+PNG image (which cover those image bytes instead), and chunk time ranges (every message inside its
+chunk's [start, end], each chunk record agreeing with its chunk index). JPEG and raw image bytes
+in chunks without a CRC are not verified by anything.
 """
 
 from __future__ import annotations
@@ -13,9 +18,11 @@ from collections import defaultdict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from fleetmine.core import contract as c
 from fleetmine.core.errors import ContractError
+from fleetmine.core.integrity import RecordScan, image_error, scan_records
 from fleetmine.core.mcapio import McapMessage, RecordingReader, decode_image
 
 __all__ = ["ChannelInfo", "McapInfo", "Problem", "info", "validate"]
@@ -34,15 +41,13 @@ class Problem:
         return f"{self.severity}{where}: {self.message}"
 
 
-def _scan(path: Path) -> Iterator[McapMessage]:
-    """All messages in file order with CRC validation (raises on a corrupt or truncated file)."""
-    from mcap.reader import NonSeekingReader
-
+def _scan(path: Path, scan: RecordScan) -> Iterator[McapMessage]:
+    """All messages in file order with CRC validation (raises on a corrupt or truncated file);
+    chunk time ranges go into ``scan``."""
     with open(path, "rb") as fh:
-        reader = NonSeekingReader(fh, validate_crcs=True)
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            yield McapMessage(topic=channel.topic, schema_name=schema.name if schema else "",
-                              log_time_ns=message.log_time, publish_time_ns=message.publish_time, data=message.data)
+        for topic, schema, log_time, publish_time, data in scan_records(fh, scan):
+            yield McapMessage(topic=topic, schema_name=schema, log_time_ns=log_time, publish_time_ns=publish_time,
+                              data=data)
 
 
 @dataclass
@@ -53,14 +58,23 @@ class _ChannelState:
     unordered: int = 0
     first: McapMessage | None = None
     decode_error: str | None = None
+    image_errors: list[str] = field(default_factory=list)  # the first _MAX_LISTED, then only counted
+    image_error_count: int = 0
 
 
-def _scan_problems(path: Path) -> tuple[list[Problem], dict[str, _ChannelState]]:
+_MAX_LISTED = 5
+
+
+def _scan_problems(path: Path, scan: RecordScan) -> tuple[list[Problem], dict[str, _ChannelState]]:
     problems: list[Problem] = []
     channels: dict[str, _ChannelState] = {}
     try:
-        for message in _scan(path):
+        for message in _scan(path, scan):
             state = channels.setdefault(message.topic, _ChannelState(schema=message.schema_name))
+            if (error := image_error(message.schema_name, message.data)) is not None:
+                state.image_error_count += 1
+                if len(state.image_errors) < _MAX_LISTED:
+                    state.image_errors.append(f"message {state.count} (log time {message.log_time_ns}): {error}")
             state.count += 1
             if state.last_time is not None and message.log_time_ns < state.last_time:
                 state.unordered += 1
@@ -71,6 +85,28 @@ def _scan_problems(path: Path) -> tuple[list[Problem], dict[str, _ChannelState]]
         problems.append(Problem(severity="error", topic="",
                                 message=f"the file is truncated or corrupt: {type(err).__name__}: {err}"))
     return problems, channels
+
+
+def _chunk_problems(scan: RecordScan, summary: Any) -> list[Problem]:
+    """Messages outside their chunk's [start, end]; chunk records whose range differs from their index."""
+    problems: list[Problem] = []
+    for number, chunk in enumerate(scan.chunks):
+        if chunk.first_outside is not None:
+            topic, index, log_time = chunk.first_outside
+            problems.append(Problem(severity="error", topic=topic, message=(
+                f"chunk {number} says its messages lie in [{chunk.start_ns}, {chunk.end_ns}] ns but {chunk.outside} "
+                f"do not (first: message {index}, log time {log_time}); windowed reads skip them")))
+    indexes = sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset)
+    if len(indexes) != len(scan.chunks):
+        problems.append(Problem(severity="error", topic="", message=(
+            f"the summary indexes {len(indexes)} chunk(s), the file holds {len(scan.chunks)}")))
+        return problems
+    for number, (index, chunk) in enumerate(zip(indexes, scan.chunks)):
+        if (index.message_start_time, index.message_end_time) != (chunk.start_ns, chunk.end_ns):
+            problems.append(Problem(severity="error", topic="", message=(
+                f"chunk {number} at byte {index.chunk_start_offset}: its index says [{index.message_start_time}, "
+                f"{index.message_end_time}] ns, the chunk record says [{chunk.start_ns}, {chunk.end_ns}]")))
+    return problems
 
 
 def _channel_problems(topic: str, state: _ChannelState) -> list[Problem]:
@@ -84,6 +120,11 @@ def _channel_problems(topic: str, state: _ChannelState) -> list[Problem]:
     if state.unordered:
         problems.append(Problem(severity="error", topic=topic,
                                 message=f"{state.unordered} message(s) have a log time earlier than the one before"))
+    for error in state.image_errors:
+        problems.append(Problem(severity="error", topic=topic, message=error))
+    if state.image_error_count > len(state.image_errors):
+        problems.append(Problem(severity="error", topic=topic, message=(
+            f"... and {state.image_error_count - len(state.image_errors)} more image(s) failing their PNG CRCs")))
     if state.first is not None and (allowed is None or state.schema in allowed):
         try:
             state.first.decode()
@@ -117,7 +158,8 @@ def _camera_problems(reader: RecordingReader, channels: dict[str, _ChannelState]
 def validate(path: str | os.PathLike[str]) -> list[Problem]:
     """Check ``path`` against the unified MCAP contract; an empty list means it holds."""
     path = Path(path)
-    problems, channels = _scan_problems(path)
+    scan = RecordScan()
+    problems, channels = _scan_problems(path, scan)
     try:
         reader = RecordingReader(path)
     except ContractError as err:
@@ -126,6 +168,8 @@ def validate(path: str | os.PathLike[str]) -> list[Problem]:
         if reader.summary is None:
             problems.append(Problem(severity="error", topic="", message="the file has no summary section"))
             return problems
+        if not problems:  # a scan cut short by corrupt data has no complete chunk list to compare
+            problems.extend(_chunk_problems(scan, reader.summary))
         for topic, state in sorted(channels.items()):
             problems.extend(_channel_problems(topic, state))
         problems.extend(_camera_problems(reader, channels))

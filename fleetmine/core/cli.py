@@ -17,9 +17,13 @@ from fleetmine.core.time import format_iso_ns
 def check(files: list[Path] = typer.Argument(..., exists=True, dir_okay=False, help="MCAP files to validate.")) -> None:
     """Validate MCAP files against the unified fleetmine contract.
 
-    Checks schema names per topic, that messages decode, per-channel time order, calibration for
-    every camera (and matching image size), the fleetmine.recording metadata, statistics, CRCs
-    and that the file is complete. Prints every problem; exits 1 if any file has an error.
+    Checks schema names per topic, that each topic's first message decodes, per-channel time
+    order, calibration for every camera (and matching image size), the fleetmine.recording
+    metadata, statistics, that the file is complete, chunk and data-section CRCs where the writer
+    computed them (ingest's zero-copy image chunks carry CRC 0, "not computed"), the PNG chunk
+    CRC32s of every PNG image, and chunk time ranges (every message inside its chunk's
+    [start, end], as the chunk index states it). JPEG bytes in chunks without a CRC are not
+    verified. Prints every problem; exits 1 if any file has an error.
     """
     console = Console()
     failed = False
