@@ -1,12 +1,17 @@
 """Train the ``crop_cnn`` known/unknown classifier on labelled crops of the synthetic world.
 
-    python -m fleetmine.mining.train_classifier --out fleetmine/mining/weights/crop_cnn.pt --seed 0
+    python -m fleetmine.mining.train_classifier --out fleetmine/mining/weights/crop_cnn.pt --seed 1
 
 Crops (64x64) come from seeded synthetic KITTI-like drives (``fleetmine.samples``): every visible
 ground-truth object of a known class is a positive of its class; unknown-class objects and random
 background boxes are the background / unknown class; boxes are jittered like proposal boxes.
 Held-out crops come from drives with other seeds. The command logs per-epoch loss and prints the
 held-out accuracy; the checkpoint stores it next to the weights.
+
+``--seed s`` trains on the drives of seeds ``100 s + 0..7`` and holds out ``100 s + 50, 51``
+(``drive_seeds``). The packaged weights use ``--seed 1`` (drives 100-107, held out 150-151): no
+drive that any benchmark or test evaluates on (``EVALUATION_SEEDS``) is trained on, and training
+refuses seeds that would be.
 """
 
 from __future__ import annotations
@@ -25,10 +30,14 @@ from fleetmine.core.errors import MiningError
 from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.classify import CROP_SIZE, KNOWN_CLASSES, build_crop_cnn, crop_batch
 
-__all__ = ["TrainConfig", "evaluate", "main", "synthetic_crops", "train_one_epoch"]
+__all__ = ["EVALUATION_SEEDS", "TrainConfig", "drive_seeds", "evaluate", "main", "synthetic_crops",
+           "train_one_epoch"]
 
 log = logging.getLogger(__name__)
 CLASSES = (*KNOWN_CLASSES, "background")
+# Drive seeds that figures are measured on: benchmarks/mining.py (1-3, seed 3 the held-out drive),
+# tests/mining/quality_floors.json (3), the classifier's and proposals' tests (901, 902; 11, 12).
+EVALUATION_SEEDS = frozenset({1, 2, 3, 11, 12, 901, 902})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -36,7 +45,7 @@ class TrainConfig:
     """Training settings; drives are generated at ``size`` with ``frames`` frames each."""
 
     out: Path
-    seed: int = 0
+    seed: int = 1
     train_drives: int = 8
     test_drives: int = 2
     frames: int = 40
@@ -117,16 +126,25 @@ def synthetic_crops(seeds: Sequence[int], config: TrainConfig, *, domains: Seque
     return np.concatenate(crops), np.asarray(labels, np.int64)
 
 
+def drive_seeds(config: TrainConfig) -> tuple[list[int], list[int]]:
+    """(training, held-out) drive seeds: ``100 seed + i`` and ``100 seed + 50 + i``."""
+    return ([config.seed * 100 + i for i in range(config.train_drives)],
+            [config.seed * 100 + 50 + i for i in range(config.test_drives)])
+
+
 def _crops(config: TrainConfig) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.uint8],
                                           npt.NDArray[np.int64]]:
     """Train and held-out crops (held-out drives: other seeds, default domain); optionally cached."""
+    train_seeds, test_seeds = drive_seeds(config)
+    if overlap := sorted(EVALUATION_SEEDS & {*train_seeds, *test_seeds}):
+        raise MiningError(f"--seed {config.seed} would train on drive seeds {overlap}, which benchmarks and tests "
+                          f"evaluate on; pick a seed >= 1 whose drives 100 s .. 100 s + 51 avoid them.")
     cache = config.crops_cache
     if cache is not None and cache.is_file():
         data = np.load(cache)
         return data["train_x"], data["train_y"], data["test_x"], data["test_y"]
-    train_x, train_y = synthetic_crops([config.seed * 100 + i for i in range(config.train_drives)], config,
-                                       domains=config.domains)
-    test_x, test_y = synthetic_crops([config.seed * 100 + 50 + i for i in range(config.test_drives)], config)
+    train_x, train_y = synthetic_crops(train_seeds, config, domains=config.domains)
+    test_x, test_y = synthetic_crops(test_seeds, config)
     if cache is not None:
         np.savez(cache, train_x=train_x, train_y=train_y, test_x=test_x, test_y=test_y)
     return train_x, train_y, test_x, test_y
@@ -213,7 +231,7 @@ def main(config: TrainConfig) -> dict[str, float]:
 def _parse(argv: Sequence[str] | None) -> TrainConfig:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     parser.add_argument("--train-drives", type=int, default=TrainConfig.train_drives)
     parser.add_argument("--test-drives", type=int, default=TrainConfig.test_drives)

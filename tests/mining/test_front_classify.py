@@ -14,32 +14,63 @@ from fleetmine.mining.classify import (  # noqa: E402
     CLASSIFIERS, DEFAULT_WEIGHTS, KNOWN_CLASSES, CropCNNClassifier, build_crop_cnn, crop_batch, make_classifier,
 )
 
-# Held-out accuracy measured by the training command (see the checkpoint's "accuracy" entry) minus
-# a margin for the small sample drawn here.
-ACCURACY_FLOOR = 0.75  # measured 0.84 here (218 crops), 0.87 by the training command
-KNOWN_VS_UNKNOWN_FLOOR = 0.85  # measured 0.95 here, 0.94 by the training command
+# Accuracy measured here, on crops of freshly generated drives that no training run saw (seeds 901,
+# 902, frames 0, 10, 20: 218 crops, 146 of known classes), with the packaged weights (trained by
+# `train_classifier --seed 1` on drives 100-107): 186 / 218 = 0.853 overall, 202 / 218 = 0.927 known vs
+# unknown (2026-12-16). Floors = measured - 0.05 (about 11 crops). The weights trained on drives 0-7
+# gave 0.844 / 0.963 here.
+MARGIN = 0.05
+ACCURACY_FLOOR = round(186 / 218 - MARGIN, 3)
+KNOWN_VS_UNKNOWN_FLOOR = round(202 / 218 - MARGIN, 3)
+HELD_OUT_SEEDS = (901, 902)
+
+
+def _checkpoint() -> dict:
+    return torch.load(DEFAULT_WEIGHTS, map_location="cpu", weights_only=False)
 
 
 def test_packaged_weights_are_small_and_load_by_default():
     assert DEFAULT_WEIGHTS.is_file() and DEFAULT_WEIGHTS.stat().st_size < 2_000_000
     clf = make_classifier()
     assert isinstance(clf, CropCNNClassifier) and tuple(clf.classes) == KNOWN_CLASSES
-    assert clf.accuracy is not None and clf.accuracy["accuracy"] >= ACCURACY_FLOOR
+
+
+def test_packaged_weights_were_trained_on_no_drive_that_is_evaluated():
+    from fleetmine.mining.train_classifier import EVALUATION_SEEDS, TrainConfig, drive_seeds
+
+    stored = _checkpoint()["config"]
+    config = TrainConfig(out=Path("unused.pt"), seed=int(stored["seed"]), train_drives=int(stored["train_drives"]),
+                         test_drives=int(stored["test_drives"]))
+    train, held_out = drive_seeds(config)
+    assert train == list(range(100, 108)) and held_out == [150, 151]
+    assert not (set(train) | set(held_out)) & (EVALUATION_SEEDS | set(HELD_OUT_SEEDS))
+    assert {1, 2, 3} <= EVALUATION_SEEDS  # benchmarks/mining.py's drives and the quality drive (seed 3)
+
+
+def test_training_refuses_seeds_whose_drives_are_evaluated(tmp_path):
+    from fleetmine.mining.train_classifier import TrainConfig, main
+
+    with pytest.raises(MiningError, match=r"would train on drive seeds \[1, 2, 3\]"):
+        main(TrainConfig(out=tmp_path / "x.pt", seed=0))
+    assert not (tmp_path / "x.pt").exists()
 
 
 def test_accuracy_on_held_out_synthetic_crops():
+    """Measured here on drives generated now, not read from the checkpoint."""
     samples = pytest.importorskip("fleetmine.samples")
     assert samples is not None
     from fleetmine.mining.train_classifier import TrainConfig, synthetic_crops
 
     config = TrainConfig(out=Path("unused.pt"), frames=21, frame_stride=10)  # frames 0, 10, 20
-    crops, labels = synthetic_crops([901, 902], config)
+    crops, labels = synthetic_crops(list(HELD_OUT_SEEDS), config)
     clf = make_classifier("crop_cnn")
     pred = clf.predict_crops(crops).argmax(axis=1)
     background = len(KNOWN_CLASSES)
-    assert len(labels) >= 100 and (labels != background).sum() >= 30
-    assert np.mean(pred == labels) >= ACCURACY_FLOOR
-    assert np.mean((pred != background) == (labels != background)) >= KNOWN_VS_UNKNOWN_FLOOR
+    assert len(labels) == 218 and (labels != background).sum() == 146  # the crops the floors were measured on
+    accuracy = float(np.mean(pred == labels))
+    known_vs_unknown = float(np.mean((pred != background) == (labels != background)))
+    assert accuracy >= ACCURACY_FLOOR, (accuracy, ACCURACY_FLOOR)
+    assert known_vs_unknown >= KNOWN_VS_UNKNOWN_FLOOR, (known_vs_unknown, KNOWN_VS_UNKNOWN_FLOOR)
 
 
 def test_crop_batch_pads_and_resizes():

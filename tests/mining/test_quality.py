@@ -1,7 +1,9 @@
-"""Quality regression: a small seeded synthetic drive must keep its tracking figures above the
-floors stored in ``quality_floors.json`` (set a bit below what was measured; raise them when the
-pipeline improves). Two runs: the back end on oracle observations (perfect proposals from the GT
-masks), and the whole pipeline (front end + back end) on the drive's MCAP."""
+"""Quality regression: a small seeded synthetic drive must keep its tracking figures between the
+floor and the ceiling stored in ``quality_floors.json`` (measured value -/+ a stated margin, all
+three recorded there). A figure under its floor is a regression; one over its ceiling is either an
+improvement (re-measure, raise the entry) or an evaluation that inflates. Two runs: the back end on
+oracle observations (perfect proposals from the GT masks), and the whole pipeline (front end +
+back end) on the drive's MCAP."""
 
 from __future__ import annotations
 
@@ -28,11 +30,28 @@ def drive(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return root / "drive.mcap", root / "gt"
 
 
-def _check(report, floors: dict[str, float]) -> None:
+def _check(report, entries: dict[str, dict[str, float]]) -> None:
     figures = {"HOTA": report.metrics["HOTA"], "AssA": report.metrics["AssA"],
                "recall_known_near": report.recall_of("known_near"), "recall_unknown_near": report.recall_of("unknown_near")}
-    low = {k: (round(figures[k], 3), v) for k, v in floors.items() if not figures[k] >= v}
-    assert not low, f"figures below their floor (measured, floor): {low}\n{report}"
+    low = {k: (round(figures[k], 3), e["floor"]) for k, e in entries.items() if not figures[k] >= e["floor"]}
+    assert not low, f"figures below their floor (now, floor): {low}\n{report}"
+    high = {k: (round(figures[k], 3), e["ceiling"]) for k, e in entries.items() if not figures[k] <= e["ceiling"]}
+    assert not high, (f"figures above their ceiling (now, ceiling): {high}; if the pipeline improved, re-measure "
+                      f"and raise the entries in quality_floors.json, else the evaluation inflates\n{report}")
+
+
+@pytest.mark.parametrize("run", ["oracle", "pipeline"])
+def test_the_floor_file_is_consistent(run: str) -> None:
+    """floor = measured - margin, ceiling = min(1, measured + margin), margins positive and small."""
+    entries = FLOORS[run]
+    assert set(entries) == {"HOTA", "AssA", "recall_known_near", "recall_unknown_near"}
+    for name, e in entries.items():
+        assert 0 < e["margin"] <= 0.2, (name, e)
+        assert e["floor"] == pytest.approx(round(e["measured"] - e["margin"], 3), abs=1e-9), (name, e)
+        assert e["ceiling"] == pytest.approx(min(1.0, round(e["measured"] + e["margin"], 3)), abs=1e-9), (name, e)
+        if "count" in e:
+            hits, total = (int(v) for v in e["count"].split("/"))
+            assert e["measured"] == pytest.approx(hits / total, abs=5e-4), (name, e)
 
 
 def test_oracle_back_end_quality(drive: tuple[Path, Path], tmp_path: Path) -> None:
