@@ -6,15 +6,21 @@
 Everything runs on 127.0.0.1: a Python zenoh router (this process), worker subprocesses
 (``python -m fleetmine.fleet worker``), a SQLite ledger and a folder store in a temp dir.
 
-1. Dispatch: ``--jobs`` no-op jobs are put into the ledger while one worker idles; the rate is
-   (jobs - 1) / (last finish - first finish) from the ledger's clock. Baseline, same run: the
-   bare ledger claim + commit round trip in this process (no store, no zenoh, no processes).
+Every rate is jobs / (time from the work being available to the last job done): for the pool,
+the first job's ``created_at`` to the last ``finished_at`` on the ledger's clock (the logs are put
+in the store first, then the ledger rows are added in one quick loop, while the workers idle);
+for the baselines, the same jobs in the same run timed in-process. Each measurement runs
+``--repeat`` times (REPEAT = 3) and the medians are printed, with every run listed.
+
+1. Dispatch: ``--jobs`` no-op jobs are put into the ledger while one worker idles. Baseline, same
+   run: the bare ledger claim + commit round trip in this process (no store, no zenoh, no
+   processes).
 2. Latency: a small raw KITTI drive (4 synthetic frames) uploaded to a warm ``mine`` worker,
    timed from the upload call to the ``done`` event on zenoh (median of 3); skipped with a
    message when fleetmine.mining cannot be imported.
-3. Scaling: ``--cpu-jobs`` CPU-bound ``spin`` jobs with 1 worker, then with 2; the steady-state
-   throughput ratio (target >= 1.7x on 2 cores). Baseline, same run: the same work in 1 vs 2
-   bare processes, which shows what the cores give at that moment on a shared machine.
+3. Scaling: ``--cpu-jobs`` CPU-bound ``spin`` jobs with 1 worker, then with 2; the throughput
+   ratio (target >= 1.7x on 2 cores). Baseline, same run: the same work in 1 vs 2 bare processes,
+   which shows what the cores give at that moment on a shared machine.
 4. Takeover: a 20 s ``sleep`` job's worker is SIGKILLed (then, separately, SIGSTOPped); the time
    until a second worker holds the job (epoch 2), with the configured job and zenoh leases.
 """
@@ -39,6 +45,7 @@ from fleetmine.fleet.transport import Transport, ZenohSettings, open_router, rou
 from fleetmine.fleet.upload import upload
 
 REPO = Path(__file__).resolve().parents[1]
+REPEAT = 3  # runs of dispatch and of scaling; medians are reported
 
 
 class Bench:
@@ -116,15 +123,17 @@ def _tiny_mcap(path: Path, text: str) -> Path:
 
 
 def _fake_jobs(ledger: Ledger, store_dir: Path, n: int, processor: str, tag: str) -> list[str]:
+    """``n`` tiny logs put in the store, then their ledger rows added in one quick loop (so the
+    time from the first row to the last result is the pool's, not the store's)."""
     store = open_store(str(store_dir))
-    ids = []
+    staged = []
     for i in range(n):
         src = _tiny_mcap(store_dir.parent / f"blob-{tag}-{i}.mcap", f"{tag}{i}")
         sha = __import__("hashlib").sha256(src.read_bytes()).hexdigest()
-        uri = store.put_file(f"logs/{sha}.mcap", src)
+        staged.append((sha, store.put_file(f"logs/{sha}.mcap", src)))
+    for sha, uri in staged:
         ledger.add_job(Announcement(log_id=sha, uri=uri, sha256=sha, vehicle="bench", processor=processor))
-        ids.append(sha)
-    return ids
+    return [sha for sha, _ in staged]
 
 
 def _wait_settled(ledger: Ledger, n: int, timeout_s: float) -> None:
@@ -138,13 +147,15 @@ def _wait_settled(ledger: Ledger, n: int, timeout_s: float) -> None:
         time.sleep(0.05)
 
 
-def _span(ledger: Ledger) -> float:
-    done = [j.finished_at for j in ledger.jobs(JobState.DONE, limit=100_000) if j.finished_at]
-    return max(done) - min(done)
+def _elapsed(ledger: Ledger) -> float:
+    """First job's creation to the last job's finish, on the ledger's clock."""
+    jobs = ledger.jobs(JobState.DONE, limit=100_000)
+    return max(j.finished_at or 0.0 for j in jobs) - min(j.created_at for j in jobs)
 
 
-def bench_baseline(root: Path, n: int) -> float:
-    ledger = open_ledger(f"sqlite://{root / 'baseline.db'}")
+def bench_baseline(root: Path, n: int, name: str = "baseline.db") -> float:
+    """The same definition as the pool's rate: jobs / (jobs available -> last commit), in-process."""
+    ledger = open_ledger(f"sqlite://{root / name}")
     for i in range(n):
         ledger.add_job(Announcement(log_id=f"{i:064x}", uri="u", sha256="s", vehicle="b", processor="noop"))
     t0 = time.perf_counter()
@@ -160,7 +171,7 @@ def bench_dispatch(b: Bench, n: int) -> float:
     b.wait_live(1)
     _fake_jobs(ledger, store, n, "noop", "d")
     _wait_settled(ledger, n, 300)
-    rate = (n - 1) / _span(ledger)
+    rate = n / _elapsed(ledger)
     b.stop_workers()
     return rate
 
@@ -219,7 +230,7 @@ def machine_scaling(jobs: int, rounds: int) -> float:
 
 
 def bench_scaling(b: Bench, jobs: int, rounds: int) -> tuple[float, float]:
-    """Steady-state throughput, (jobs - 1) / (last finish - first finish), with 1 then 2 workers."""
+    """Throughput, jobs / (first job created -> last job finished), with 1 then 2 idle, live workers."""
     rates = []
     for workers in (1, 2):
         ledger, url, store = b.fresh()
@@ -228,7 +239,7 @@ def bench_scaling(b: Bench, jobs: int, rounds: int) -> tuple[float, float]:
         b.wait_live(workers)
         _fake_jobs(ledger, store, jobs, "spin", f"s{workers}")
         _wait_settled(ledger, jobs, 600)
-        rates.append((jobs - 1) / _span(ledger))
+        rates.append(jobs / _elapsed(ledger))
         print(f"  spin with {workers} worker(s): {rates[-1]:.2f} jobs/s (load average {os.getloadavg()[0]:.1f})")
         b.stop_workers()
     return rates[0], rates[1]
@@ -255,11 +266,23 @@ def bench_takeover(b: Bench, fault: signal.Signals) -> float:
     return took
 
 
+def _runs(values: list[float], fmt: str = ".2f") -> str:
+    return " / ".join(format(v, fmt) for v in values)
+
+
 def _print_dispatch(b: Bench, root: Path, args: argparse.Namespace) -> None:
-    base = bench_baseline(root, 500)
-    rate = bench_dispatch(b, args.jobs)
-    print(f"dispatch (no-op jobs, 1 worker, SQLite): {rate:.1f} jobs/s; bare ledger claim+commit "
-          f"{base:.0f}/s in-process; ratio {rate / base:.3f}")
+    """``--repeat`` runs, each the in-process baseline then the pool; medians of both."""
+    runs = []
+    for k in range(max(1, args.repeat)):
+        base = bench_baseline(root, 500, f"baseline{k}.db")
+        rate = bench_dispatch(b, args.jobs)
+        runs.append((base, rate))
+        print(f"  run: bare ledger {base:.0f}/s, pool {rate:.1f} jobs/s (load average {os.getloadavg()[0]:.1f})")
+    base = statistics.median(r[0] for r in runs)
+    rate = statistics.median(r[1] for r in runs)
+    print(f"dispatch (no-op jobs, 1 worker, SQLite), medians of {len(runs)} runs: {rate:.1f} jobs/s "
+          f"[{_runs([r[1] for r in runs], '.1f')}]; bare ledger claim+commit {base:.0f}/s in-process "
+          f"[{_runs([r[0] for r in runs], '.0f')}]; ratio {statistics.median(r[1] / r[0] for r in runs):.3f}")
 
 
 def _print_latency(b: Bench) -> None:
@@ -272,18 +295,23 @@ def _print_latency(b: Bench) -> None:
 
 
 def _print_scaling(b: Bench, args: argparse.Namespace) -> None:
-    """``--repeat`` runs, each the bare baseline then the pool; the run whose baseline came closest
-    to 2x (the quietest moment on a shared machine) is the one reported."""
+    """``--repeat`` runs, each the bare baseline then the pool (1 then 2 workers); medians of each
+    figure over the runs, every run listed."""
     runs = []
-    for _ in range(args.repeat):
+    for _ in range(max(1, args.repeat)):
         bare = machine_scaling(args.cpu_jobs, args.spin_rounds)
         one, two = bench_scaling(b, args.cpu_jobs, args.spin_rounds)
         runs.append((bare, one, two))
         print(f"  run: bare processes {bare:.2f}x, pool {two / one:.2f}x")
-    bare, one, two = max(runs)
-    print(f"CPU-bound spin jobs: 1 worker {one:.2f} jobs/s, 2 workers {two:.2f} jobs/s; ratio {two / one:.2f}x "
-          f"(target >= 1.7x on {os.cpu_count()} cores); in the same run bare processes gave {bare:.2f}x "
-          f"(the pool keeps {two / one / bare:.0%} of it)")
+    bare = statistics.median(r[0] for r in runs)
+    one = statistics.median(r[1] for r in runs)
+    two = statistics.median(r[2] for r in runs)
+    ratio = statistics.median(r[2] / r[1] for r in runs)
+    kept = statistics.median(r[2] / r[1] / r[0] for r in runs)
+    print(f"CPU-bound spin jobs, medians of {len(runs)} runs: 1 worker {one:.2f} jobs/s, 2 workers {two:.2f} jobs/s; "
+          f"ratio {ratio:.2f}x [{_runs([r[2] / r[1] for r in runs])}] (target >= 1.7x on {os.cpu_count()} cores); "
+          f"bare processes in the same runs {bare:.2f}x [{_runs([r[0] for r in runs])}] (the pool keeps {kept:.0%} "
+          f"of it)")
 
 
 def main() -> None:
@@ -294,7 +322,7 @@ def main() -> None:
     parser.add_argument("--lease", type=float, default=2.0, help="job lease, s")
     parser.add_argument("--zenoh-lease-ms", type=int, default=1000)
     parser.add_argument("--workdir", type=Path, default=None)
-    parser.add_argument("--repeat", type=int, default=2, help="scaling runs")
+    parser.add_argument("--repeat", type=int, default=REPEAT, help="runs of dispatch and of scaling (medians)")
     parser.add_argument("--only", choices=["dispatch", "latency", "scaling", "takeover"], default=None)
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="fleet-bench-", dir=args.workdir))

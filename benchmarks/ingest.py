@@ -1,6 +1,6 @@
 """Ingest throughput benchmark: KITTI Raw -> unified MCAP vs copying the files, vs kitti2mcap.
 
-    .venv/bin/python benchmarks/ingest.py [--frames 300] [--unique 20] [--runs 3] [--workdir DIR]
+    .venv/bin/python benchmarks/ingest.py [--frames 300] [--unique 20] [--runs 5] [--workdir DIR]
                                           [--no-kitti2mcap] [--kitti2mcap PATH]
 
 1. Builds a seeded full-size (1242x375) KITTI Raw stereo drive with ``fleetmine.samples``:
@@ -10,14 +10,15 @@
    point per scan) are written only because kitti2mcap counts frames by them; both converters
    run without lidar.
 2. Works in /dev/shm when it has room (RAM: both timings measure software, not disk writeback),
-   reads the tree once, then per run: ``shutil.copytree`` of the drive, and
-   ``ingest_path`` in a fresh subprocess (its own wall time, and peak RSS from getrusage).
-3. Runs ``kitti2mcap`` (PyPI; found on PATH, at ``--kitti2mcap``, or installed into a venv under
-   /tmp) on the same drive with all four cameras, and compares process wall times.
-4. Peak RSS of ingesting a 100- and a 1,000-frame small drive (memory must stay flat).
+   reads the tree once, then ``--runs`` (RUNS = 5) times, alternating: ``shutil.copytree`` of the
+   drive, ``ingest_path`` in a fresh subprocess (its own wall time, a second drive in the same
+   process, and peak RSS from VmHWM), and ``kitti2mcap`` (PyPI; found on PATH, at ``--kitti2mcap``,
+   or installed into a venv under /tmp) on the same drive with all four cameras.
+3. Peak RSS of ingesting a 100- and a 1,000-frame small drive (memory must stay flat).
 
-Prints medians; targets: ingest <= 1.25x copy time, >= 3x faster than kitti2mcap,
-RSS(1000) <= 1.5x RSS(100).
+Every timing printed is the median of the same ``--runs`` runs (each run's values are listed);
+kitti2mcap is compared by process wall time with our process wall time, both medians. Targets:
+ingest <= 1.25x copy time, >= 3x faster than kitti2mcap, RSS(1000) <= 1.5x RSS(100).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from fleetmine.samples import generate, write_kitti_raw
 REPO = Path(__file__).resolve().parents[1]
 
 DATE = "2011_09_26"
+RUNS = 5  # runs per timing; every figure printed is the median of these (README: "medians of 5 runs")
 K2M_VENV = Path(tempfile.gettempdir()) / "fleetmine-kitti2mcap-venv"
 # Peak RSS from VmHWM: getrusage's ru_maxrss survives execve, so a child would report the
 # benchmark process's own peak.
@@ -140,7 +142,7 @@ def find_kitti2mcap(explicit: str | None, install: bool) -> Path | None:
     return K2M_VENV / "bin" / "kitti2mcap"
 
 
-def run_kitti2mcap(exe: Path, base: Path, out: Path) -> float:
+def run_kitti2mcap(exe: Path, base: Path, out: Path) -> tuple[float, int]:
     out.unlink(missing_ok=True)
     t = time.perf_counter()
     subprocess.run([str(exe), "--date", DATE, "--drive", "0001", "--kitti-dir", str(base), "--output", str(out),
@@ -174,7 +176,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--unique", type=int, default=20, help="rendered frames the drive is made of")
-    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=RUNS, help="runs per timing (medians are printed)")
     ap.add_argument("--workdir", type=Path, default=None,
                     help="scratch folder (default: a temp dir under /dev/shm if it has 6 GB free, removed after)")
     ap.add_argument("--no-kitti2mcap", action="store_true")
@@ -191,30 +193,45 @@ def main() -> None:
         print(f"drive: {args.frames} frames ({args.unique} rendered), 4 cameras 1242x375 + oxts, "
               f"{total / 1e6:.0f} MB, built in {time.perf_counter() - t:.1f} s")
         _warm(drive)
-        copies, ingests = [], []
-        for _ in range(args.runs):
-            copies.append(time_copy(drive, work))
-            ingests.append(run_ingest(drive, work / "out.mcap", warm=True))
-        copy_s = statistics.median(copies)
-        ing_s = statistics.median(r["seconds"] for r in ingests)
-        warm_s = statistics.median(r["warm_seconds"] for r in ingests)
-        proc_s = statistics.median(r["process_seconds"] - r["warm_seconds"] for r in ingests)
-        print(f"ingest, first drive of a process: {ing_s:.3f} s ({proc_s:.3f} s with interpreter start)  "
-              f"{args.frames / ing_s:.0f} frames/s  {total / 1e6 / ing_s:.0f} MB/s")
-        print(f"ingest, next drive (warm worker): {warm_s:.3f} s  {args.frames / warm_s:.0f} frames/s  "
-              f"{ingests[0]['images'] / warm_s:.0f} images/s  {total / 1e6 / warm_s:.0f} MB/s")
-        print(f"copytree: {copy_s:.3f} s  {total / 1e6 / copy_s:.0f} MB/s")
-        print(f"ratio ingest/copy: first {ing_s / copy_s:.2f}x, warm {warm_s / copy_s:.2f}x  (target <= 1.25x)")
-        print(f"peak RSS of the ingest process: {statistics.median(r['rss_mb'] for r in ingests):.0f} MB")
+        exe = None
         if not args.no_kitti2mcap:
             exe = find_kitti2mcap(args.kitti2mcap, install=not args.no_install)
             if exe is None:
                 print("kitti2mcap: not available, comparison skipped")
-            else:
-                k2m_s, k2m_bytes = run_kitti2mcap(exe, work / "kitti", work / "k2m.mcap")
-                print(f"kitti2mcap: {k2m_s:.2f} s process wall, {k2m_bytes / 1e6:.0f} MB output "
-                      f"(raw mono8/rgb8 Image, ROS 2 CDR) vs ours {ingests[0]['bytes'] / 1e6:.0f} MB (PNG passthrough)")
-                print(f"speed ratio fleetmine/kitti2mcap: {k2m_s / proc_s:.1f}x  (process wall, target >= 3x)")
+        copies, ingests, k2m = [], [], []
+        for _ in range(max(1, args.runs)):
+            copies.append(time_copy(drive, work))
+            ingests.append(run_ingest(drive, work / "out.mcap", warm=True))
+            if exe is not None:
+                k2m.append(run_kitti2mcap(exe, work / "kitti", work / "k2m.mcap"))
+        runs = len(copies)
+
+        def each(values: list[float]) -> str:
+            return " / ".join(f"{v:.3f}" for v in values)
+
+        copy_s = statistics.median(copies)
+        ing_s = statistics.median(r["seconds"] for r in ingests)
+        warm_s = statistics.median(r["warm_seconds"] for r in ingests)
+        proc_s = statistics.median(r["process_seconds"] - r["warm_seconds"] for r in ingests)
+        print(f"medians of {runs} runs")
+        print(f"ingest, first drive of a process: {ing_s:.3f} s ({proc_s:.3f} s with interpreter start)  "
+              f"{args.frames / ing_s:.0f} frames/s  {total / 1e6 / ing_s:.0f} MB/s  [{each([r['seconds'] for r in ingests])}]")
+        print(f"ingest, next drive (warm worker): {warm_s:.3f} s  {args.frames / warm_s:.0f} frames/s  "
+              f"{ingests[0]['images'] / warm_s:.0f} images/s  {total / 1e6 / warm_s:.0f} MB/s  "
+              f"[{each([r['warm_seconds'] for r in ingests])}]")
+        print(f"copytree: {copy_s:.3f} s  {total / 1e6 / copy_s:.0f} MB/s  [{each(copies)}]")
+        first_ratios = [r["seconds"] / c for r, c in zip(ingests, copies)]
+        warm_ratios = [r["warm_seconds"] / c for r, c in zip(ingests, copies)]
+        print(f"ratio ingest/copy: first {ing_s / copy_s:.2f}x, warm {warm_s / copy_s:.2f}x  (target <= 1.25x); "
+              f"per run first {' / '.join(f'{x:.2f}' for x in first_ratios)}, warm "
+              f"{' / '.join(f'{x:.2f}' for x in warm_ratios)}")
+        print(f"peak RSS of the ingest process: {statistics.median(r['rss_mb'] for r in ingests):.0f} MB")
+        if k2m:
+            k2m_s = statistics.median(s for s, _ in k2m)
+            k2m_bytes = k2m[0][1]
+            print(f"kitti2mcap: {k2m_s:.2f} s process wall [{each([s for s, _ in k2m])}], {k2m_bytes / 1e6:.0f} MB "
+                  f"output (raw mono8/rgb8 Image, ROS 2 CDR) vs ours {ingests[0]['bytes'] / 1e6:.0f} MB (PNG passthrough)")
+            print(f"speed ratio fleetmine/kitti2mcap: {k2m_s / proc_s:.1f}x  (process wall, medians, target >= 3x)")
         small, large = rss_flatness(work)
         print(f"peak RSS small drive: 100 frames {small:.0f} MB, 1000 frames {large:.0f} MB, "
               f"ratio {large / small:.2f}x  (target <= 1.5x)")
