@@ -222,9 +222,11 @@ def main() -> None:
         print(f"copytree: {copy_s:.3f} s  {total / 1e6 / copy_s:.0f} MB/s  [{each(copies)}]")
         first_ratios = [r["seconds"] / c for r, c in zip(ingests, copies)]
         warm_ratios = [r["warm_seconds"] / c for r, c in zip(ingests, copies)]
-        print(f"ratio ingest/copy: first {ing_s / copy_s:.2f}x, warm {warm_s / copy_s:.2f}x  (target <= 1.25x); "
+        print(f"ratio ingest/copy, median of the per-run ratios (copy timed in the same run): first "
+              f"{statistics.median(first_ratios):.2f}x, warm {statistics.median(warm_ratios):.2f}x  (target <= 1.25x); "
               f"per run first {' / '.join(f'{x:.2f}' for x in first_ratios)}, warm "
-              f"{' / '.join(f'{x:.2f}' for x in warm_ratios)}")
+              f"{' / '.join(f'{x:.2f}' for x in warm_ratios)}; ratio of the medians first {ing_s / copy_s:.2f}x, "
+              f"warm {warm_s / copy_s:.2f}x")
         print(f"peak RSS of the ingest process: {statistics.median(r['rss_mb'] for r in ingests):.0f} MB")
         if k2m:
             k2m_s = statistics.median(s for s, _ in k2m)
