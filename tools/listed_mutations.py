@@ -70,7 +70,7 @@ LISTED = (
     Mutation("passthrough: chunk end time = start time", "fleetmine/ingest/passthrough.py",
              "start, end = min(p.log_time_ns for p in pending), max(p.log_time_ns for p in pending)",
              "start = end = min(p.log_time_ns for p in pending)",
-             ("tests/ingest/test_passthrough.py", "tests/core/test_check.py")),
+             ("tests/ingest/test_passthrough.py", "tests/ingest/test_check_integrity.py")),
 )
 
 
