@@ -22,6 +22,7 @@ import argparse
 import json
 import subprocess
 import sys
+import time
 import tomllib
 from collections import Counter
 from pathlib import Path
@@ -57,8 +58,12 @@ def _results() -> dict[str, dict[str, int | None]]:
     out: dict[str, dict[str, int | None]] = {}
     for module in _modules():
         meta = MUTANTS / (module + ".meta")
-        if meta.is_file():
-            out[module] = json.loads(meta.read_text())["exit_code_by_key"]
+        for _ in range(5):  # a running mutmut rewrites the file now and then
+            try:
+                out[module] = json.loads(meta.read_text())["exit_code_by_key"]
+                break
+            except (FileNotFoundError, json.JSONDecodeError):
+                time.sleep(0.5)
     return out
 
 

@@ -119,6 +119,7 @@ def test_hota_is_the_mean_over_the_iou_thresholds() -> None:
     # LocA is the mean IoU of the true positives, and 1 by TrackEval's convention where there are none
     assert m["LocA"] == pytest.approx((12 * 0.62 + 7 * 1.0) / 19)
     assert m["MOTA"] == 1.0 and m["IDF1"] == 1.0  # CLEAR and Identity match at IoU >= 0.5
+    assert m["MOTP"] == pytest.approx(0.62) and m["IDSW"] == 0.0
 
 
 def test_hota_association_of_a_track_split_in_two() -> None:
@@ -262,6 +263,7 @@ REGION = (100.0, 50.0, 140.0, 90.0)
     ((110.0, 84.0, 120.0, 94.0), True),        # 60 % inside vertically
     ((80.0, 30.0, 90.0, 40.0), False),         # beside the region, diagonally: no overlap at all
     ((140.0, 60.0, 141.0, 70.0), False),       # a 1 px sliver touching the edge from outside
+    ((110.0, 90.0, 120.0, 91.0), False),       # ... and one touching the bottom edge
     ((110.2, 60.2, 110.7, 60.7), True),        # a sub-pixel box wholly inside
 ])
 def test_ignore_region_rule_on_single_predictions(box, ignored: bool) -> None:
@@ -345,3 +347,16 @@ def test_report_recall_fraction_and_every_line_of_its_text() -> None:
     ]
     empty = FrameBoxes.empty()
     assert len(empty.ids) == 0 and empty.visible is not None and empty.visible.dtype == bool and len(empty.visible) == 0
+
+
+def test_visibility_flags_given_as_integers_and_nan_in_the_report_text() -> None:
+    from fleetmine.mining.evaluation import TrackingReport
+
+    gt = [FrameBoxes(ids=np.array([1, 2]), boxes=np.array([A, B]), distance=np.array([10.0, 10.0]),
+                     visible=np.array([1, 0])) for _ in range(3)]
+    pred = [FrameBoxes(ids=np.array([7]), boxes=np.array([A]))] * 3
+    m = clear_hota_identity(Sequence(gt=gt, pred=pred, gt_tracks={}))
+    assert m["DetRe"] == pytest.approx(1.0) and m["MOTA"] == 1.0  # GT 2 (flag 0) is invisible, not a miss
+    nan = dict.fromkeys(("HOTA", "DetA", "AssA", "DetRe", "OWTA", "MOTA", "IDF1"), float("nan"))
+    assert str(TrackingReport(metrics=nan, recall={})).splitlines()[1] == (
+        "HOTA nan  DetA nan  AssA nan  DetRe nan  OWTA nan  MOTA nan  IDF1 nan")
