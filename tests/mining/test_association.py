@@ -137,3 +137,74 @@ def test_observation_pair_iou_is_symmetric_cached_and_box_gated() -> None:
     sub = ctx.iou_submatrix(np.array([0, 1, 0, 4]))
     np.testing.assert_allclose(sub, [[1, 36 / 44, 1, 0], [36 / 44, 1, 36 / 44, 0], [1, 36 / 44, 1, 0], [0, 0, 0, 1]])
     assert ctx.iou_submatrix(np.zeros(0, np.int64)).shape == (0, 0)
+
+
+# -- mask prediction: projection of moved points and the closing (tracking.md 2.5) -------------
+def test_projection_keeps_points_in_front_and_inside_the_image() -> None:
+    import dataclasses
+
+    from fleetmine.mining.association import project_many
+
+    # the camera stands 5 m along the world x axis; camera point (X, Y, Z) -> u = 16 X / Z * 10 + 160
+    pose = np.eye(4)
+    pose[0, 3] = 5.0
+    ctx = FrameContext(frame=dataclasses.replace(empty_frame(), pose=pose), observations=[], cov_prior=0.2)
+    camera = np.array([
+        [-10.0, -3.75, 10.0],   # u = 0, v = 0: the image's first pixel (inside)
+        [0.0, 0.0, 1.0],        # u = 160, v = 60 at 1 m (inside)
+        [9.99, 3.74, 10.0],     # u = 319.84, v = 119.84 (inside)
+        [10.0, 0.0, 10.0],      # u = 320 = width (outside)
+        [0.0, 3.75, 10.0],      # v = 120 = height (outside)
+        [-10.01, 0.0, 10.0],    # u < 0
+        [0.0, -3.76, 10.0],     # v < 0
+        [0.0, 0.0, 0.1],        # z = 0.1: not in front
+        [0.0, 0.0, -5.0],       # behind
+    ])
+    world = camera + [5.0, 0.0, 0.0]
+    (proj, nothing) = project_many([world, world[3:]], ctx)
+    assert nothing is None
+    assert proj.u.tolist() == [0, 160, 319] and proj.v.tolist() == [0, 60, 119]
+    assert proj.box.tolist() == [0.0, 0.0, 320.0, 120.0]
+    np.testing.assert_allclose(proj.mean_camera, camera[:3].mean(axis=0))
+    assert project_many([], ctx) == []
+
+
+@pytest.mark.parametrize("n", [10, 100])
+def test_projection_mean_uses_at_most_about_50_evenly_strided_points(n: int) -> None:
+    from fleetmine.mining.association import project_many
+
+    ctx = context([])
+    camera = np.stack([np.linspace(-2.0, 2.0, n) ** 3, np.zeros(n), np.full(n, 10.0)], axis=1)
+    (proj,) = project_many([camera], ctx)
+    stride = max(1, n // 50)
+    np.testing.assert_allclose(proj.mean_camera, camera[::stride].mean(axis=0))
+    assert proj.box[0] == int(160 + 16 * camera[0, 0]) and proj.box[2] == int(160 + 16 * camera[-1, 0]) + 1
+
+
+def _grid_projection(step_u: int, step_v: int, z: float):
+    from fleetmine.mining.association import Projection
+
+    us, vs = np.meshgrid(np.arange(40, 40 + 4 * step_u, step_u), np.arange(20, 20 + 4 * step_v, step_v))
+    u, v = us.ravel(), vs.ravel()
+    box = np.array([u.min(), v.min(), u.max() + 1, v.max() + 1], float)
+    return Projection(u=u, v=v, box=box, mean_camera=np.array([0.0, 0.0, z])), int((box[2] - box[0]) * (box[3] - box[1]))
+
+
+@pytest.mark.parametrize(("step", "run", "rows", "depth", "z", "filled"), [
+    ((6, 1), 6.0, 1.0, 10.0, 10.0, True),    # 5 px gaps along rows: half-width ceil(6 / 2) = 3 closes them
+    ((6, 1), 6.0, 1.0, 10.0, 20.0, False),   # twice as far: spacing 3 px, half-width 2 closes no 5 px gap
+    ((6, 1), 6.0, 1.0, 20.0, 10.0, True),    # twice as near: half-width 6
+    ((6, 1), 4.0, 1.0, 10.0, 10.0, False),   # 4 px spacing: half-width 2
+    ((1, 6), 1.0, 6.0, 10.0, 10.0, True),    # the same along columns
+    ((1, 6), 1.0, 4.0, 10.0, 10.0, False),
+    ((6, 6), 6.0, 6.0, 0.0, 10.0, False),    # no depth: only the fixed kernel (half-width 1)
+])
+def test_rasterise_closes_gaps_as_wide_as_the_point_spacing(step, run, rows, depth, z, filled: bool) -> None:
+    from fleetmine.mining.association import PointSpacing, rasterise
+
+    proj, box_area = _grid_projection(*step, z)
+    mask = rasterise(proj, context([]), kernel=1, spacing=PointSpacing(run=run, rows=rows, depth=depth))
+    assert mask.box == tuple(proj.box.tolist()) and mask.image_size == (120, 320)
+    assert mask.area == (box_area if filled else 16)  # 4 x 4 points, nothing closed
+    plain = rasterise(proj, context([]), kernel=3)  # half-width 3 without spacing closes 5 px gaps
+    assert plain.area == box_area
