@@ -251,3 +251,33 @@ def test_finish_counts_and_release_before() -> None:
     assert len(ended) == 1 and tracker.exported == 6 and tracker.active == []
     tracker.release_before(4)
     assert sorted(tracker.contexts) == [4, 5, 6, 7]
+
+
+def test_a_constant_class_posterior_survives_seeding_refiltering_and_merging() -> None:
+    # every observation says (0.7, 0.2, 0.1): folding (p + p_obs) / 2 keeps it; a frame folded as a
+    # miss would pull it towards uniform
+    result = run(scene([Box(x=-2, z=12, posterior=(0.7, 0.2, 0.1))], 15), MiningConfig())
+    (track,) = result.tracks
+    assert track.posterior is not None and track.posterior.tolist() == pytest.approx([0.7, 0.2, 0.1])
+
+
+def test_a_repeated_frame_index_is_refused() -> None:
+    from fleetmine.core.errors import MiningError
+
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    frames = scene([Box(x=-2, z=10)], 2)
+    tracker.update(*frames[0])
+    with pytest.raises(MiningError, match="frames must increase"):
+        tracker.update(*frames[0])
+
+
+def test_tracklets_that_end_are_counted_as_they_end() -> None:
+    # the object is seen in frames 0-9 only; its hypothesis ends once the allowed hole is used up
+    frames = scene([Box(x=-2, z=10)], 20, drop={(k, 0) for k in range(10, 20)})
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    ended = []
+    for frame, obs in frames:
+        ended += tracker.update(frame, obs)
+    assert len(ended) == 1 and tracker.exported == 1 and tracker.active == []
+    assert max(ended[0].frames) == 9 and ended[0].active is False
+    assert tracker.finish() == [] and tracker.exported == 1
