@@ -12,7 +12,8 @@ mutmut copies the package to ``mutants/``, runs the selected tests once to learn
 reach which function, then runs each mutant against the tests that reach its function only.
 Mutants marked ``# pragma: no mutate`` in the source are not generated (used for log / error
 message text and display formatting only); survivors judged equivalent are listed with their
-reason in ``tools/mutation_equivalent.toml`` and counted apart. "no tests" (no selected test reaches the function)
+reason in ``tools/mutation_equivalent.toml`` and counted apart, as are survivors that only change
+the case of a SQL string (``SQL_MODULES``). "no tests" (no selected test reaches the function)
 counts as survived. The score is survived / (killed + survived).
 """
 
@@ -44,6 +45,25 @@ def _equivalent() -> dict[str, str]:
     if not EQUIVALENT.is_file():
         return {}
     return {name: entry["why"] for name, entry in tomllib.loads(EQUIVALENT.read_text()).items()}
+
+
+# Modules whose string literals are SQL: a survivor that only changes the case of a string there
+# (SELECT -> select) is equivalent, since SQL keywords and unquoted names are case-insensitive.
+SQL_MODULES = ("fleetmine/fleet/ledger_sql.py",)
+
+
+def _diff(name: str) -> tuple[list[str], list[str]]:
+    """The removed and added lines of one mutant (``mutmut show``)."""
+    mutmut = Path(sys.executable).parent / "mutmut"
+    text = subprocess.run([str(mutmut), "show", name], cwd=REPO, capture_output=True, text=True).stdout
+    lines = text.splitlines()
+    return ([ln[1:] for ln in lines if ln.startswith("-") and not ln.startswith("---")],
+            [ln[1:] for ln in lines if ln.startswith("+") and not ln.startswith("+++")])
+
+
+def _case_only(name: str) -> bool:
+    removed, added = _diff(name)
+    return bool(removed) and [ln.lower() for ln in removed] == [ln.lower() for ln in added]
 
 
 def _run(only: list[str]) -> int:
@@ -89,7 +109,7 @@ def report(show: bool) -> int:
         counts = Counter()
         for name, code in codes.items():
             status = _status(code)
-            if status == "survived" and name in equivalent:
+            if status == "survived" and (name in equivalent or (module in SQL_MODULES and _case_only(name))):
                 status = "equivalent"
             counts[status] += 1
             if status == "survived":

@@ -143,3 +143,38 @@ def test_unreachable_postgres_is_unavailable() -> None:
 
     with pytest.raises(LedgerUnavailable, match="is unavailable"):
         open_ledger(f"postgresql://fleet@127.0.0.1:{fh.free_port()}/fleet")
+
+
+def test_listing_running_workers_and_counts(ledger) -> None:  # type: ignore[no-untyped-def]
+    for n in (1, 2, 3):
+        ledger.add_job(_ann(n, processor="mine" if n < 3 else "noop"))
+    assert [j.log_id for j in ledger.jobs()] == [_ann(n).log_id for n in (1, 2, 3)]  # by creation
+    assert len(ledger.jobs(limit=2)) == 2
+    first = ledger.claim(_ann(1).log_id, "w1", 30.0)
+    time.sleep(0.01)
+    third = ledger.claim(_ann(3).log_id, "w2", 30.0)
+    assert [j.log_id for j in ledger.jobs(JobState.RUNNING)] == [_ann(3).log_id, _ann(1).log_id]  # newest first
+    assert [j.log_id for j in ledger.jobs(JobState.RUNNING, limit=1)] == [_ann(3).log_id]
+    assert [j.log_id for j in ledger.jobs(JobState.PENDING)] == [_ann(2).log_id]
+    assert sorted(j.owner for j in ledger.running()) == ["w1", "w2"]
+    assert [j.owner for j in ledger.running("mine")] == ["w1"] and [j.owner for j in ledger.running("noop")] == ["w2"]
+    assert ledger.commit(first, "/store/results/1") and ledger.fail(third, "bad bytes")
+    counts = ledger.counts()
+    assert counts[JobState.DONE] == 1 and counts[JobState.FAILED] == 1 and counts[JobState.PENDING] == 1
+    assert counts[JobState.RUNNING] == 0 and set(counts) == set(JobState)
+    assert ledger.finished_since(60.0) == 1  # done only, not failed
+    ledger.heartbeat("w1", "host-a", None, 3)
+    ledger.heartbeat("w1", "host-b", _ann(2).log_id, 4)  # the second beat replaces the first
+    (worker,) = ledger.workers(60.0)
+    assert (worker.worker, worker.host, worker.jobs_done, worker.current) == ("w1", "host-b", 4, _ann(2).log_id)
+    assert abs(worker.last_seen - ledger.now()) < 5.0
+    time.sleep(0.05)
+    assert ledger.workers(0.01) == []
+
+
+def test_error_messages_hide_the_ledger_password() -> None:
+    from fleetmine.fleet.ledger_sql import _SqlLedger  # the base class: no connection is opened
+
+    # a password holding "@": everything up to the last "@" is credentials
+    assert _SqlLedger("postgresql://fleet:s3cr@t@127.0.0.1:5432/fleet")._safe_url() == "postgresql://…@127.0.0.1:5432/fleet"
+    assert _SqlLedger("postgresql:///fleet")._safe_url() == "postgresql:///fleet"
