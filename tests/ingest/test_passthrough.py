@@ -141,3 +141,58 @@ def test_windowed_read_of_an_ingested_kitti_drive(tmp_path: Path) -> None:
         assert len(times) == 20
         window = TimeWindow(start_ns=times[5], stop_ns=times[15])
         assert [im.data for im in reader.images("cam_left", window)] == tree.images["image_02"][5:15]
+
+
+def _round_trip(tmp_path: Path, payloads: list[bytes]) -> list[bytes]:
+    paths = []
+    for i, data in enumerate(payloads):
+        p = tmp_path / f"blob{i}.png"
+        p.write_bytes(data)
+        paths.append(p)
+    out = tmp_path / "blobs.mcap"
+    with PassthroughWriter(out, recording=RecordingInfo(source_format="test", source_path="x"), chunk_size=8000) as writer:
+        for i, p in enumerate(paths):
+            _queue(writer, p, "cam_left", 1_000 + i)
+    with RecordingReader(out) as reader:
+        return [im.data for im in reader.images("cam_left")]
+
+
+def test_short_writes_and_partial_sendfile_are_completed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the kernel may write or send fewer bytes than asked: every call here moves at most 777 bytes
+    real_writev, real_sendfile = os.writev, os.sendfile
+
+    def short_writev(fd: int, parts: list[bytes]) -> int:
+        return real_writev(fd, [b"".join(parts)[:777]])
+
+    def short_sendfile(out: int, src: int, offset: int, count: int) -> int:
+        return real_sendfile(out, src, offset, min(count, 777))
+
+    monkeypatch.setattr(os, "writev", short_writev)
+    monkeypatch.setattr(os, "sendfile", short_sendfile)
+    rng = np.random.default_rng(5)
+    payloads = [rng.integers(0, 256, n, dtype=np.uint8).tobytes() for n in (5_000, 12_345, 1)]
+    assert _round_trip(tmp_path, payloads) == payloads
+
+
+def test_read_write_fallback_copies_files_larger_than_one_block(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+
+    def no_sendfile(*args: object) -> int:
+        raise OSError(errno.ENOSYS, "no sendfile")
+
+    monkeypatch.setattr(os, "sendfile", no_sendfile)
+    rng = np.random.default_rng(6)
+    payloads = [rng.integers(0, 256, (1 << 20) * 2 + 333, dtype=np.uint8).tobytes(), b"tail"]
+    assert _round_trip(tmp_path, payloads) == payloads
+
+
+def test_sendfile_errors_other_than_unsupported_propagate(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+
+    def broken(*args: object) -> int:
+        raise OSError(errno.EIO, "disk on fire")
+
+    monkeypatch.setattr(os, "sendfile", broken)
+    with pytest.raises(OSError, match="disk on fire"):
+        _round_trip(tmp_path, [b"x" * 100])
+    assert not (tmp_path / "blobs.mcap").exists()
