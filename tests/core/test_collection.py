@@ -70,3 +70,50 @@ def test_bad_recording_id_and_table(tmp_path: Path) -> None:
     with pytest.raises(ContractError, match="no table"):
         read_table(tmp_path, "nope")
     assert read_table(tmp_path, "tracks").num_rows == 0
+
+
+def test_every_field_round_trips_and_recordings_filter(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    posterior = {"car": 0.05, "van": 0.3, "truck": 0.02, "bus": 0.2, "person": 0.1, "cyclist": 0.13, "unknown": 0.2}
+    full = TrackObservation(track_id=7, camera="cam_right", timestamp_ns=123, box=(1.5, 2.5, 3.5, 4.5), score=0.5,
+                            mask_rle={"size": [10, 20], "counts": b"xyz"}, position=(1.0, 2.0, 3.0),
+                            extent=(0.5, 0.25, 0.125), class_posterior=posterior, label="van", known=True, observed=False)
+    bare = TrackObservation(track_id=8, camera="cam_left", timestamp_ns=124, box=(0.0, 0.0, 1.0, 1.0), score=0.25,
+                            mask_rle=None, position=None, extent=None, class_posterior={}, label="unknown", known=False)
+    tracks = [TrackSummary(track_id=7, camera="cam_right", start_ns=100, stop_ns=200, length=4, label="van", known=True,
+                           score=0.5, cluster_id=3),
+              TrackSummary(track_id=8, camera="cam_left", start_ns=110, stop_ns=210, length=2, label="unknown",
+                           known=False, score=0.25, cluster_id=9)]
+    stats = RecordingStatistics(frames=1, proposals=2, tracklets=3, selected=4, tracks=2, known=1, unknown=1)
+    write_recording(tmp_path, "rec-b", observations=[full, bare], tracks=tracks, statistics=stats,
+                    track_extras={8: {"cluster_id": 5, "outlier_score": 0.75, "embedding": [0.25, 0.5]}})
+    _write(tmp_path, "rec-a", 1)
+    rows = {(rec, o.track_id): o for rec, o in iter_observations(tmp_path, recordings=["rec-b"])}
+    assert set(rows) == {("rec-b", 7), ("rec-b", 8)}
+    got = rows[("rec-b", 7)]
+    assert (got.camera, got.timestamp_ns, got.box, got.score, got.label, got.known, got.observed) == (
+        "cam_right", 123, (1.5, 2.5, 3.5, 4.5), 0.5, "van", True, False)
+    assert got.mask_rle == {"size": [10, 20], "counts": "xyz"}
+    assert got.position == (1.0, 2.0, 3.0) and got.extent == (0.5, 0.25, 0.125)
+    # the five most probable classes, most probable first
+    assert list(got.class_posterior) == ["van", "bus", "unknown", "cyclist", "person"]
+    assert got.class_posterior["van"] == pytest.approx(0.3)
+    other = rows[("rec-b", 8)]
+    assert other.mask_rle is None and other.position is None and other.extent is None and other.observed is True
+    summaries = {t.track_id: (rec, t) for rec, t in iter_tracks(tmp_path, recordings=["rec-b"])}
+    assert summaries[7] == ("rec-b", tracks[7 - 7]) and summaries[8][1].cluster_id == 5  # extras win
+    t8 = summaries[8][1]
+    assert (t8.camera, t8.start_ns, t8.stop_ns, t8.length, t8.label, t8.known, t8.score) == (
+        "cam_left", 110, 210, 2, "unknown", False, 0.25)
+    table = read_table(tmp_path, "tracks", recordings=["rec-b"]).to_pylist()
+    by_id = {r["track_id"]: r for r in table}
+    assert by_id[8]["outlier_score"] == 0.75 and by_id[8]["embedding"] == [0.25, 0.5]
+    assert by_id[7]["outlier_score"] is None and by_id[7]["embedding"] is None and by_id[7]["cluster_id"] == 3
+    assert table[0]["recording"] == "rec-b" and list(table[0])[0] == "recording"
+    assert {r["recording"] for r in read_table(tmp_path, "tracks").to_pylist()} == {"rec-a", "rec-b"}
+    part = tmp_path / "tracks" / "recording=rec-b" / "part-0.parquet"
+    meta = pq.ParquetFile(part).metadata
+    assert meta.row_group(0).column(0).compression == "ZSTD"
+    assert "recording" not in pq.read_schema(part).names  # the partition folder holds it
+    assert read_table(tmp_path, "statistics", recordings=["rec-b"]).to_pylist()[0]["tracklets"] == 3
