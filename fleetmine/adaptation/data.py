@@ -21,7 +21,8 @@ import numpy.typing as npt
 
 from fleetmine.core.errors import AdaptationError
 
-__all__ = ["CLASS_ALIASES", "DetectionSample", "JointSampler", "augment", "synthetic_samples", "to_target"]
+__all__ = ["CLASS_ALIASES", "DetectionSample", "JointSampler", "augment", "samples_from_objects", "synthetic_samples",
+           "to_target"]
 
 CLASS_ALIASES: Mapping[str, str] = {"car": "car", "person": "pedestrian", "pedestrian": "pedestrian",
                                     "cyclist": "cyclist"}
@@ -137,27 +138,32 @@ def split_objects(names: Sequence[str], boxes: npt.NDArray[np.float32], heights_
     return keep, (ours & ~heights_ok) | near
 
 
+def samples_from_objects(key: str, image: npt.NDArray[np.uint8], objects: Sequence[object], *,
+                         min_height_px: float = 6.0) -> DetectionSample:
+    """A labelled sample from ``fleetmine.samples`` GTObjects (inclusive boxes): known car / person
+    / cyclist are the objects; van, truck, bus and objects shorter than ``min_height_px`` are
+    dontcare; unknown classes are background, as in a labelled set."""
+    known = [o for o in objects if o.known]  # type: ignore[attr-defined]
+    boxes = _boxes([(o.box2d[0], o.box2d[1], o.box2d[2] + 1, o.box2d[3] + 1) for o in known])  # type: ignore[attr-defined]
+    names = [o.cls for o in known]  # type: ignore[attr-defined]
+    keep, dc = split_objects(names, boxes, (boxes[:, 3] - boxes[:, 1]) >= min_height_px)
+    return DetectionSample(
+        key=key, image=image, boxes=boxes[keep], classes=tuple(CLASS_ALIASES[n] for n, k in zip(names, keep) if k),
+        occlusion=np.array([o.occlusion for o, k in zip(known, keep) if k], np.int64),  # type: ignore[attr-defined]
+        truncation=np.array([o.truncation for o, k in zip(known, keep) if k], np.float32),  # type: ignore[attr-defined]
+        dontcare=boxes[dc])
+
+
 def synthetic_samples(drive: object, *, start: int = 0, stop: int | None = None, step: int = 1,
                       min_height_px: float = 6.0) -> list[DetectionSample]:
-    """Ground-truth samples of a ``fleetmine.samples`` drive (frames [start, stop) every ``step``).
-
-    Known classes car / person / cyclist are the objects; van, truck, bus and objects shorter
-    than ``min_height_px`` are dontcare; unknown classes are background, as in a labelled set.
-    """
-    out = []
+    """Ground-truth samples of a ``fleetmine.samples`` drive (frames [start, stop) every ``step``),
+    see ``samples_from_objects``."""
     stop = len(drive) if stop is None else min(stop, len(drive))  # type: ignore[arg-type]
+    out = []
     for index in range(start, stop, step):
         frame = drive.frame(index)  # type: ignore[attr-defined]
-        known = [o for o in frame.objects if o.known]
-        boxes = _boxes([(o.box2d[0], o.box2d[1], o.box2d[2] + 1, o.box2d[3] + 1) for o in known])
-        names = [o.cls for o in known]
-        keep, dc = split_objects(names, boxes, (boxes[:, 3] - boxes[:, 1]) >= min_height_px)
-        out.append(DetectionSample(
-            key=f"seed{drive.seed}/{index}", image=frame.left, boxes=boxes[keep],  # type: ignore[attr-defined]
-            classes=tuple(CLASS_ALIASES[n] for n, k in zip(names, keep) if k),
-            occlusion=np.array([o.occlusion for o, k in zip(known, keep) if k], np.int64),
-            truncation=np.array([o.truncation for o, k in zip(known, keep) if k], np.float32),
-            dontcare=boxes[dc]))
+        out.append(samples_from_objects(f"seed{drive.seed}/{index}", frame.left, frame.objects,  # type: ignore[attr-defined]
+                                        min_height_px=min_height_px))
     return out
 
 

@@ -103,7 +103,6 @@ class KittiDifficulty:
 DIFFICULTIES = (KittiDifficulty(name="easy", min_height=40, max_occlusion=0, max_truncation=0.15),
                 KittiDifficulty(name="moderate", min_height=25, max_occlusion=1, max_truncation=0.30),
                 KittiDifficulty(name="hard", min_height=25, max_occlusion=2, max_truncation=0.50))
-N_SAMPLE_PTS = 41
 
 
 def _iou(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64], *, ioa: bool = False) -> npt.NDArray[np.float64]:
@@ -178,29 +177,29 @@ def _statistics(im: _Image, thr: float, min_overlap: float, *, compute_fp: bool)
     return tp, fp, fn, tp_scores
 
 
-def _thresholds(scores: list[float], num_gt: int) -> list[float]:
-    scores = sorted(scores, reverse=True)
-    out, current = [], 0.0
-    for i, score in enumerate(scores):
-        left = (i + 1) / num_gt
-        right = (i + 2) / num_gt if i < len(scores) - 1 else left
-        if (right - current) < (current - left) and i < len(scores) - 1:
-            continue
-        out.append(score)
-        current += 1.0 / (N_SAMPLE_PTS - 1.0)
-    return out
+def _interpolated_ap(recall: npt.NDArray[np.float64], precision: npt.NDArray[np.float64], points: int) -> float:
+    """Mean over the recall points of the best precision at a recall >= the point: R40 samples
+    1/40 .. 1 (recall 0 excluded), R11 samples 0, 0.1 .. 1."""
+    grid = np.linspace(1.0 / 40.0, 1.0, 40) if points == 40 else np.linspace(0.0, 1.0, 11)
+    best = [precision[recall >= r - 1e-9].max() if (recall >= r - 1e-9).any() else 0.0 for r in grid]
+    return float(np.mean(best))
 
 
 def kitti_ap(gt: Sequence[DetectionSample], dets: Sequence[Detections], cls: str, *, iou: float | None = None,
-             difficulties: Sequence[KittiDifficulty] = DIFFICULTIES, image_height: float = 375.0,
-             recall_points: int = 40) -> dict[str, float]:
-    """KITTI 2-D AP (0..1) of ``cls`` per difficulty: R40 (recall_points=40, the official metric
-    since 2019) or R11. Box heights scale with the image (``image_height`` / 375 px)."""
+             difficulties: Sequence[KittiDifficulty] = DIFFICULTIES, recall_points: int = 40) -> dict[str, float]:
+    """KITTI 2-D AP (0..1) of ``cls`` per difficulty, R40 (the official metric since 2019) or R11.
+
+    Matching, difficulty, ignored boxes (GT outside the difficulty, detections shorter than the
+    min height) and DontCare (an unmatched detection whose intersection / own area with a dontcare
+    box exceeds the IoU threshold is no FP) follow the devkit. Precision is evaluated at every
+    TP score and interpolated at the recall points by definition; the devkit samples 41 score
+    thresholds instead, which agrees when a class has >= 40 boxes and misreads smaller sets.
+    Min heights scale with the image height (heights are defined at 375 px)."""
     _check(gt, dets)
     if recall_points not in (40, 11):
         raise AdaptationError(f"KITTI AP uses 40 or 11 recall points, not {recall_points}.")
     min_overlap = iou_for(cls) if iou is None else iou
-    scale = (gt[0].size[0] / 375.0) if (gt and image_height == 375.0) else image_height / 375.0
+    scale = gt[0].size[0] / 375.0 if gt else 1.0
     out: dict[str, float] = {}
     for diff in difficulties:
         images = [_prepare(s, d, cls, diff, scale) for s, d in zip(gt, dets)]
@@ -208,16 +207,15 @@ def kitti_ap(gt: Sequence[DetectionSample], dets: Sequence[Detections], cls: str
         if num_gt == 0:
             out[diff.name] = float("nan")
             continue
-        scores = [s for im in images for s in _statistics(im, -np.inf, min_overlap, compute_fp=False)[3]]
-        thresholds = _thresholds(scores, num_gt)
-        prec = np.zeros(N_SAMPLE_PTS)
-        for k, thr in enumerate(thresholds):
+        scores = sorted({s for im in images for s in _statistics(im, -np.inf, min_overlap, compute_fp=False)[3]},
+                        reverse=True)
+        recall, precision = [], []
+        for thr in scores:
             tp = fp = 0
             for im in images:
                 t, f, _, _ = _statistics(im, thr, min_overlap, compute_fp=True)
                 tp, fp = tp + t, fp + f
-            prec[k] = tp / (tp + fp) if tp + fp else 0.0
-        for k in range(len(thresholds)):
-            prec[k] = prec[k:].max()
-        out[diff.name] = float(prec[1:].sum() / 40.0) if recall_points == 40 else float(prec[0::4].sum() / 11.0)
+            recall.append(tp / num_gt)
+            precision.append(tp / (tp + fp) if tp + fp else 0.0)
+        out[diff.name] = _interpolated_ap(np.array(recall), np.array(precision), recall_points)
     return out
