@@ -31,8 +31,9 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--source-steps", type=int)
     p.add_argument("--adapt-steps", type=int)
     p.add_argument("--eval-every", type=int)
+    p.add_argument("--adapt-lr", type=float)
     p.add_argument("--target-domain")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1)
     return p.parse_args(argv)
 
 
@@ -40,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _args(argv)
     config = quick_config() if args.quick else ExperimentConfig()
     changes = {k: v for k, v in {"source_steps": args.source_steps, "adapt_steps": args.adapt_steps,
-                                 "eval_every": args.eval_every, "target_domain": args.target_domain,
+                                 "eval_every": args.eval_every, "adapt_lr": args.adapt_lr, "target_domain": args.target_domain,
                                  "threads": args.threads}.items() if v is not None}
     config = dataclasses.replace(config, **changes)
     last = [0.0]

@@ -65,14 +65,14 @@ class ExperimentConfig:
     source_val_seeds: tuple[int, ...] = (15,)
     target_train_seeds: tuple[int, ...] = (21, 22, 23)
     target_eval_seeds: tuple[int, ...] = (31, 32)
-    source_steps: int = 1200
+    source_steps: int = 600
     source_lr: float = 1e-3
-    adapt_steps: int = 200
+    adapt_steps: int = 120
     adapt_lr: float = 1e-4
-    eval_every: int = 50
+    eval_every: int = 40
     setups: tuple[str, ...] = tuple(SETUPS)
     seed: int = 0
-    threads: int = 2
+    threads: int = 1
 
 
 Progress = Callable[[str, int, int], None]  # (what, done, total)

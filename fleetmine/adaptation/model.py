@@ -91,7 +91,9 @@ def _default_options(arch: str) -> dict[str, Any]:
     options: dict[str, Any] = {"rpn_fg_iou_thresh": 0.5, "rpn_bg_iou_thresh": 0.3}
     if arch == "tiny":
         options |= {"min_size": 125, "max_size": 414, "rpn_batch_size_per_image": 256,
-                    "box_batch_size_per_image": 128, "box_detections_per_img": 100, "box_score_thresh": 0.01}
+                    "box_batch_size_per_image": 128, "box_detections_per_img": 100, "box_score_thresh": 0.01,
+                    "rpn_pre_nms_top_n_train": 1000, "rpn_post_nms_top_n_train": 500,
+                    "rpn_pre_nms_top_n_test": 500, "rpn_post_nms_top_n_test": 300}
     return options
 
 
