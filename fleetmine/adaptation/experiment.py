@@ -57,19 +57,21 @@ class ExperimentConfig:
     """
 
     source_domain: str = "default"
-    target_domain: str = "dusk"
+    target_domain: str = "overcast_blue"
     size: str = "small"
     frames: int = 40
     frame_step: int = 2
+    mined_step: int = 1
+    eval_min_height_px: float = 8.0
     source_seeds: tuple[int, ...] = (11, 12, 13, 14)
     source_val_seeds: tuple[int, ...] = (15,)
     target_train_seeds: tuple[int, ...] = (21, 22, 23)
     target_eval_seeds: tuple[int, ...] = (31, 32)
-    source_steps: int = 600
+    source_steps: int = 1000
     source_lr: float = 1e-3
-    adapt_steps: int = 120
+    adapt_steps: int = 200
     adapt_lr: float = 1e-4
-    eval_every: int = 40
+    eval_every: int = 50
     setups: tuple[str, ...] = tuple(SETUPS)
     seed: int = 0
     threads: int = 1
@@ -90,13 +92,14 @@ def _cached(path: Path, make: Callable[[], object]) -> object:
     return value
 
 
-def _labelled(config: ExperimentConfig, seeds: Sequence[int], domain: str) -> list[DetectionSample]:
+def _labelled(config: ExperimentConfig, seeds: Sequence[int], domain: str, min_height_px: float = 6.0
+              ) -> list[DetectionSample]:
     from fleetmine.samples import generate
 
     out: list[DetectionSample] = []
     for seed in seeds:
         drive = generate(kind="kitti", frames=config.frames, seed=seed, size=config.size, domain=domain)
-        out += synthetic_samples(drive, step=config.frame_step)
+        out += synthetic_samples(drive, step=config.frame_step, min_height_px=min_height_px)
     return out
 
 
@@ -110,16 +113,16 @@ def _mined(config: ExperimentConfig, work: Path) -> tuple[list[DetectionSample],
     mined, gt, stats = [], [], {}
     for seed in config.target_train_seeds:
         drive = generate(kind="kitti", frames=config.frames, seed=seed, size=config.size, domain=config.target_domain)
-        rec, gt_dir = work / f"b_{seed}.mcap", work / f"b_{seed}_gt"
+        name = f"b_{config.target_domain}_{seed}"
+        rec, gt_dir, mined_dir = work / f"{name}.mcap", work / f"{name}_gt", work / f"{name}_mined"
         if not rec.exists():
             feed(drive, [McapSink(drive, rec), GroundTruthSink(drive, gt_dir)])
-        result = mine_recording(rec, work / f"b_{seed}_mined", overwrite=True) if not (work / f"b_{seed}_mined").exists() \
-            else None
-        if result is not None:
+        if not mined_dir.exists():
+            result = mine_recording(rec, mined_dir, overwrite=True)
             stats[seed] = {"tracks": result.statistics.tracks, "known": result.statistics.known,
                            "unknown": result.statistics.unknown}
-        mined += mined_samples(rec, work / f"b_{seed}_mined" / "collection", step=config.frame_step)
-        gt += ground_truth_samples(rec, gt_dir, step=config.frame_step)
+        mined += mined_samples(rec, mined_dir / "collection", step=config.mined_step)
+        gt += ground_truth_samples(rec, gt_dir, step=config.mined_step)
     return mined, gt, stats
 
 
@@ -178,10 +181,12 @@ def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str 
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     tag = f"{config.size}_{config.frames}_{config.frame_step}"
+    btag = f"{config.target_domain}_{tag}_{config.mined_step}_{config.eval_min_height_px:g}"
     data_a = _cached(work / f"a_{tag}.pkl", lambda: _labelled(config, config.source_seeds, config.source_domain))
     val_a = _cached(work / f"aval_{tag}.pkl", lambda: _labelled(config, config.source_val_seeds, config.source_domain))
-    eval_b = _cached(work / f"beval_{tag}.pkl", lambda: _labelled(config, config.target_eval_seeds, config.target_domain))
-    mined_b, gt_b, stats = _cached(work / f"bmined_{tag}.pkl", lambda: _mined(config, work))
+    eval_b = _cached(work / f"beval_{btag}.pkl", lambda: _labelled(config, config.target_eval_seeds, config.target_domain,
+                                                                   config.eval_min_height_px))
+    mined_b, gt_b, stats = _cached(work / f"bmined_{btag}.pkl", lambda: _mined(config, work))
     source = _source(config, work, data_a, progress)
     src = load_detector(source)
     threshold = _f1_threshold(src, val_a)
@@ -223,5 +228,5 @@ def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str 
 
 def quick_config() -> ExperimentConfig:
     """A minutes-sized variant for tests (tiny drives, few steps)."""
-    return replace(ExperimentConfig(), frames=12, frame_step=3, source_seeds=(11, 12), source_val_seeds=(15,),
+    return replace(ExperimentConfig(), frames=12, frame_step=3, mined_step=3, source_seeds=(11, 12), source_val_seeds=(15,),
                    target_train_seeds=(21,), target_eval_seeds=(31,), source_steps=40, adapt_steps=10, eval_every=5)
