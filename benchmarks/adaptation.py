@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from fleetmine.adaptation.experiment import ExperimentConfig, quick_config, run_experiment
 
 
@@ -34,6 +36,8 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--adapt-lr", type=float)
     p.add_argument("--target-domain")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--start-from-bn-stats", action="store_true",
+                   help="fine-tune from the source with BatchNorm statistics re-estimated on B's mined frames")
     return p.parse_args(argv)
 
 
@@ -42,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     config = quick_config() if args.quick else ExperimentConfig()
     changes = {k: v for k, v in {"source_steps": args.source_steps, "adapt_steps": args.adapt_steps,
                                  "eval_every": args.eval_every, "adapt_lr": args.adapt_lr, "target_domain": args.target_domain,
-                                 "threads": args.threads}.items() if v is not None}
+                                 "threads": args.threads,
+                                 "start_from_bn_stats": args.start_from_bn_stats or None}.items() if v is not None}
     config = dataclasses.replace(config, **changes)
     last = [0.0]
 
@@ -55,12 +60,14 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     results = run_experiment(config, args.work or args.out / "work", args.out, progress=progress)
     classes = list(results[0].curve[0]["ap"])
-    print(f"\nAP on held-out domain-B drives {list(config.target_eval_seeds)} (pycocotools; IoU 0.7 car, 0.5 others)")
-    print(f"{'setup':22s} " + " ".join(f"{c:>10s}" for c in classes) + f" {'mAP':>7s}   step  seconds")
-    for r in results:
-        final = r.curve[-1]
-        cells = " ".join(f"{(final['ap'][c] if final['ap'][c] is not None else float('nan')):10.3f}" for c in classes)
-        print(f"{r.name:22s} {cells} {final['map'] if final['map'] is not None else float('nan'):7.3f} {final['step']:6d} {r.seconds:8.1f}")
+    print(f"\nAP on held-out domain-{config.target_domain} drives {list(config.target_eval_seeds)} (pycocotools; IoU 0.7 car, 0.5 others)")
+    for title, points in (("at the last step", lambda c: c[-1:]), ("mean over the evaluated steps > 0", lambda c: c[1:] or c)):
+        print(f"\n{title}\n{'setup':22s} " + " ".join(f"{c:>10s}" for c in classes) + f" {'mAP':>7s}  steps  seconds")
+        for r in results:
+            pts = points(list(r.curve))
+            mean = lambda key: float(np.mean([(p["map"] if key is None else p["ap"][key]) or 0.0 for p in pts]))  # noqa: E731
+            cells = " ".join(f"{mean(c):10.3f}" for c in classes)
+            print(f"{r.name:22s} {cells} {mean(None):7.3f} {pts[-1]['step']:6d} {r.seconds:8.1f}")
     print(f"\nwhole run {time.perf_counter() - start:.0f} s; summary {args.out / 'adaptation.json'}, "
           f"plot {args.out / 'ap_curves.png'}")
     return 0

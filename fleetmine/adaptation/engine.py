@@ -23,7 +23,7 @@ from fleetmine.adaptation.model import Detector
 from fleetmine.adaptation.subselect import SubselectionRules, enable_subselection
 from fleetmine.core.errors import AdaptationError
 
-__all__ = ["Detections", "Progress", "TrainConfig", "TrainResult", "detect", "train"]
+__all__ = ["Detections", "Progress", "TrainConfig", "TrainResult", "detect", "reestimate_batchnorm", "train"]
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +41,8 @@ class TrainConfig:
         resume: continue from ``checkpoint_dir/last.pt`` when it exists.
         eval_every: steps between evaluation callbacks (0 = only at the start and the end).
         threads: torch intra-op threads (None leaves torch's setting).
+        freeze_bn: keep BatchNorm running statistics fixed (affine parameters still train), so
+            fine-tuning changes the detector only through its labels.
     """
 
     steps: int = 300
@@ -56,6 +58,7 @@ class TrainConfig:
     resume: bool = True
     eval_every: int = 0
     threads: int | None = None
+    freeze_bn: bool = False
 
     def __post_init__(self) -> None:
         if self.steps < 0 or self.lr <= 0 or self.checkpoint_every < 1 or self.eval_every < 0:
@@ -177,9 +180,26 @@ def _restore(path: Path, detector: Detector, optimiser: Any, sampler: JointSampl
                                                            list(data["window"]), list(data["curve"]))
 
 
+def _train_mode(model: Any, freeze_bn: bool) -> None:
+    from torch import nn
+
+    model.train()
+    if freeze_bn:
+        for module in model.modules():
+            if isinstance(module, nn.modules.batchnorm._BatchNorm):
+                module.eval()
+
+
 def _step(detector: Detector, optimiser: Any, sample: DetectionSample, config: TrainConfig) -> tuple[float, dict[str, float]]:
+    import torch
+
     image, target = to_target(sample, detector.classes, subselect=config.subselection is not None)
     losses = detector.model([image], [target])
+    # a head with nothing sampled (every proposal ignored on a frame without positives) gives 0/0:
+    # it has no gradient to give, so it is left out of the step
+    losses = {k: v for k, v in losses.items() if bool(torch.isfinite(v))}
+    if not losses:
+        return 0.0, {}
     total = sum(losses.values())
     optimiser.zero_grad(set_to_none=True)
     total.backward()
@@ -218,7 +238,7 @@ def train(detector: Detector, datasets: Sequence[Sequence[DetectionSample]], con
     resumed_from, start = state.step, time.perf_counter()
     if evaluate is not None and state.step == 0 and not state.curve:
         state.curve.append(dict(evaluate(detector, 0)))
-    model.train()
+    _train_mode(model, config.freeze_bn)
     stream = _samples(sampler, aug_rng, config)
     try:
         while state.step < config.steps:
@@ -233,7 +253,7 @@ def train(detector: Detector, datasets: Sequence[Sequence[DetectionSample]], con
             if evaluate is not None and ((config.eval_every and state.step % config.eval_every == 0)
                                          or state.step == config.steps):
                 state.curve.append(dict(evaluate(detector, state.step)))
-                model.train()
+                _train_mode(model, config.freeze_bn)
             if ckpt is not None and (state.step % config.checkpoint_every == 0 or state.step == config.steps):
                 _save(ckpt, _snapshot(detector, optimiser, sampler, aug_rng, state, config))
             if progress is not None:
@@ -248,3 +268,28 @@ def train(detector: Detector, datasets: Sequence[Sequence[DetectionSample]], con
         model.eval()
     return TrainResult(steps=state.step, losses=tuple(state.losses), curve=tuple(state.curve),
                        seconds=time.perf_counter() - start, resumed_from=resumed_from)
+
+
+def reestimate_batchnorm(detector: Detector, images: Sequence[npt.NDArray[np.uint8]], *, passes: int = 1,
+                         momentum: float | None = None) -> None:
+    """Re-estimate the backbone's BatchNorm running statistics on (unlabelled) ``images``; no
+    weight changes. With ``momentum=None`` the statistics become the cumulative average."""
+    import torch
+    from torch import nn
+
+    model = detector.model
+    norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    saved = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = momentum
+    model.train()
+    with torch.no_grad():
+        for _ in range(passes):
+            for image in images:
+                x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
+                batch, _ = model.transform([x])
+                model.backbone(batch.tensors)
+    for m, value in zip(norms, saved):
+        m.momentum = value
+    model.eval()

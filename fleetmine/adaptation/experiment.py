@@ -4,7 +4,9 @@ A source detector is trained on labelled drives of domain A, then adapted to dom
 labels using tracks mined from B's drives, and evaluated on held-out labelled B drives. Setups
 (each an AP curve vs update steps, all starting from the same source checkpoint):
 
-* ``source_only``: no adaptation; ``gt_upper_bound``: B's ground truth, stock labels;
+* ``source_only``: no adaptation; ``bn_stats``: only BatchNorm statistics re-estimated on B's
+  unlabelled frames (every fine-tuning setup keeps BatchNorm statistics frozen, so their
+  differences come from their labels); ``gt_upper_bound``: B's ground truth, stock labels;
 * ``self_detections``: the source detector's own B detections above a confidence tuned on A's
   validation frames (best F1), stock labels (the paper's baseline);
 * ``tracks_stock``: the mined B tracks with stock labels (what subselection is measured against);
@@ -25,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from fleetmine.adaptation.data import DetectionSample, synthetic_samples
-from fleetmine.adaptation.engine import TrainConfig, detect, train
+from fleetmine.adaptation.engine import TrainConfig, detect, reestimate_batchnorm, train
 from fleetmine.adaptation.metrics import iou_for
 from fleetmine.adaptation.model import build_detector, load_detector, save_detector
 from fleetmine.adaptation.subselect import SubselectionRules
@@ -37,6 +39,7 @@ log = logging.getLogger(__name__)
 
 SETUPS = {
     "source_only": "source detector (domain A labels), not adapted",
+    "bn_stats": "source detector with BatchNorm statistics re-estimated on B's unlabelled frames, weights unchanged",
     "gt_upper_bound": "fine-tuned on domain B ground truth (upper bound)",
     "self_detections": "fine-tuned on the source detector's own B detections above a tuned confidence, stock labels",
     "tracks_stock": "fine-tuned on mined B tracks, stock anchor labels (no subselection)",
@@ -66,11 +69,13 @@ class ExperimentConfig:
     source_seeds: tuple[int, ...] = (11, 12, 13, 14)
     source_val_seeds: tuple[int, ...] = (15,)
     target_train_seeds: tuple[int, ...] = (21, 22, 23)
-    target_eval_seeds: tuple[int, ...] = (31, 32)
+    target_eval_seeds: tuple[int, ...] = (41, 42, 43)
     source_steps: int = 1000
     source_lr: float = 1e-3
     adapt_steps: int = 200
-    adapt_lr: float = 1e-4
+    adapt_lr: float = 5e-5
+    freeze_bn: bool = True
+    start_from_bn_stats: bool = False
     eval_every: int = 50
     setups: tuple[str, ...] = tuple(SETUPS)
     seed: int = 0
@@ -184,7 +189,8 @@ def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str 
     btag = f"{config.target_domain}_{tag}_{config.mined_step}_{config.eval_min_height_px:g}"
     data_a = _cached(work / f"a_{tag}.pkl", lambda: _labelled(config, config.source_seeds, config.source_domain))
     val_a = _cached(work / f"aval_{tag}.pkl", lambda: _labelled(config, config.source_val_seeds, config.source_domain))
-    eval_b = _cached(work / f"beval_{btag}.pkl", lambda: _labelled(config, config.target_eval_seeds, config.target_domain,
+    seeds = "-".join(map(str, config.target_eval_seeds))
+    eval_b = _cached(work / f"beval_{btag}_{seeds}.pkl", lambda: _labelled(config, config.target_eval_seeds, config.target_domain,
                                                                    config.eval_min_height_px))
     mined_b, gt_b, stats = _cached(work / f"bmined_{btag}.pkl", lambda: _mined(config, work))
     source = _source(config, work, data_a, progress)
@@ -192,6 +198,12 @@ def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str 
     threshold = _f1_threshold(src, val_a)
     source_point = curve_point(src, eval_b, 0)
     source_on_a = curve_point(src, val_a, 0)
+    start_point, start = source_point, source
+    if config.start_from_bn_stats:  # every fine-tuning setup starts from the BN-adapted source
+        adapted = load_detector(source)
+        reestimate_batchnorm(adapted, [s.image for s in mined_b])
+        start = save_detector(adapted, work / "source_bn.pt")
+        start_point = curve_point(adapted, eval_b, 0)
     rules = SubselectionRules()
     plans = {
         "gt_upper_bound": ([gt_b], None), "self_detections": ([_self_samples(src, gt_b, threshold)], None),
@@ -206,14 +218,19 @@ def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str 
         t0 = time.perf_counter()
         if name == "source_only":
             curve = tuple({**source_point, "step": s} for s in steps)
+        elif name == "bn_stats":
+            detector = load_detector(source)
+            reestimate_batchnorm(detector, [s.image for s in mined_b])
+            point = curve_point(detector, eval_b, 0)
+            curve = tuple({**point, "step": s} for s in steps)
         else:
             datasets, rule = plans[name]
-            detector = load_detector(source)
+            detector = load_detector(start)
             cb = None if progress is None else (lambda p, n=name: progress(f"{n} loss {p.loss:.3f}", p.step, p.total))
             run = train(detector, datasets, TrainConfig(steps=config.adapt_steps, lr=config.adapt_lr, subselection=rule,
                                                         seed=config.seed, eval_every=config.eval_every,
-                                                        threads=config.threads),
-                        progress=cb, evaluate=lambda d, s: source_point if s == 0 else curve_point(d, eval_b, s))
+                                                        threads=config.threads, freeze_bn=config.freeze_bn),
+                        progress=cb, evaluate=lambda d, s: start_point if s == 0 else curve_point(d, eval_b, s))
             curve = run.curve
         results.append(SetupResult(name=name, description=SETUPS[name], curve=tuple(curve),
                                    seconds=time.perf_counter() - t0))

@@ -53,15 +53,17 @@ def plot_curves(setups: Sequence[SetupResult], classes: Sequence[str], path: str
     panels = [*classes, "mAP"]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6), squeeze=False)
     for ax, panel in zip(axes[0], panels):
+        top = 0.0
         for setup in setups:
             steps = [p["step"] for p in setup.curve]
             values = [p["map"] if panel == "mAP" else p["ap"].get(panel) for p in setup.curve]
             values = [float("nan") if v is None else v for v in values]
+            top = max([top, *(v for v in values if v == v)])
             ax.plot(steps, values, marker="o", markersize=3, label=setup.name)
         iou = DEFAULT_IOU.get(panel, DEFAULT_IOU["default"]) if panel != "mAP" else None
         ax.set_title(panel if iou is None else f"{panel} (AP, IoU {iou})")
         ax.set_xlabel("update steps")
-        ax.set_ylim(0, 1)
+        ax.set_ylim(0, min(1.0, max(0.2, 1.15 * top)))
         ax.grid(alpha=0.3)
     axes[0][-1].legend(fontsize=7, loc="best")
     fig.tight_layout()

@@ -83,3 +83,28 @@ def test_joint_sampler_draws_datasets_with_equal_probability() -> None:
     sampler = iter(JointSampler([big, small], seed=3))
     draws = [next(sampler).key.startswith("b") for _ in range(2000)]
     assert 0.46 < np.mean(draws) < 0.54
+
+
+def test_freeze_bn_keeps_running_statistics_and_reestimation_changes_only_them(gt_samples) -> None:
+    import torch
+
+    from fleetmine.adaptation.engine import reestimate_batchnorm
+
+    def stats(det):
+        return [m.running_mean.clone() for m in det.model.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+
+    frozen = build_detector(seed=0)
+    before = stats(frozen)
+    train(frozen, [gt_samples], TrainConfig(steps=2, lr=1e-3, freeze_bn=True, threads=1))
+    assert all(torch.equal(a, b) for a, b in zip(before, stats(frozen)))
+    moving = build_detector(seed=0)
+    train(moving, [gt_samples], TrainConfig(steps=2, lr=1e-3, freeze_bn=False, threads=1))
+    assert not all(torch.equal(a, b) for a, b in zip(before, stats(moving)))
+
+    det = build_detector(seed=0)
+    weights = {k: v.clone() for k, v in det.model.state_dict().items() if "running" not in k and "num_batches" not in k}
+    reestimate_batchnorm(det, [s.image for s in gt_samples[:2]])
+    assert not all(torch.equal(a, b) for a, b in zip(before, stats(det)))
+    now = det.model.state_dict()
+    assert all(torch.equal(v, now[k]) for k, v in weights.items())
+    assert not det.model.training
