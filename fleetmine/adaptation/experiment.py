@@ -198,11 +198,11 @@ def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str 
     threshold = _f1_threshold(src, val_a)
     source_point = curve_point(src, eval_b, 0)
     source_on_a = curve_point(src, val_a, 0)
-    start_point, start = source_point, source
+    start_point, start_ckpt = source_point, source
     if config.start_from_bn_stats:  # every fine-tuning setup starts from the BN-adapted source
         adapted = load_detector(source)
         reestimate_batchnorm(adapted, [s.image for s in mined_b])
-        start = save_detector(adapted, work / "source_bn.pt")
+        start_ckpt = save_detector(adapted, work / "source_bn.pt")
         start_point = curve_point(adapted, eval_b, 0)
     rules = SubselectionRules()
     plans = {
@@ -225,7 +225,7 @@ def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str 
             curve = tuple({**point, "step": s} for s in steps)
         else:
             datasets, rule = plans[name]
-            detector = load_detector(start)
+            detector = load_detector(start_ckpt)
             cb = None if progress is None else (lambda p, n=name: progress(f"{n} loss {p.loss:.3f}", p.step, p.total))
             run = train(detector, datasets, TrainConfig(steps=config.adapt_steps, lr=config.adapt_lr, subselection=rule,
                                                         seed=config.seed, eval_every=config.eval_every,
