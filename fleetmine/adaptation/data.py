@@ -80,12 +80,15 @@ def _valid(boxes: npt.NDArray[np.float32]) -> npt.NDArray[np.bool_]:
     return (boxes[:, 2] > boxes[:, 0] + 0.5) & (boxes[:, 3] > boxes[:, 1] + 0.5)
 
 
-def to_target(sample: DetectionSample, classes: Sequence[str], *, subselect: bool) -> tuple[object, dict[str, object]]:
+def to_target(sample: DetectionSample, classes: Sequence[str] | Mapping[str, int], *, subselect: bool
+              ) -> tuple[object, dict[str, object]]:
     """(image tensor (3, H, W) float in [0, 1], torchvision target dict) of a sample; with
-    ``subselect`` and a mined sample, the subselection keys are added."""
+    ``subselect`` and a mined sample, the subselection keys are added. ``classes`` are the
+    detector's outputs 1..K in order, or a mapping class -> output index (a class-mapped
+    checkpoint, e.g. COCO person = 1 -> pedestrian)."""
     import torch
 
-    index = {c: i + 1 for i, c in enumerate(classes)}
+    index = dict(classes) if isinstance(classes, Mapping) else {c: i + 1 for i, c in enumerate(classes)}
     keep = np.array([c in index for c in sample.classes], bool) & _valid(sample.boxes) if len(sample.boxes) else np.zeros(0, bool)
     image = torch.from_numpy(np.ascontiguousarray(sample.image)).permute(2, 0, 1).float().div_(255.0)
     target: dict[str, object] = {

@@ -193,7 +193,8 @@ def _train_mode(model: Any, freeze_bn: bool) -> None:
 def _step(detector: Detector, optimiser: Any, sample: DetectionSample, config: TrainConfig) -> tuple[float, dict[str, float]]:
     import torch
 
-    image, target = to_target(sample, detector.classes, subselect=config.subselection is not None)
+    outputs = {c: i for i, c in enumerate(detector.class_of_output) if c is not None}
+    image, target = to_target(sample, outputs, subselect=config.subselection is not None)
     losses = detector.model([image], [target])
     # a head with nothing sampled (every proposal ignored on a frame without positives) gives 0/0:
     # it has no gradient to give, so it is left out of the step

@@ -83,3 +83,17 @@ def test_mining_classifier_reads_an_adaptation_checkpoint(tmp_path: Path) -> Non
     data = torch.load(path, weights_only=True)
     assert "roi_heads.box_predictor.cls_score.weight" in _state_dict(data, path)
     assert data["categories"][0] == "__background__"
+
+
+def test_training_targets_use_the_mapped_output_indices(tmp_path: Path) -> None:
+    import numpy as np
+
+    from fleetmine.adaptation.data import DetectionSample, to_target
+
+    path = save_detector(build_detector(("dog", "person", "car"), seed=0), tmp_path / "m.pt")
+    det = load_detector(path, class_map={"person": "pedestrian", "car": "car"})
+    outputs = {c: i for i, c in enumerate(det.class_of_output) if c is not None}
+    sample = DetectionSample(key="k", image=np.zeros((8, 8, 3), np.uint8),
+                             boxes=np.array([[0, 0, 4, 4], [2, 2, 6, 6]], np.float32), classes=("car", "pedestrian"))
+    _, target = to_target(sample, outputs, subselect=False)
+    assert target["labels"].tolist() == [3, 2]
