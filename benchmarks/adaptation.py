@@ -36,6 +36,7 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--adapt-lr", type=float)
     p.add_argument("--target-domain")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seed", type=int, help="training seed (a cached source checkpoint in --work is reused as is)")
     p.add_argument("--start-from-bn-stats", action="store_true",
                    help="fine-tune from the source with BatchNorm statistics re-estimated on B's mined frames")
     return p.parse_args(argv)
@@ -46,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     config = quick_config() if args.quick else ExperimentConfig()
     changes = {k: v for k, v in {"source_steps": args.source_steps, "adapt_steps": args.adapt_steps,
                                  "eval_every": args.eval_every, "adapt_lr": args.adapt_lr, "target_domain": args.target_domain,
-                                 "threads": args.threads,
+                                 "threads": args.threads, "seed": args.seed,
                                  "start_from_bn_stats": args.start_from_bn_stats or None}.items() if v is not None}
     config = dataclasses.replace(config, **changes)
     last = [0.0]
