@@ -65,6 +65,19 @@ def adapt_command(
         raise _fail(err) from err
     console.print(_curve_table(result.setup))
     console.print(f"detector {result.detector}\nsummary  {result.summary}")
+    _write_report(out)
+
+
+def _write_report(folder: Path) -> None:
+    """The HTML report of the adaptation run (``fleetmine report``), beside its outputs."""
+    from fleetmine.report import build_report
+    from fleetmine.report.cli import print_report_path
+
+    try:
+        built = build_report(folder, folder / "report.html")
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    print_report_path(console, built)
 
 
 def _fmt(value: float | None) -> str:

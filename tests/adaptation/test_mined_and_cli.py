@@ -60,6 +60,8 @@ def test_cli_adapt_eval_and_detect(mined_drive, tmp_path: Path) -> None:
     curve = summary["setups"]["tracks_subselection"]["curve"]
     assert [p["step"] for p in curve] == [0, 3] and set(curve[0]["ap"]) == {"car", "pedestrian", "cyclist"}
     assert (out / summary["plot"]).stat().st_size > 1000 and (out / "detector.pt").is_file()
+    report = (out / "report.html").read_text()  # adapt writes the run's report beside its outputs
+    assert "tracks_subselection" in report and "report.html" in res.output
 
     res = runner.invoke(_app(), ["eval", "detection", spec, "--weights", str(out / "detector.pt"),
                                  "--json", str(tmp_path / "e.json")])
