@@ -55,6 +55,7 @@ TRACK_SCHEMA = pa.schema([
     ("start_ns", pa.int64()), ("stop_ns", pa.int64()), ("length", pa.int32()),
     ("label", pa.string()), ("known", pa.bool_()), ("score", pa.float32()),
     ("cluster_id", pa.int32()), ("outlier_score", pa.float32()), ("embedding", pa.list_(pa.float32())),
+    ("cluster_probability", pa.float32()),
 ])
 
 STATISTICS_SCHEMA = pa.schema([
@@ -62,6 +63,9 @@ STATISTICS_SCHEMA = pa.schema([
     ("tracklets", pa.int64()), ("selected", pa.int64()), ("tracks", pa.int64()),
     ("known", pa.int64()), ("unknown", pa.int64()),
 ])
+
+# Nullable columns added after the first release: older partitions read with nulls there.
+_ADDED_LATER: dict[str, tuple[str, ...]] = {"tracks": ("cluster_probability",)}
 
 _SAFE_ID = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
@@ -108,7 +112,8 @@ def _track_rows(recording: str, tracks: Iterable[TrackSummary],
     for t in tracks:
         extra = extras.get(t.track_id, {})
         values = [recording, t.track_id, t.camera, t.start_ns, t.stop_ns, t.length, t.label, t.known, t.score,
-                  extra.get("cluster_id", t.cluster_id), extra.get("outlier_score"), extra.get("embedding")]
+                  extra.get("cluster_id", t.cluster_id), extra.get("outlier_score"), extra.get("embedding"),
+                  extra.get("cluster_probability")]
         for name, value in zip(TRACK_SCHEMA.names, values, strict=True):
             cols[name].append(value)
     return cols
@@ -133,7 +138,8 @@ def write_recording(root: str | os.PathLike[str], recording: str, *,
                     track_extras: Mapping[int, Mapping[str, object]] | None = None) -> list[Path]:
     """Write (or replace) one recording's partitions; returns the files written.
 
-    ``track_extras`` maps track id -> optional ``cluster_id``, ``outlier_score``, ``embedding``.
+    ``track_extras`` maps track id -> optional ``cluster_id``, ``outlier_score``, ``embedding``,
+    ``cluster_probability``.
     """
     root, recording = Path(root), _check_id(recording)
     written = [
@@ -162,6 +168,9 @@ def read_table(root: str | os.PathLike[str], table_name: str, *, recordings: Ite
             continue
         table = pq.read_table(part)
         table = table.add_column(0, "recording", pa.array([recording] * len(table), pa.string()))
+        for name in _ADDED_LATER.get(table_name, ()):  # partitions written before the column existed
+            if name not in table.column_names:
+                table = table.append_column(name, pa.nulls(len(table), schema.field(name).type))
         parts.append(table.select(schema.names).cast(schema))
     return pa.concat_tables(parts) if parts else schema.empty_table()
 
