@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "fleetmine.samples.cli",   # samples make
     "fleetmine.ingest.cli",    # ingest ...
     "fleetmine.mining.cli",    # mine, merge, eval
+    "fleetmine.discovery.cli", # embed, discover, gallery, eval discovery
     "fleetmine.fleet.cli",     # upload, worker, status, pool
     "fleetmine.demo",          # demo
 )

@@ -87,7 +87,7 @@ class TripletEmbedder:
     """A triplet-trained network from a checkpoint (default: the packaged ``triplet_small.pt``)."""
 
     def __init__(self, weights: str | os.PathLike[str] | None = None, *, name: str = DEFAULT_EMBEDDER,
-                 batch_size: int = 256, threads: int = 2) -> None:
+                 batch_size: int = 256, threads: int = 1) -> None:
         import torch
 
         self.path = Path(weights) if weights is not None else DEFAULT_WEIGHTS

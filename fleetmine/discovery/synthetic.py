@@ -4,6 +4,8 @@ Each drive is rendered once into ``<out>/<recording>.mcap`` (the unified MCAP, a
 would record it) and its ground-truth objects become tracks of ``<out>/collection``: one
 observation per frame where the object is visible enough (``min_box_px`` on its longer side,
 ``min_visible`` of its pixels), one track per object with at least ``min_length`` such frames.
+With ``frame_stride`` > 1 only every n-th frame is rendered and recorded (a lower frame rate:
+more distinct objects per rendered frame, which keeps large GT collections cheap on a CPU).
 The track ``label`` is the ground-truth class; ``known`` says whether the class is one of
 ``train_classes`` (the classes an embedding may be trained on).
 """
@@ -18,7 +20,7 @@ from pathlib import Path
 
 from fleetmine.core.collection import write_recording
 from fleetmine.core.tracks import TrackObservation, TrackSummary
-from fleetmine.samples import KNOWN_CLASSES, McapSink, SyntheticFrame, feed, generate
+from fleetmine.samples import KNOWN_CLASSES, Drive, FrameSink, McapSink, SyntheticFrame, feed, generate
 
 __all__ = ["SyntheticCollectionConfig", "class_counts", "make_gt_collection"]
 
@@ -29,6 +31,7 @@ class SyntheticCollectionConfig:
 
     seeds: tuple[int, ...] = (0,)
     frames: int = 40
+    frame_stride: int = 1
     kind: str = "kitti"
     size: str = "small"
     domain: str = "default"
@@ -79,6 +82,23 @@ class _GTCollector:
         return obs, summaries
 
 
+def _render(drive: Drive, sinks: Sequence[FrameSink], stride: int) -> None:
+    if stride <= 1:
+        feed(drive, sinks)
+        return
+    try:
+        for index in range(0, len(drive), stride):
+            frame = drive.frame(index)
+            for sink in sinks:
+                sink.add(frame)
+    except BaseException:
+        for sink in sinks:
+            sink.abort()
+        raise
+    for sink in sinks:
+        sink.close()
+
+
 def make_gt_collection(out: str | os.PathLike[str], config: SyntheticCollectionConfig, *,
                        progress: Callable[[int, int], None] | None = None) -> Path:
     """Render the drives of ``config`` into ``out`` (recordings + ``collection``); returns the
@@ -86,7 +106,8 @@ def make_gt_collection(out: str | os.PathLike[str], config: SyntheticCollectionC
     out = Path(out)
     collection = out / "collection"
     for done, seed in enumerate(config.seeds):
-        recording = f"synth_{config.kind}_{config.size}_{config.domain}_s{seed:04d}"
+        stride = f"_st{config.frame_stride}" if config.frame_stride > 1 else ""
+        recording = f"synth_{config.kind}_{config.size}_{config.domain}{stride}_s{seed:04d}"
         mcap = out / f"{recording}.mcap"
         part = collection / "tracks" / f"recording={recording}" / "part-0.parquet"
         if not (mcap.is_file() and part.is_file()):
@@ -94,8 +115,8 @@ def make_gt_collection(out: str | os.PathLike[str], config: SyntheticCollectionC
             drive = generate(kind=config.kind, frames=config.frames, seed=seed, size=config.size,
                              domain=config.domain)
             gt = _GTCollector(drive.camera_names[0], config)
-            feed(drive, [McapSink(drive, mcap), gt])
-            period = drive.timestamps_ns[1] - drive.timestamps_ns[0] if len(drive) > 1 else 1
+            _render(drive, [McapSink(drive, mcap), gt], config.frame_stride)
+            period = config.frame_stride * (drive.timestamps_ns[1] - drive.timestamps_ns[0]) if len(drive) > 1 else 1
             observations, tracks = gt.tracks(period)
             write_recording(collection, recording, observations=observations, tracks=tracks)
         if progress is not None:

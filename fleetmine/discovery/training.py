@@ -61,7 +61,7 @@ class TrainConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     seed: int = 0
-    threads: int = 2
+    threads: int = 1  # small convolutions run several times faster on one thread on a busy 2-core host
     seconds: float = 0.0
     mean: tuple[float, float, float] = (0.5, 0.5, 0.5)
     std: tuple[float, float, float] = (0.25, 0.25, 0.25)
@@ -216,7 +216,7 @@ def train(config: TrainConfig, data: LabelledCrops, *, progress: Progress | None
             loss.backward()
             opt.step()
             sched.step()
-            losses.append(float(loss))
+            losses.append(loss.item())
             if progress is not None:
                 progress(it, config.iterations, losses[-1])
             if config.seconds and time.perf_counter() - start > config.seconds:

@@ -27,7 +27,7 @@ def test_batch_hard_matches_the_hand_computed_batch() -> None:
     # anchor 0: pos 3, hardest neg 1; anchor 1: pos 3, neg sqrt(10); anchor 2: pos 3, neg 4; anchor 3: pos 3, neg 1
     expected = (sp(3 - 1) + sp(3 - R10) + sp(3 - 4) + sp(3 - 1)) / 4
     loss = batch_hard_soft(POINTS, LABELS)
-    assert float(loss) == pytest.approx(expected, rel=1e-5)
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
     loss.backward()
     assert torch.isfinite(POINTS.grad).all()
     POINTS.grad = None
