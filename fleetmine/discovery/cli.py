@@ -144,6 +144,10 @@ def discover_cmd(collection: Path = typer.Argument(..., help="Track collection f
                  weights: Path | None = typer.Option(None, "--weights"),
                  gt_labels: bool = typer.Option(False, "--gt-labels", help="The label column is ground truth."),
                  reembed: bool = typer.Option(False, "--reembed", help="Embed every track again."),
+                 recluster: bool = typer.Option(False, "--recluster", help="Cluster all tracks afresh (default: new "
+                                                "tracks join the stored clusters while they are few)."),
+                 recluster_share: float = typer.Option(0.2, "--recluster-share",
+                                                       help="Re-cluster when this share of tracks is unassigned."),
                  crop_size: int = CROP_SIZE, recordings: list[Path] | None = RECORDINGS) -> None:
     """Embed the tracks without an embedding, cluster all tracks and write the cluster columns back."""
     from fleetmine.discovery.pipeline import DiscoverConfig, EmbedConfig, discover
@@ -151,13 +155,15 @@ def discover_cmd(collection: Path = typer.Argument(..., help="Track collection f
     config = DiscoverConfig(embed=EmbedConfig(embedder=embedder, weights=weights, force=reembed,
                                               crops=_crop_config(crop_size, recordings)),
                             min_cluster_size=min_size, min_samples=min_samples or min_size, method=method, out=out,
-                            ground_truth=gt_labels)
+                            ground_truth=gt_labels, recluster=recluster, recluster_share=recluster_share)
     try:
         with _progress() as progress:
             result = discover(collection, config, progress=progress)
     except FleetmineError as err:
         raise _fail(err) from err
     c = result.clustering
+    if result.assigned_only is not None:
+        console.print(f"assigned {result.assigned_only} new tracks to the stored clustering (no re-clustering)")
     console.print(f"{len(c.labels)} tracks -> {c.n_clusters} clusters, {c.noise} noise ({c.method}); "
                   + ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items()))
     if result.evaluation:

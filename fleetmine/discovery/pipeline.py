@@ -28,6 +28,7 @@ from fleetmine.discovery.crops import CropConfig, TrackCrops, load_track_crops
 from fleetmine.discovery.embedders import DEFAULT_EMBEDDER, make_embedder, representative
 from fleetmine.discovery.evaluation import SweepPoint, outlier_sweep, plot_sweep
 from fleetmine.discovery.gallery import cluster_infos, write_galleries
+from fleetmine.discovery.streaming import assign_new_tracks, load_clusterer, save_clusterer, unassigned_share
 from fleetmine.discovery.writeback import TrackColumns, write_track_columns
 
 __all__ = ["DiscoverConfig", "DiscoveryResult", "EmbedConfig", "EmbeddedTracks", "discover", "embed_collection",
@@ -87,7 +88,9 @@ def embed_collection(collection: str | os.PathLike[str], config: EmbedConfig = E
 @dataclass(frozen=True, kw_only=True)
 class DiscoverConfig:
     """``fleetmine discover`` settings; ``ground_truth``: the tracks' ``label`` column is the truth
-    (synthetic GT collections), which enables the evaluation and the majority labels."""
+    (synthetic GT collections), which enables the evaluation and the majority labels. With a stored
+    clustering, new tracks are only assigned to it unless ``recluster`` or their share of all
+    tracks exceeds ``recluster_share``."""
 
     embed: EmbedConfig = field(default_factory=EmbedConfig)
     min_cluster_size: int = 14
@@ -96,6 +99,8 @@ class DiscoverConfig:
     out: Path | None = None
     ground_truth: bool = False
     galleries: bool = True
+    recluster: bool = False
+    recluster_share: float = 0.2
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -108,6 +113,7 @@ class DiscoveryResult:
     seconds: dict[str, float]
     evaluation: tuple[SweepPoint, ...] = ()
     summary: Path | None = None
+    assigned_only: int | None = None
 
 
 def _stored_embeddings(collection: Path) -> tuple[npt.NDArray[np.str_], npt.NDArray[np.int64], npt.NDArray[np.str_],
@@ -150,12 +156,22 @@ def discover(collection: str | os.PathLike[str], config: DiscoverConfig = Discov
     recs, tids, gt, known, _ = _stored_embeddings(root)
     if progress is not None:
         progress("cluster", 0, 1)
-    result = cluster_hdbscan(emb, min_cluster_size=config.min_cluster_size, min_samples=config.min_samples,
-                             method=config.method)
-    seconds["cluster"] = result.seconds
+    stored = None if config.recluster or config.embed.force else load_clusterer(root)
+    if stored is not None and stored[1] == config.embed.embedder and unassigned_share(root) <= config.recluster_share:
+        labels, proba, scores, assigned = assign_new_tracks(root, emb, stored[0])
+        result = Clustering(method=stored[0].method, labels=labels, probabilities=proba, outlier_scores=scores,
+                            seconds=assigned.seconds, model=stored[0].model)
+        seconds["assign"] = assigned.seconds
+    else:
+        assigned = None
+        result = cluster_hdbscan(emb, min_cluster_size=config.min_cluster_size, min_samples=config.min_samples,
+                                 method=config.method)
+        seconds["cluster"] = result.seconds
     write_track_columns(root, TrackColumns(recordings=recs, track_ids=tids, cluster_id=result.labels,
                                            cluster_probability=result.probabilities,
                                            outlier_score=result.outlier_scores, embedding=emb))
+    if assigned is None:
+        save_clusterer(root, result, config.embed.embedder)
     evaluation: tuple[SweepPoint, ...] = ()
     summary = None
     if config.ground_truth:
@@ -166,7 +182,8 @@ def discover(collection: str | os.PathLike[str], config: DiscoverConfig = Discov
         summary = _write_outputs(root, config, result, emb, gt if config.ground_truth else None, evaluation,
                                  embedded, seconds)
     return DiscoveryResult(clustering=result, recordings=recs, track_ids=tids, labels_gt=gt, embeddings=emb,
-                           seconds=seconds, evaluation=evaluation, summary=summary)
+                           seconds=seconds, evaluation=evaluation, summary=summary,
+                           assigned_only=None if assigned is None else assigned.assigned)
 
 
 def _write_outputs(root: Path, config: DiscoverConfig, result: Clustering, emb: npt.NDArray[np.float32],

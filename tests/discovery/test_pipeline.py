@@ -46,6 +46,9 @@ def test_discover_writes_columns_summary_galleries_and_evaluation(tiny: Path, tm
 
 def test_cli_discover_and_gallery(tiny: Path, tmp_path: Path) -> None:
     runner = CliRunner()
+    res = runner.invoke(app, ["embed", str(tiny), "--embedder", "colour-histogram", "--crop-size", "32"])
+    assert res.exit_code == 0, res.output
+    assert "embedded" in res.output and read_table(tiny, "tracks")["embedding"].null_count == 0
     res = runner.invoke(app, ["discover", str(tiny), "--min-size", "4", "--embedder", "colour-histogram",
                               "--crop-size", "32", "-o", str(tmp_path / "d")])
     assert res.exit_code == 0, res.output
@@ -92,3 +95,26 @@ def test_packaged_default_embedder_and_baselines() -> None:
     for name, dim in (("triplet-small", 128), ("rcnn-feature", 128), ("colour-histogram", 512)):
         emb = make_embedder(name).embed(crops)
         assert emb.shape == (3, dim) and np.isfinite(emb).all()
+
+
+def test_new_recordings_join_the_stored_clusters(tiny: Path, tmp_path: Path) -> None:
+    import shutil
+
+    first, second = sorted(p.name for p in (tiny / "tracks").iterdir())
+    held = tmp_path / "held"
+    for table in ("tracks", "observations"):
+        shutil.move(tiny / table / second, held / table / second)
+    base = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4))
+    assert base.assigned_only is None and (tiny / ".discovery" / "clusterer.pkl").is_file()
+    for table in ("tracks", "observations"):
+        shutil.move(held / table / second, tiny / table / second)
+    new_tracks = len(read_table(tiny, "tracks", recordings=[second.split("=", 1)[1]]))
+    config = DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, recluster_share=1.0)
+    streamed = discover(tiny, config)
+    assert streamed.assigned_only == new_tracks and "cluster" not in streamed.seconds
+    old = read_table(tiny, "tracks", recordings=[first.split("=", 1)[1]])["cluster_id"].to_pylist()
+    assert old == base.clustering.labels.tolist()  # clustered tracks keep their clusters
+    assert read_table(tiny, "tracks")["cluster_id"].null_count == 0
+    # past the threshold (or on request) everything is clustered again
+    again = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, recluster=True))
+    assert again.assigned_only is None and "cluster" in again.seconds

@@ -1,0 +1,86 @@
+"""Streaming: new tracks join the existing clusters without re-clustering.
+
+``discover`` stores its HDBSCAN state beside the collection (``<collection>/.discovery/clusterer.pkl``).
+``assign_new_tracks`` embeds the tracks that have no cluster yet (new logs), assigns them with
+``approximate_predict`` (``fleetmine.discovery.clustering.assign_new``) and writes their
+``cluster_id`` / ``cluster_probability`` back; their ``outlier_score`` is ``1 - probability``
+(GLOSH is only defined for the clustered points). Tracks already clustered keep their values.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from fleetmine.core.collection import read_table
+from fleetmine.core.errors import DiscoveryError
+from fleetmine.discovery.clustering import Clustering, assign_new
+
+__all__ = ["AssignResult", "assign_new_tracks", "load_clusterer", "save_clusterer", "unassigned_share"]
+
+STATE = Path(".discovery") / "clusterer.pkl"
+
+
+@dataclass(frozen=True, kw_only=True)
+class AssignResult:
+    assigned: int
+    to_clusters: int
+    seconds: float
+
+
+def save_clusterer(collection: str | os.PathLike[str], result: Clustering, embedder: str) -> Path:
+    path = Path(collection) / STATE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            pickle.dump({"version": 1, "embedder": embedder, "clustering": result}, fh)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def load_clusterer(collection: str | os.PathLike[str]) -> tuple[Clustering, str] | None:
+    """The stored clustering and its embedder name, or None when the collection has none."""
+    path = Path(collection) / STATE
+    if not path.is_file():
+        return None
+    try:
+        with open(path, "rb") as fh:
+            data = pickle.load(fh)  # noqa: S301 - our own file beside the collection
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError) as err:
+        raise DiscoveryError(f"the stored clustering {str(path)!r} cannot be read ({err}); "
+                             "run fleetmine discover --recluster.") from err
+    return data["clustering"], data["embedder"]
+
+
+def unassigned_share(collection: str | os.PathLike[str]) -> float:
+    tracks = read_table(collection, "tracks")
+    return tracks["cluster_id"].null_count / max(len(tracks), 1)
+
+
+def assign_new_tracks(collection: str | os.PathLike[str], embeddings: npt.NDArray[np.float32],
+                      state: Clustering) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64],
+                                                  npt.NDArray[np.float64], AssignResult]:
+    """Full (T,) cluster columns: stored values for clustered tracks, assignments for the rest."""
+    import time
+
+    t0 = time.perf_counter()
+    tracks = read_table(collection, "tracks")
+    cid = tracks["cluster_id"].to_pylist()
+    new = np.array([c is None for c in cid])
+    labels = np.array([-1 if c is None else c for c in cid], np.int64)
+    proba = np.array([0.0 if v is None else v for v in tracks["cluster_probability"].to_pylist()])
+    score = np.array([1.0 if v is None else v for v in tracks["outlier_score"].to_pylist()])
+    if new.any():
+        got, p = assign_new(state, embeddings[new])
+        labels[new], proba[new], score[new] = got, p, 1.0 - p
+    result = AssignResult(assigned=int(new.sum()), to_clusters=int((labels[new] >= 0).sum()),
+                          seconds=time.perf_counter() - t0)
+    return labels, proba, score, result
