@@ -1,6 +1,6 @@
 """Discovery benchmark (the paper's Fig. 4) on a seeded synthetic ground-truth collection.
 
-    .venv/bin/python benchmarks/discovery.py                    # seeds 1000-1023, packaged embedder
+    .venv/bin/python benchmarks/discovery.py                    # seeds 1000-1031, packaged embedder
     .venv/bin/python benchmarks/discovery.py --train            # also retrain the embedder (seeds 0-23)
 
 The collection: ``--seeds`` synthetic KITTI-like street drives (small size, 120 frames, every 3rd
@@ -52,7 +52,7 @@ def _seeds(text: str) -> tuple[int, ...]:
 
 def _args() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seeds", default="1000-1023", help="Benchmark drive seeds A-B (held out).")
+    p.add_argument("--seeds", default="1000-1031", help="Benchmark drive seeds A-B (held out).")
     p.add_argument("--frames", type=int, default=120)
     p.add_argument("--stride", type=int, default=3)
     p.add_argument("--work", type=Path, default=ROOT / ".cache" / "discovery")
@@ -93,7 +93,7 @@ def _targets(points) -> bool:
     h = {(p.method, p.outlier_fraction): p.homogeneity for p in points if p.subset == "all"}
     ok = True
     for f in sorted({f for _, f in h if f >= 0.1}):
-        best_other = max(v for (m, g), v in h.items() if g == f and m != "triplet-hdbscan")
+        best_other = max(v for (m, g), v in h.items() if g == f and not m.startswith("triplet-hdbscan"))
         good = h[("triplet-hdbscan", f)] > best_other
         ok &= good
         console.print(f"{'PASS' if good else 'FAIL'} homogeneity at {f:.0%}: triplet-hdbscan "

@@ -140,6 +140,8 @@ def discover_cmd(collection: Path = typer.Argument(..., help="Track collection f
                  min_samples: int | None = typer.Option(None, "--min-samples", help="Default: --min-size."),
                  out: Path | None = typer.Option(None, "-o", "--out", help="Folder for discovery.json and galleries."),
                  method: str = typer.Option("auto", "--method", help="auto, hdbscan (exact) or fast-hdbscan."),
+                 reduce: str = typer.Option("umap", "--reduce", help="umap (8-d) or none before HDBSCAN."),
+                 selection: str = typer.Option("leaf", "--selection", help="HDBSCAN cluster selection: leaf or eom."),
                  embedder: str = typer.Option("triplet-small", "--embedder"),
                  weights: Path | None = typer.Option(None, "--weights"),
                  gt_labels: bool = typer.Option(False, "--gt-labels", help="The label column is ground truth."),
@@ -155,6 +157,7 @@ def discover_cmd(collection: Path = typer.Argument(..., help="Track collection f
     config = DiscoverConfig(embed=EmbedConfig(embedder=embedder, weights=weights, force=reembed,
                                               crops=_crop_config(crop_size, recordings)),
                             min_cluster_size=min_size, min_samples=min_samples or min_size, method=method, out=out,
+                            reduce=reduce, selection=selection,
                             ground_truth=gt_labels, recluster=recluster, recluster_share=recluster_share)
     try:
         with _progress() as progress:

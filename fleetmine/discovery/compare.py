@@ -1,8 +1,9 @@
 """The method comparison of the paper's Fig. 4 on a ground-truth-labelled set of tracks.
 
 Triplet-HDBSCAN, RCNN-feature-HDBSCAN and colour-histogram-HDBSCAN (each feature clustered with
-the same HDBSCAN settings), plus k-means and GMM on the triplet embedding with k = the number of
-ground-truth classes; every method swept over the outlier fractions, on all tracks and on the
+the same HDBSCAN settings: UMAP to 8-d, leaf selection by default), plus k-means and GMM on the
+triplet embedding with k = the number of ground-truth classes, and ``triplet-hdbscan-plain``
+(HDBSCAN with excess-of-mass selection on the 128-d embedding, the paper's set-up); every method swept over the outlier fractions, on all tracks and on the
 tracks of classes the embedding never saw in training (``unseen``).
 """
 
@@ -37,7 +38,7 @@ class Comparison:
 
 def compare_methods(crops: TrackCrops, *, unseen: npt.NDArray[np.bool_], weights: Path | None = None,
                     min_cluster_size: int = 14, min_samples: int = 14, method: str = "auto", seed: int = 0,
-                    fractions: Sequence[float] = FRACTIONS) -> Comparison:
+                    reduce: str = "umap", selection: str = "leaf", fractions: Sequence[float] = FRACTIONS) -> Comparison:
     """Sweep every method over ``fractions`` against ``crops.labels`` (the ground truth)."""
     gt = crops.labels
     k = len(set(gt.tolist()))
@@ -53,13 +54,18 @@ def compare_methods(crops: TrackCrops, *, unseen: npt.NDArray[np.bool_], weights
             chosen = picked
         seconds[f"embed.{short}"] = time.perf_counter() - t0
     runs = {f"{short}-hdbscan": (short, "hdbscan") for short, _ in FEATURES}
-    runs |= {"triplet-kmeans": ("triplet", "kmeans"), "triplet-gmm": ("triplet", "gmm")}
+    runs |= {"triplet-kmeans": ("triplet", "kmeans"), "triplet-gmm": ("triplet", "gmm"),
+             "triplet-hdbscan-plain": ("triplet", "plain")}
     clusterings: dict[str, Clustering] = {}
     points: list[SweepPoint] = []
     for label, (short, how) in runs.items():
         x = feats[short]
-        result = cluster(x, method if how == "hdbscan" else how, min_cluster_size=min_cluster_size,
-                         min_samples=min_samples, k=k, seed=seed)
+        if how == "plain":  # the paper's set-up: HDBSCAN (excess of mass) on the 128-d embedding itself
+            result = cluster(x, method, min_cluster_size=min_cluster_size, min_samples=min_samples, seed=seed,
+                             reduce="none", selection="eom")
+        else:
+            result = cluster(x, method if how == "hdbscan" else how, min_cluster_size=min_cluster_size,
+                             min_samples=min_samples, k=k, seed=seed, reduce=reduce, selection=selection)
         clusterings[label] = result
         seconds[f"cluster.{label}"] = result.seconds
         points += outlier_sweep(gt, x, result, method=label, fractions=fractions)

@@ -74,7 +74,7 @@ def outlier_sweep(y_true: Sequence[str] | npt.NDArray, x: npt.NDArray[np.floatin
     y = np.asarray(y_true)
     if len(y) != len(result.labels):
         raise DiscoveryError(f"{len(y)} ground-truth labels for {len(result.labels)} clustered points.")
-    labels = force_assign(np.asarray(x), result.labels)
+    labels = force_assign(np.asarray(x) if result.space is None else result.space, result.labels)
     order = outlier_order(result)
     if subset is not None:
         order = order[np.asarray(subset)[order]]

@@ -96,6 +96,8 @@ class DiscoverConfig:
     min_cluster_size: int = 14
     min_samples: int = 14
     method: str = "auto"
+    reduce: str = "umap"
+    selection: str = "leaf"
     out: Path | None = None
     ground_truth: bool = False
     galleries: bool = True
@@ -165,7 +167,7 @@ def discover(collection: str | os.PathLike[str], config: DiscoverConfig = Discov
     else:
         assigned = None
         result = cluster_hdbscan(emb, min_cluster_size=config.min_cluster_size, min_samples=config.min_samples,
-                                 method=config.method)
+                                 method=config.method, reduce=config.reduce, selection=config.selection)
         seconds["cluster"] = result.seconds
     write_track_columns(root, TrackColumns(recordings=recs, track_ids=tids, cluster_id=result.labels,
                                            cluster_probability=result.probabilities,
@@ -207,6 +209,7 @@ def _write_outputs(root: Path, config: DiscoverConfig, result: Clustering, emb: 
         "fleetmine": "discovery", "version": 1, "collection": str(root.resolve()),
         "embedder": config.embed.embedder, "method": result.method,
         "min_cluster_size": config.min_cluster_size, "min_samples": config.min_samples,
+        "reduce": config.reduce, "cluster_selection": config.selection,
         "tracks": int(len(result.labels)), "clusters": result.n_clusters, "noise": result.noise,
         "outlier_share": round(result.noise / max(len(result.labels), 1), 4),
         "cluster_sizes": {str(i.cluster_id): i.size for i in infos},

@@ -19,14 +19,14 @@ def _blobs(n: int = 1200, seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
 
 def test_exact_hdbscan_finds_the_blobs_with_glosh_scores() -> None:
     x, y = _blobs()
-    r = cluster_hdbscan(x, min_cluster_size=14, min_samples=14, method="auto")
+    r = cluster_hdbscan(x, min_cluster_size=14, min_samples=14, method="auto", reduce="none", selection="eom")
     assert r.method == "hdbscan" and r.n_clusters == 8
     core = r.labels >= 0
     assert adjusted_rand_score(y[core], r.labels[core]) > 0.99
     assert r.outlier_scores.shape == (len(x),) and np.isfinite(r.outlier_scores).all()
     assert ((r.probabilities >= 0) & (r.probabilities <= 1)).all()
     far = np.vstack([x, np.full((1, 32), 60.0, np.float32)])
-    r2 = cluster_hdbscan(far)
+    r2 = cluster_hdbscan(far, reduce="none", selection="eom")
     assert r2.outlier_scores[-1] == r2.outlier_scores.max()
 
 
@@ -44,9 +44,9 @@ def test_new_tracks_are_assigned_like_a_full_reclustering() -> None:
     rng = np.random.default_rng(0)
     order = rng.permutation(len(x))
     old, new = order[:1400], order[1400:]
-    base = cluster_hdbscan(x[old])
+    base = cluster_hdbscan(x[old], reduce="none", selection="eom")
     labels, proba = assign_new(base, x[new])
-    full = cluster_hdbscan(x).labels
+    full = cluster_hdbscan(x, reduce="none", selection="eom").labels
     # map the base clusters onto the full clustering through the 1400 shared points
     mapping = {c: np.bincount(full[old][base.labels == c] + 1).argmax() - 1 for c in set(base.labels.tolist()) - {-1}}
     mapped = np.array([mapping.get(c, -1) for c in labels])
@@ -68,10 +68,21 @@ def test_bad_input_is_refused() -> None:
 @pytest.mark.slow
 def test_fast_path_agrees_with_exact_and_assigns() -> None:
     x, _ = _blobs(3000, seed=5)
-    exact = cluster_hdbscan(x, method="hdbscan")
-    fast = cluster_hdbscan(x, method="fast-hdbscan")
+    exact = cluster_hdbscan(x, method="hdbscan", reduce="none", selection="eom")
+    fast = cluster_hdbscan(x, method="fast-hdbscan", reduce="none", selection="eom")
     assert fast.method == "fast-hdbscan" and fast.n_clusters == exact.n_clusters
     assert adjusted_rand_score(exact.labels, fast.labels) > 0.95
     assert np.corrcoef(exact.outlier_scores, fast.outlier_scores)[0, 1] > 0.8
     labels, _ = assign_new(fast, x[:50])
     assert (labels == fast.labels[:50]).mean() > 0.9
+
+
+@pytest.mark.slow  # UMAP's numba JIT: ~20-90 s in a fresh process
+def test_umap_leaf_path_assigns_through_the_reducer() -> None:
+    x, y = _blobs(600, seed=2)
+    r = cluster_hdbscan(x, reduce="umap", selection="leaf")
+    assert r.space is not None and r.space.shape == (600, 8)
+    core = r.labels >= 0
+    assert adjusted_rand_score(y[core], r.labels[core]) > 0.9
+    labels, _ = assign_new(r, x[:40])
+    assert (labels == r.labels[:40]).mean() > 0.9

@@ -24,7 +24,7 @@ COLOUR = EmbedConfig(embedder="colour-histogram", crops=CropConfig(size=32, max_
 
 def test_discover_writes_columns_summary_galleries_and_evaluation(tiny: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    result = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, out=out,
+    result = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, reduce="none", selection="eom", out=out,
                                            ground_truth=True))
     tracks = read_table(tiny, "tracks")
     assert tracks["cluster_id"].null_count == 0 and tracks["outlier_score"].null_count == 0
@@ -40,7 +40,7 @@ def test_discover_writes_columns_summary_galleries_and_evaluation(tiny: Path, tm
     subsets = {(e["subset"], e["outlier_fraction"]) for e in summary["evaluation"]}
     assert ("all", 0.3) in subsets and ("unseen", 0.3) in subsets
     # a second run embeds nothing (the stored embeddings are used)
-    again = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4))
+    again = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, reduce="none", selection="eom"))
     assert "embed" not in again.seconds and np.array_equal(again.clustering.labels, result.clustering.labels)
 
 
@@ -50,7 +50,8 @@ def test_cli_discover_and_gallery(tiny: Path, tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     assert "embedded" in res.output and read_table(tiny, "tracks")["embedding"].null_count == 0
     res = runner.invoke(app, ["discover", str(tiny), "--min-size", "4", "--embedder", "colour-histogram",
-                              "--crop-size", "32", "-o", str(tmp_path / "d")])
+                              "--crop-size", "32", "-o", str(tmp_path / "d"), "--reduce", "none",
+                              "--selection", "eom"])
     assert res.exit_code == 0, res.output
     assert "clusters" in res.output and (tmp_path / "d" / "discovery.json").is_file()
     res = runner.invoke(app, ["gallery", str(tiny), "-o", str(tmp_path / "g"), "--embedder", "colour-histogram",
@@ -104,17 +105,17 @@ def test_new_recordings_join_the_stored_clusters(tiny: Path, tmp_path: Path) -> 
     held = tmp_path / "held"
     for table in ("tracks", "observations"):
         shutil.move(tiny / table / second, held / table / second)
-    base = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4))
+    base = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, reduce="none", selection="eom"))
     assert base.assigned_only is None and (tiny / ".discovery" / "clusterer.pkl").is_file()
     for table in ("tracks", "observations"):
         shutil.move(held / table / second, tiny / table / second)
     new_tracks = len(read_table(tiny, "tracks", recordings=[second.split("=", 1)[1]]))
-    config = DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, recluster_share=1.0)
+    config = DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, reduce="none", selection="eom", recluster_share=1.0)
     streamed = discover(tiny, config)
     assert streamed.assigned_only == new_tracks and "cluster" not in streamed.seconds
     old = read_table(tiny, "tracks", recordings=[first.split("=", 1)[1]])["cluster_id"].to_pylist()
     assert old == base.clustering.labels.tolist()  # clustered tracks keep their clusters
     assert read_table(tiny, "tracks")["cluster_id"].null_count == 0
     # past the threshold (or on request) everything is clustered again
-    again = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, recluster=True))
+    again = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, reduce="none", selection="eom", recluster=True))
     assert again.assigned_only is None and "cluster" in again.seconds
