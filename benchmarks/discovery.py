@@ -34,7 +34,6 @@ import numpy as np  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from fleetmine.core.collection import read_table  # noqa: E402
 from fleetmine.discovery.compare import compare_methods  # noqa: E402
 from fleetmine.discovery.crops import CropConfig, load_track_crops  # noqa: E402
 from fleetmine.discovery.evaluation import plot_sweep, sweep_table  # noqa: E402
@@ -111,9 +110,11 @@ def main() -> None:
     coll = make_gt_collection(args.work / "bench", cfg)
     seconds = {"render": time.perf_counter() - t0}
     t1 = time.perf_counter()
-    crops = load_track_crops(coll, CropConfig(size=args.crop_size))
+    recordings = [p.parent.name.split("=", 1)[1] for p in sorted((coll / "tracks").glob("recording=*/part-0.parquet"))
+                  if any(p.parent.name.endswith(f"_s{seed:04d}") for seed in cfg.seeds)]
+    crops = load_track_crops(coll, CropConfig(size=args.crop_size), recordings=recordings)
     seconds["crops"] = time.perf_counter() - t1
-    known = np.asarray(read_table(coll, "tracks")["known"].to_pylist(), bool)
+    known = crops.known
     console.print(f"{len(crops)} GT tracks, {len(crops.crops)} crops, {len(set(crops.labels))} classes "
                   f"({len(set(crops.labels[~known]))} unseen in training): {class_counts(crops.labels.tolist())}")
     result = compare_methods(crops, unseen=~known, weights=weights, min_cluster_size=args.min_size,

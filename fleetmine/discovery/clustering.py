@@ -102,7 +102,7 @@ def _reduce(x: npt.NDArray[np.float64], seed: int) -> tuple[npt.NDArray[np.float
 
     n_neighbors = min(REDUCE_NEIGHBOURS, len(x) - 1)
     model = umap.UMAP(n_components=min(REDUCE_DIM, len(x) - 2), n_neighbors=n_neighbors, min_dist=0.0,
-                      random_state=seed, n_jobs=1)
+                      random_state=seed, n_jobs=1, compatibility_layout=True)
     return model.fit_transform(x).astype(np.float64), model
 
 

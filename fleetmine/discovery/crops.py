@@ -52,7 +52,7 @@ class TrackCrops:
 
     Attributes:
         recordings, track_ids: (T,) the tracks, in the order of the collection's tracks table.
-        labels: (T,) the tracks' ``label`` column.
+        labels: (T,) the tracks' ``label`` column; known: (T,) their ``known`` column.
         crops: (N, size, size, 3) uint8 RGB.
         owner: (N,) index into the tracks of each crop.
         timestamps_ns: (N,) the image time of each crop.
@@ -62,6 +62,7 @@ class TrackCrops:
     recordings: npt.NDArray[np.str_]
     track_ids: npt.NDArray[np.int64]
     labels: npt.NDArray[np.str_]
+    known: npt.NDArray[np.bool_]
     crops: npt.NDArray[np.uint8]
     owner: npt.NDArray[np.int64]
     timestamps_ns: npt.NDArray[np.int64]
@@ -202,14 +203,16 @@ def _recording_crops(collection: Path, recording: str, obs: pa.Table, config: Cr
 
 
 def load_track_crops(collection: str | os.PathLike[str], config: CropConfig = CropConfig(), *,
-                     progress: Progress | None = None) -> TrackCrops:
-    """Crops of every track of the collection at ``collection`` (a folder with tracks/ and observations/)."""
+                     progress: Progress | None = None, recordings: Iterable[str] | None = None) -> TrackCrops:
+    """Crops of every track of the collection at ``collection`` (a folder with tracks/ and
+    observations/), or of the given ``recordings`` of it."""
     root = Path(collection)
     if not (root / "tracks").is_dir():
         raise DiscoveryError(f"{str(root)!r} is not a track collection (it has no tracks/ folder).")
     try:
-        tracks = read_table(root, "tracks")
-        observations = read_table(root, "observations")
+        wanted = None if recordings is None else list(recordings)
+        tracks = read_table(root, "tracks", recordings=wanted)
+        observations = read_table(root, "observations", recordings=wanted)
     except (pa.ArrowInvalid, pa.ArrowTypeError, KeyError) as err:
         raise DiscoveryError(f"the collection {str(root)!r} cannot be read with this version's schema "
                              f"(written by an older version?): {err}") from err
@@ -242,5 +245,6 @@ def load_track_crops(collection: str | os.PathLike[str], config: CropConfig = Cr
 
     return TrackCrops(recordings=recs, track_ids=tids.astype(np.int64),
                       labels=np.asarray([str(v) for v in tracks["label"].to_pylist()]),
+                      known=np.asarray(tracks["known"].to_pylist(), dtype=bool),
                       crops=cat("crops", (0, config.size, config.size, 3), np.uint8), owner=owner[valid],
                       timestamps_ns=cat("timestamp_ns", (0,), np.int64), boxes=cat("boxes", (0, 4), np.float32))
