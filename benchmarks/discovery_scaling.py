@@ -4,7 +4,9 @@ where exact is feasible, and assigning 1,000 new points to an existing clusterin
     .venv/bin/python benchmarks/discovery_scaling.py                      # 10k and 100k
     .venv/bin/python benchmarks/discovery_scaling.py --sizes 10000 100000 1000000
 
-Data: embedding-like seeded blobs (sklearn make_blobs, 128-d, 200 clusters with std U(0.8, 1.6)
+The fast and exact rows are HDBSCAN on the 128-d points themselves (excess of mass), as in
+research/discovery.md 1.1; ``--umap-sizes`` also times the default discovery path (UMAP to 8-d,
+leaf selection). Data: embedding-like seeded blobs (sklearn make_blobs, 128-d, 200 clusters with std U(0.8, 1.6)
 in a (-4, 4) box, plus 10 % uniform noise). The numba JIT of the fast path is warmed first (its
 first call in a fresh environment compiles for ~100 s; not counted).
 """
@@ -40,17 +42,21 @@ def main() -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
     p.add_argument("--exact-max", type=int, default=10_000, help="Largest N also clustered exactly.")
     p.add_argument("--new", type=int, default=1000, help="New points assigned to the largest clustering.")
+    p.add_argument("--umap-sizes", type=int, nargs="*", default=[10_000], help="Sizes also run on the default path.")
     args = p.parse_args()
     print(f"warm-up (JIT) {warm_fast_path():.1f} s")
     last = None
     for n in args.sizes:
         x = data(n)
-        fast = cluster_hdbscan(x, method="fast-hdbscan")
+        fast = cluster_hdbscan(x, method="fast-hdbscan", reduce="none", selection="eom")
         line = f"N={n:>8}: fast {fast.seconds:7.1f} s, {fast.n_clusters} clusters, noise {fast.noise / n:.0%}"
         if n <= args.exact_max:
-            exact = cluster_hdbscan(x, method="hdbscan")
+            exact = cluster_hdbscan(x, method="hdbscan", reduce="none", selection="eom")
             ami = adjusted_mutual_info_score(exact.labels, fast.labels)
             line += f"; exact {exact.seconds:.1f} s ({exact.seconds / fast.seconds:.1f}x slower), AMI(fast, exact) {ami:.3f}"
+        if n in args.umap_sizes:
+            umapped = cluster_hdbscan(x, method="auto", reduce="umap", selection="leaf")
+            line += f"; default path (UMAP 8-d + leaf, {umapped.method}) {umapped.seconds:.1f} s"
         print(line, flush=True)
         last = (x, fast)
     if last is not None:
