@@ -1,4 +1,5 @@
-"""``fleetmine embed train|COLLECTION``, ``discover``, ``gallery`` and ``eval discovery`` (thin: stage API calls)."""
+"""``fleetmine embed train|COLLECTION``, ``discover``, ``gallery``, ``similar``, ``export`` and
+``eval discovery`` (thin: stage API calls)."""
 
 from __future__ import annotations
 
@@ -242,6 +243,40 @@ def eval_discovery(collection: Path = typer.Argument(..., help="Collection whose
     console.print(f"plot {out / 'evaluation.png'}")
 
 
+def similar_cmd(track_id: int = typer.Argument(..., help="Track id (per recording)."),
+                collection: Path = typer.Option(..., "-c", "--collection", help="Embedded track collection."),
+                recording: str | None = typer.Option(None, "--recording", help="Recording of the track."),
+                k: int = typer.Option(10, "-k", help="How many neighbours.")) -> None:
+    """The tracks most similar to TRACK_ID across the collection, with their recordings and times."""
+    from fleetmine.discovery.similar import nearest_tracks
+
+    try:
+        hits = nearest_tracks(collection, track_id, recording=recording, k=k)
+    except FleetmineError as err:
+        raise _fail(err) from err
+    table = Table("recording", "track", "similarity", "start (ns)", "stop (ns)", "label", "cluster",
+                  title=f"tracks most similar to {track_id}")
+    for h in hits:
+        table.add_row(h.recording, str(h.track_id), f"{h.similarity:.3f}", str(h.start_ns), str(h.stop_ns), h.label,
+                      "" if h.cluster_id is None else str(h.cluster_id))
+    console.print(table)
+
+
+def export_cmd(collection: Path = typer.Argument(..., help="A clustered track collection."),
+               out: Path = typer.Argument(..., help="New output folder."),
+               cluster: int = typer.Option(..., "--cluster", help="Cluster id to export."),
+               fmt: str = typer.Option("coco", "--format", help="coco or kitti."),
+               recordings: list[Path] | None = RECORDINGS) -> None:
+    """Write one cluster's frames and boxes as a COCO or KITTI dataset."""
+    from fleetmine.discovery.export import export_cluster
+
+    try:
+        result = export_cluster(collection, cluster, out, fmt=fmt, search=tuple(recordings or ()))
+    except (FleetmineError, FileExistsError) as err:
+        raise _fail(err) from err
+    console.print(f"wrote {result.images} images with {result.boxes} boxes of {result.tracks} tracks to {result.out}")
+
+
 def _eval_group(app: typer.Typer) -> typer.Typer:
     for group in app.registered_groups:
         if group.name == "eval" and group.typer_instance is not None:
@@ -256,4 +291,6 @@ def register(app: typer.Typer) -> None:
     app.add_typer(embed_app, name="embed")
     app.command("discover")(discover_cmd)
     app.command("gallery")(gallery_cmd)
+    app.command("similar")(similar_cmd)
+    app.command("export")(export_cmd)
     _eval_group(app).command("discovery")(eval_discovery)

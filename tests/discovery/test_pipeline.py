@@ -119,3 +119,35 @@ def test_new_recordings_join_the_stored_clusters(tiny: Path, tmp_path: Path) -> 
     # past the threshold (or on request) everything is clustered again
     again = discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, reduce="none", selection="eom", recluster=True))
     assert again.assigned_only is None and "cluster" in again.seconds
+
+
+def test_similar_and_export(tiny: Path, tmp_path: Path) -> None:
+    from fleetmine.discovery.export import export_cluster
+    from fleetmine.discovery.similar import nearest_tracks, update_index
+
+    discover(tiny, DiscoverConfig(embed=COLOUR, min_cluster_size=4, min_samples=4, reduce="none", selection="eom"))
+    tracks = read_table(tiny, "tracks")
+    rec, tid = tracks["recording"][0].as_py(), tracks["track_id"][0].as_py()
+    hits = nearest_tracks(tiny, tid, recording=rec, k=5)
+    assert len(hits) == 5 and (hits[0].recording, hits[0].track_id) != (rec, tid)
+    assert [h.similarity for h in hits] == sorted((h.similarity for h in hits), reverse=True)
+    _, changed = update_index(tiny)
+    assert changed == 0  # nothing new: the stored index is reused
+    cid = max(set(tracks["cluster_id"].to_pylist()) - {-1})
+    members = sum(1 for c in tracks["cluster_id"].to_pylist() if c == cid)
+    coco = export_cluster(tiny, cid, tmp_path / "coco", fmt="coco")
+    data = json.loads((tmp_path / "coco" / "annotations.json").read_text())
+    assert coco.tracks == members and len(data["annotations"]) == coco.boxes > 0
+    assert all((tmp_path / "coco" / im["file_name"]).is_file() for im in data["images"])
+    from pycocotools.coco import COCO
+
+    assert len(COCO(str(tmp_path / "coco" / "annotations.json")).getAnnIds()) == coco.boxes
+    kitti = export_cluster(tiny, cid, tmp_path / "kitti", fmt="kitti")
+    labels = sorted((tmp_path / "kitti" / "label_2").glob("*.txt"))
+    assert len(labels) == kitti.images and sum(len(p.read_text().splitlines()) for p in labels) == kitti.boxes
+    first_line = labels[0].read_text().splitlines()[0].split()
+    assert first_line[0] == f"cluster_{cid}" and len(first_line) == 15
+    with pytest.raises(FileExistsError):
+        export_cluster(tiny, cid, tmp_path / "kitti", fmt="kitti")
+    with pytest.raises(DiscoveryError, match="no cluster 999"):
+        export_cluster(tiny, 999, tmp_path / "x")
