@@ -36,7 +36,7 @@ def test_batch_hard_matches_the_hand_computed_batch() -> None:
 def test_batch_all_matches_the_hand_computed_batch() -> None:
     expected = (sp(3 - 4) + sp(3 - 1) + sp(3 - 5) + sp(3 - R10)
                 + sp(3 - 4) + sp(3 - 5) + sp(3 - 1) + sp(3 - R10)) / 8
-    assert float(batch_all_soft(POINTS, LABELS)) == pytest.approx(expected, rel=1e-5)
+    assert batch_all_soft(POINTS, LABELS).item() == pytest.approx(expected, rel=1e-5)
 
 
 def test_a_collapsed_embedding_gives_ln2() -> None:
