@@ -61,7 +61,7 @@ def _args() -> argparse.Namespace:
     p.add_argument("--train-seeds", default="0-23")
     p.add_argument("--iterations", type=int, default=1500)
     p.add_argument("--min-size", type=int, default=14)
-    p.add_argument("--crop-size", type=int, default=64)
+    p.add_argument("--crop-size", type=int, default=128, help="Crop size (the CLI default, 128; 64 is cheaper).")
     return p.parse_args()
 
 
