@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -44,7 +44,7 @@ def _fail(err: Exception) -> typer.Exit:
 
 
 @contextmanager
-def _progress() -> Iterator[callable]:
+def _progress() -> Iterator[Callable[[str, int, int], None]]:
     bars = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                     console=console, transient=True)
     tasks: dict[str, int] = {}
