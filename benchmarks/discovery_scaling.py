@@ -41,7 +41,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
     p.add_argument("--exact-max", type=int, default=10_000, help="Largest N also clustered exactly.")
-    p.add_argument("--new", type=int, default=1000, help="New points assigned to the largest clustering.")
+    p.add_argument("--new", type=int, default=1000, help="New points assigned to a clustering.")
+    p.add_argument("--assign-max", type=int, default=10_000,
+                   help="Largest N whose clustering gets the new points (the fast path's prediction data in "
+                        "128-d took > 19 min at 100k).")
     p.add_argument("--umap-sizes", type=int, nargs="*", default=[10_000], help="Sizes also run on the default path.")
     args = p.parse_args()
     print(f"warm-up (JIT) {warm_fast_path():.1f} s")
@@ -58,7 +61,8 @@ def main() -> None:
             umapped = cluster_hdbscan(x, method="auto", reduce="umap", selection="leaf")
             line += f"; default path (UMAP 8-d + leaf, {umapped.method}) {umapped.seconds:.1f} s"
         print(line, flush=True)
-        last = (x, fast)
+        if n <= args.assign_max:
+            last = (x, fast)
     if last is not None:
         x, fast = last
         new = data(args.new, seed=99)
