@@ -174,6 +174,19 @@ def discover_cmd(collection: Path = typer.Argument(..., help="Track collection f
         _print_points(result.evaluation)
     if result.summary is not None:
         console.print(f"summary {result.summary}")
+        _write_report(Path(result.summary).parent)
+
+
+def _write_report(folder: Path) -> None:
+    """The HTML report of the discovery output (``fleetmine report``), beside discovery.json."""
+    from fleetmine.report import build_report
+    from fleetmine.report.cli import print_report_path
+
+    try:
+        built = build_report(folder, folder / "report.html")
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    print_report_path(console, built)
 
 
 def _print_points(points) -> None:

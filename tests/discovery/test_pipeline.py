@@ -54,6 +54,7 @@ def test_cli_discover_and_gallery(tiny: Path, tmp_path: Path) -> None:
                               "--selection", "eom"])
     assert res.exit_code == 0, res.output
     assert "clusters" in res.output and (tmp_path / "d" / "discovery.json").is_file()
+    assert "Discovery" in (tmp_path / "d" / "report.html").read_text() and "report.html" in res.output
     res = runner.invoke(app, ["gallery", str(tiny), "-o", str(tmp_path / "g"), "--embedder", "colour-histogram",
                               "--crop-size", "32"])
     assert res.exit_code == 0, res.output
