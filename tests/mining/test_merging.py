@@ -352,6 +352,16 @@ def test_gate_cost_near_the_camera_and_with_depth_slack() -> None:
     zero = MergeConfig(link_lateral_m=(0.0, 0.0), link_depth_m=(0.0, 0.0))
     assert _gate_cost(np.array([0.0, 1.0, 5.0]), np.array([0.0, 1.0, 5.0]), None, zero) == 0.0
     assert _gate_cost(np.array([1e-7, 1.0, 5.0]), np.array([0.0, 1.0, 5.0]), None, zero) == pytest.approx(0.1)
+    assert _gate_cost(np.array([0.0, 1.0, 5.0 + 1e-7]), np.array([0.0, 1.0, 5.0]), None, zero) == pytest.approx(0.1)
+
+
+def test_a_cost_of_exactly_one_still_links() -> None:
+    from fleetmine.mining.merging import _link_cost
+
+    # at z = 10 the lateral gate is 0.5 + 0.02 x 10 + 0.5 x 1.0 (slack of the 1 m width) = 1.2 m
+    a = mined({f: (0.0, 10.0) for f in range(0, 10)})
+    b = mined({f: (1.2, 10.0) for f in range(12, 22)})
+    assert _link_cost(a, b, {}, MergeConfig()) == 1.0
 
 
 @pytest.mark.parametrize(("ha", "hb", "linked"), [(1.5, 1.0, True), (1.0, 1.5, True), (1.51, 1.0, False),

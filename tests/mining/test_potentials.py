@@ -281,3 +281,35 @@ def test_tracklets_that_end_are_counted_as_they_end() -> None:
     assert len(ended) == 1 and tracker.exported == 1 and tracker.active == []
     assert max(ended[0].frames) == 9 and ended[0].active is False
     assert tracker.finish() == [] and tracker.exported == 1
+
+
+def test_pairwise_counts_only_the_window_around_the_frame() -> None:
+    # frames 0-20, t = 10, window 10: frames 5..15 count; frame 7 has no context (released); b is absent after 13
+    tracker = tracker_with(range(0, 21), [(100, 40, 130, 80), (110, 40, 140, 80)])
+    a = tracklet(1, tracker, 0, range(0, 21))
+    b = tracklet(2, tracker, 1, range(0, 14))
+    del tracker.contexts[7]
+    q = pairwise_matrix([a, b], 10, tracker, SelectionConfig())
+    common = len([s for s in range(5, 16) if s != 7 and s <= 13])  # 5, 6, 8, ..., 13
+    assert q[0, 1] == pytest.approx(-0.5 * 0.5 * common * 0.5)
+
+
+def test_selection_skips_negative_candidates_among_positive_ones() -> None:
+    tracker = tracker_with(range(0, 11), [(100, 40, 130, 80), (200, 40, 230, 80), (150, 10, 160, 20)])
+    strong = tracklet(1, tracker, 0, range(0, 11), objectness=0.32, association=0.2)
+    weak = tracklet(2, tracker, 2, range(0, 11), objectness=0.1, association=0.0)
+    other = tracklet(3, tracker, 1, range(0, 11), objectness=0.3, association=0.2)
+    for full in (False, True):
+        chosen, unary = select_frame([strong, weak, other], 5, tracker, SelectionConfig(full_camot_branching=full))
+        assert [t.id for t in chosen] == [1, 3] and unary[1] < 0
+
+
+def test_brute_force_prefers_the_empty_selection_on_ties_and_takes_16() -> None:
+    from fleetmine.mining.selection import brute_force
+
+    m, e = brute_force(np.zeros((3, 3)))
+    assert m.tolist() == [False, False, False] and e == 0.0
+    m, e = brute_force(np.eye(16))
+    assert m.all() and e == 16.0
+    with pytest.raises(Exception, match="limited to 16 candidates, not 17"):
+        brute_force(np.eye(17))
