@@ -208,3 +208,56 @@ def test_rasterise_closes_gaps_as_wide_as_the_point_spacing(step, run, rows, dep
     assert mask.area == (box_area if filled else 16)  # 4 x 4 points, nothing closed
     plain = rasterise(proj, context([]), kernel=3)  # half-width 3 without spacing closes 5 px gaps
     assert plain.area == box_area
+
+
+def _points_observation(points, cov_xz, *, box=(100, 40, 140, 50)):
+    import dataclasses
+
+    obs = rect_observation(box)
+    cov = np.diag([cov_xz[0][0], 0.05, cov_xz[1][1]])
+    cov[0, 2] = cov[2, 0] = cov_xz[0][1]
+    return dataclasses.replace(obs, points=np.asarray(points, np.float32), position=np.array([0.0, 1.0, 10.0]),
+                               covariance=cov)
+
+
+def test_prediction_points_drop_outliers_by_their_xz_mahalanobis_distance() -> None:
+    import dataclasses
+
+    # sxx = szz = 0.02, sxz = 0.015: (1, 1) off the median lies along the correlation (d^2 = 57 < 100),
+    # (1, -1) across it (d^2 = 400): dropped; a NaN point is dropped too
+    core = [[0.0, 1.0, 10.0], [0.1, 1.0, 10.1], [-0.1, 1.0, 9.9], [0.05, 1.2, 10.0]]
+    points = [*core, [1.0, 1.0, 11.0], [1.0, 1.0, 9.0], [np.nan, 1.0, 10.0]]
+    obs = _points_observation(points, [[0.02, 0.015], [0.015, 0.02]])
+    pose = np.eye(4)
+    pose[:3, 3] = [2.0, 0.0, 5.0]
+    ctx = FrameContext(frame=dataclasses.replace(empty_frame(), pose=pose), observations=[obs], cov_prior=0.2)
+    expected = np.array([*core, [1.0, 1.0, 11.0]]) + [2.0, 0.0, 5.0]
+    np.testing.assert_allclose(ctx.points_world(0), expected, rtol=1e-6)
+    # with 3 or fewer inliers nothing is filtered
+    few = _points_observation([[0.0, 1.0, 10.0], [0.1, 1.0, 10.0], [3.0, 1.0, 7.0], [3.0, 1.0, 13.0]],
+                              [[0.02, 0.015], [0.015, 0.02]])
+    assert len(FrameContext(frame=empty_frame(), observations=[few], cov_prior=0.2).points_world(0)) == 4
+    # without the filter every finite point stays
+    off = FrameContext(frame=empty_frame(), observations=[obs], cov_prior=0.2, outlier_distance=0.0)
+    assert len(off.points_world(0)) == 6
+
+
+def test_prediction_points_are_an_even_subsample_and_their_spacing() -> None:
+    from fleetmine.mining.association import PointSpacing
+
+    pts = [[0.01 * k, 1.0, 10.0 + 0.01 * k] for k in range(7)]
+    obs = _points_observation(pts, [[1.0, 0.0], [0.0, 1.0]])
+    ctx = FrameContext(frame=empty_frame(), observations=[obs, obs], cov_prior=0.2, max_points=4)
+    np.testing.assert_allclose(ctx.points_world(0), np.array(pts)[[0, 2, 4, 6]], rtol=1e-6)
+    ctx.prepare_points([0, 1])
+    np.testing.assert_allclose(ctx.points_world(1), ctx.points_world(0))
+    # a 40 x 10 mask (400 px) covered by 4 points: one point per 100 px, 40 px per row -> rows 2.5 apart
+    spacing = ctx.spacing(0)
+    assert spacing == PointSpacing(run=40.0, rows=2.5, depth=pytest.approx(10.03))
+    assert PointSpacing.of(obs.mask, 100, 5.0) == PointSpacing(run=4.0, rows=1.0, depth=5.0)
+    assert PointSpacing.of(obs.mask, 0, 5.0) == PointSpacing(run=40.0, rows=10.0, depth=5.0)
+    # no finite point: the depth is the observation's position
+    import dataclasses
+
+    blind = dataclasses.replace(obs, points=np.full((3, 3), np.nan, np.float32))
+    assert FrameContext(frame=empty_frame(), observations=[blind], cov_prior=0.2).spacing(0).depth == 10.0
