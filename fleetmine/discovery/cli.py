@@ -8,7 +8,6 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-import click
 import numpy as np
 import typer
 from rich.console import Console
@@ -26,7 +25,7 @@ console = Console()
 class _DefaultToCollection(TyperGroup):
     """``fleetmine embed COLLECTION`` runs the hidden ``collection`` sub-command; ``embed train`` trains."""
 
-    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:
         if args and args[0] not in self.commands and not args[0].startswith("-"):
             args = ["collection", *args]
         return super().parse_args(ctx, args)
