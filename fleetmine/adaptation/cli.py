@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from fleetmine.core.cli import eval_group
 from fleetmine.core.errors import FleetmineError
 
 __all__ = ["register"]
@@ -65,19 +66,17 @@ def adapt_command(
         raise _fail(err) from err
     console.print(_curve_table(result.setup))
     console.print(f"detector {result.detector}\nsummary  {result.summary}")
-    _write_report(out)
+    _report(out)
 
 
-def _write_report(folder: Path) -> None:
-    """The HTML report of the adaptation run (``fleetmine report``), beside its outputs."""
-    from fleetmine.report import build_report
-    from fleetmine.report.cli import print_report_path
+def _report(folder: Path) -> None:
+    """The HTML report beside the outputs (``fleetmine report``)."""
+    from fleetmine.report.cli import write_stage_report
 
     try:
-        built = build_report(folder, folder / "report.html")
+        write_stage_report(console, folder, folder / "report.html")
     except (FleetmineError, OSError) as err:
         raise _fail(err) from err
-    print_report_path(console, built)
 
 
 def _fmt(value: float | None) -> str:
@@ -151,17 +150,8 @@ def detect_command(
     console.print(f"{result.detections} detections in {result.frames} frames -> {result.sidecar}")
 
 
-def _eval_group(app: typer.Typer) -> typer.Typer:
-    for group in app.registered_groups:
-        if group.name == "eval" and group.typer_instance is not None:
-            return group.typer_instance
-    sub = typer.Typer(help="Evaluate stage outputs against ground truth.", no_args_is_help=True)
-    app.add_typer(sub, name="eval")
-    return sub
-
-
 def register(app: typer.Typer) -> None:
     """Add ``adapt``, ``detect`` and ``eval detection`` to the root command."""
     app.command("adapt")(adapt_command)
     app.command("detect")(detect_command)
-    _eval_group(app).command("detection")(eval_detection)
+    eval_group(app).command("detection")(eval_detection)

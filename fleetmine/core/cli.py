@@ -15,6 +15,17 @@ from fleetmine.core.terminal import no_cut
 from fleetmine.core.time import format_iso_ns
 
 
+def eval_group(app: typer.Typer) -> typer.Typer:
+    """The root command's ``eval`` group, created by the first stage that adds an evaluation
+    (``eval tracking``, ``eval discovery``, ``eval detection``)."""
+    for group in app.registered_groups:
+        if group.name == "eval" and group.typer_instance is not None:
+            return group.typer_instance
+    sub = typer.Typer(help="Evaluate stage outputs against ground truth.", no_args_is_help=True)
+    app.add_typer(sub, name="eval")
+    return sub
+
+
 def check(files: list[Path] = typer.Argument(..., exists=True, dir_okay=False, help="MCAP files to validate.")) -> None:
     """Validate MCAP files against the unified fleetmine contract.
 

@@ -15,6 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from typer.core import TyperGroup
 
+from fleetmine.core.cli import eval_group
 from fleetmine.core.errors import FleetmineError
 
 __all__ = ["register"]
@@ -173,19 +174,17 @@ def discover_cmd(collection: Path = typer.Argument(..., help="Track collection f
         _print_points(result.evaluation)
     if result.summary is not None:
         console.print(f"summary {result.summary}")
-        _write_report(Path(result.summary).parent)
+        _report(Path(result.summary).parent)
 
 
-def _write_report(folder: Path) -> None:
-    """The HTML report of the discovery output (``fleetmine report``), beside discovery.json."""
-    from fleetmine.report import build_report
-    from fleetmine.report.cli import print_report_path
+def _report(folder: Path) -> None:
+    """The HTML report beside the outputs (``fleetmine report``)."""
+    from fleetmine.report.cli import write_stage_report
 
     try:
-        built = build_report(folder, folder / "report.html")
+        write_stage_report(console, folder, folder / "report.html")
     except (FleetmineError, OSError) as err:
         raise _fail(err) from err
-    print_report_path(console, built)
 
 
 def _print_points(points) -> None:
@@ -289,15 +288,6 @@ def export_cmd(collection: Path = typer.Argument(..., help="A clustered track co
     console.print(f"wrote {result.images} images with {result.boxes} boxes of {result.tracks} tracks to {result.out}")
 
 
-def _eval_group(app: typer.Typer) -> typer.Typer:
-    for group in app.registered_groups:
-        if group.name == "eval" and group.typer_instance is not None:
-            return group.typer_instance
-    sub = typer.Typer(help="Evaluate stage outputs against ground truth.", no_args_is_help=True)
-    app.add_typer(sub, name="eval")
-    return sub
-
-
 def register(app: typer.Typer) -> None:
     """Add ``embed``, ``discover``, ``gallery`` and ``eval discovery`` to the root command."""
     app.add_typer(embed_app, name="embed")
@@ -305,4 +295,4 @@ def register(app: typer.Typer) -> None:
     app.command("gallery")(gallery_cmd)
     app.command("similar")(similar_cmd)
     app.command("export")(export_cmd)
-    _eval_group(app).command("discovery")(eval_discovery)
+    eval_group(app).command("discovery")(eval_discovery)

@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from fleetmine.core.cli import eval_group
 from fleetmine.core.errors import FleetmineError
 from fleetmine.core.terminal import no_cut
 
@@ -120,15 +121,14 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
 
 def _write_report(folder: Path, result: Any) -> None:
     try:
-        from fleetmine.report import build_report
-        from fleetmine.report.cli import print_report_path
-    except ImportError:
+        from fleetmine.report.cli import write_stage_report
+    except ImportError:  # a vehicle-side install without the report extra
         return
     try:
-        built = build_report(folder, folder / f"{result.recording}.report.html", recording=result.recording)
+        write_stage_report(console, folder, folder / f"{result.recording}.report.html", recording=result.recording,
+                           reference_s=result.seconds.get("total"))
     except (FleetmineError, OSError) as err:
         raise _fail(err) from err
-    print_report_path(console, built, reference_s=result.seconds.get("total"))
 
 
 def merge(inputs: list[Path] = typer.Argument(..., help="MCAP files to merge (recording, sidecars)."),
@@ -182,17 +182,8 @@ def eval_tracking(pred: Path = typer.Argument(..., help="Tracks sidecar MCAP or 
         console.print(table)
 
 
-def _eval_group(app: typer.Typer) -> typer.Typer:
-    for group in app.registered_groups:
-        if group.name == "eval" and group.typer_instance is not None:
-            return group.typer_instance
-    sub = typer.Typer(help="Evaluate stage outputs against ground truth.", no_args_is_help=True)
-    app.add_typer(sub, name="eval")
-    return sub
-
-
 def register(app: typer.Typer) -> None:
     """Add ``mine``, ``merge`` and ``eval tracking`` to the root command."""
     app.command("mine")(mine)
     app.command("merge")(merge)
-    _eval_group(app).command("tracking")(eval_tracking)
+    eval_group(app).command("tracking")(eval_tracking)

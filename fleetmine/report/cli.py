@@ -9,7 +9,7 @@ from rich.console import Console
 
 from fleetmine.core.errors import FleetmineError
 
-__all__ = ["print_report_path", "register"]
+__all__ = ["print_report_path", "register", "write_stage_report"]
 
 
 def _fail(err: Exception) -> typer.Exit:
@@ -23,6 +23,15 @@ def print_report_path(console: Console, result, *, reference_s: float | None = N
     """One line naming the report, its build time and (when given) its share of ``reference_s``."""
     share = f" = {100.0 * result.seconds / reference_s:.1f} % of mining's {reference_s:.1f} s" if reference_s else ""
     console.print(f"report     {result.path}  (built in {result.seconds:.2f} s{share})", soft_wrap=True)
+
+
+def write_stage_report(console: Console, folder: Path, out: Path | None = None, *, recording: str | None = None,
+                       reference_s: float | None = None) -> None:
+    """The last step of ``mine``, ``discover`` and ``adapt``: the report of their output folder,
+    and one line naming it. Raises ``FleetmineError`` / ``OSError`` for the caller to render."""
+    from fleetmine.report import build_report
+
+    print_report_path(console, build_report(folder, out, recording=recording), reference_s=reference_s)
 
 
 def report(folder: Path = typer.Argument(..., help="An output folder: mining, discovery, adaptation, a fleet store."),

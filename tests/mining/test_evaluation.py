@@ -233,7 +233,7 @@ def test_report_counts_and_text() -> None:
     assert evaluate_sequence(seq).proposal_recall == {}
     empty = FrameBoxes.empty()
     assert empty.boxes.shape == (0, 4) and empty.ids.dtype == np.int64 and len(empty.distance) == 0
-    assert TrackingReport(metrics={}, recall={}).recall_of("all") != TrackingReport(metrics={}, recall={}).recall_of("all")
+    assert np.isnan(TrackingReport(metrics={}, recall={}).recall_of("all"))  # no such group: NaN
 
 
 def ignore_frames(preds: list[tuple[float, float, float, float]], region, gt_boxes=((0.0, 20.0, 10.0, 30.0),),
