@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.errors import AdaptationError
 from fleetmine.mining.torchvision_models import DETECTION_ARCHS
 
@@ -125,15 +126,10 @@ def save_detector(detector: Detector, path: str | os.PathLike[str], **extra: Any
     import torch
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
     data = {"fleetmine": "detector", "arch": detector.arch, "options": dict(detector.options),
             "categories": list(detector.categories), "model": detector.model.state_dict(), **extra}
-    try:
+    with replaced_when_done(path) as tmp:
         torch.save(data, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

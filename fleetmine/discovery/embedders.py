@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.errors import DiscoveryError
 
 __all__ = ["DEFAULT_EMBEDDER", "DEFAULT_WEIGHTS", "EMBEDDERS", "ColourHistogramEmbedder", "Embedder",
@@ -46,16 +47,11 @@ def save_checkpoint(path: str | os.PathLike[str], net: Any, *, backbone: str, di
     import torch
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
     data = {"format": CHECKPOINT_FORMAT, "version": 1, "backbone": backbone, "dim": dim, "input_size": input_size,
             "mean": list(mean), "std": list(std), "classes": list(classes),
             "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}, **(extra or {})}
-    try:
+    with replaced_when_done(path) as tmp:
         torch.save(data, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

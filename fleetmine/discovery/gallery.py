@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from fleetmine.core.atomic import replaced_when_done
+
 __all__ = ["ClusterInfo", "cluster_infos", "write_galleries"]
 
 
@@ -112,6 +114,5 @@ def _write_html(path: Path, infos: list[ClusterInfo], labels: npt.NDArray[np.int
             f"<h1>{len(infos)} clusters, {len(labels)} tracks, {noise} noise</h1>"
             f"<table><tr><th>cluster</th><th>tracks</th>{head}<th>members, most typical first</th></tr>"
             + "\n".join(rows) + "</table></body></html>")
-    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with replaced_when_done(path) as tmp:
+        tmp.write_text(text)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.collection import read_table
 from fleetmine.core.errors import DiscoveryError
 from fleetmine.discovery.clustering import Clustering, cluster_hdbscan
@@ -225,7 +226,6 @@ def _write_outputs(root: Path, config: DiscoverConfig, result: Clustering, emb: 
         data["galleries"] = {str(k): v for k, v in galleries.items()}
         data["gallery_page"] = "galleries/index.html"
     path = out / "discovery.json"
-    tmp = path.with_name(f".discovery.json.partial-{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    with replaced_when_done(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1))
     return path

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.collection import read_table
 from fleetmine.core.errors import DiscoveryError
 from fleetmine.discovery.clustering import Clustering, assign_new
@@ -35,14 +36,8 @@ class AssignResult:
 
 def save_clusterer(collection: str | os.PathLike[str], result: Clustering, embedder: str) -> Path:
     path = Path(collection) / STATE
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            pickle.dump({"version": 1, "embedder": embedder, "clustering": result}, fh)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with replaced_when_done(path) as tmp, open(tmp, "wb") as fh:
+        pickle.dump({"version": 1, "embedder": embedder, "clustering": result}, fh)
     return path
 
 
