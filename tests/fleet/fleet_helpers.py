@@ -289,6 +289,18 @@ class Pool:
                 tr.close()
         return res.announcement.log_id
 
+    def results(self, log_id: str, timeout_s: float = 10.0) -> list[str]:
+        """The job's stored result files, once promoted: the ledger marks a job done before its
+        attempt is renamed to ``results/`` (attempt.py), so a reader that saw DONE waits briefly."""
+        found: list[str] = []
+
+        def promoted() -> bool:
+            found[:] = self.store.list(f"results/{log_id}")
+            return bool(found)
+
+        wait_until(promoted, timeout_s, f"the result of {log_id[:12]} in the store", interval_s=0.1)
+        return found
+
     def settled(self, n: int) -> bool:
         from fleetmine.fleet.ledger import LedgerUnavailable
         from fleetmine.fleet.model import JobState

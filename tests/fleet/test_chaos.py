@@ -101,7 +101,7 @@ def test_chaos_exactly_once(pool: fh.Pool, tmp_path: Path) -> None:
             assert job.state is JobState.FAILED and "truncated" in job.error, job
         else:
             assert job.state is JobState.DONE
-            assert pool.store.list(f"results/{job.log_id}") == [
+            assert pool.results(job.log_id) == [
                 f"results/{job.log_id}/fleet_plugins.recorder-1/checksum.json"]
     repair_results(pool.ledger, pool.store, processor=make_processor(pool.processor, dict(
         o.split("=", 1) for o in pool.options)), limit=N_LOGS)

@@ -25,7 +25,7 @@ def _all_done_once(pool: fh.Pool, ids: list[str]) -> None:
     for log_id in ids:
         job = pool.ledger.get(log_id)
         assert job.state is JobState.DONE, (job, pool.procs.logs())
-        assert pool.store.list(f"results/{log_id}") == [f"results/{log_id}/fleet_plugins.recorder-1/checksum.json"]
+        assert pool.results(log_id) == [f"results/{log_id}/fleet_plugins.recorder-1/checksum.json"]
 
 
 @pytest.mark.parametrize("backend", ["sqlite"], indirect=True)

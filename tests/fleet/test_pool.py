@@ -102,7 +102,7 @@ def test_takeover(tmp_path: Path, backend: fh.LedgerBackend, zenoh_net: dict[str
         job = pool.ledger.get(log_id)
         assert job.state is JobState.DONE and job.epoch == 2, pool.procs.logs()
         assert [e for e in pool.attempts() if e[0] == log_id][1][1] == 2
-        results = pool.store.list(f"results/{log_id}")
+        results = pool.results(log_id)
         assert results == [f"results/{log_id}/fleet_plugins.recorder-1/checksum.json"]
         if fault == "sigstop":
             fh.wait_until(lambda: "was taken over" in pool.procs.logs(), 10, "the fenced worker's log")
