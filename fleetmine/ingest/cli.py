@@ -45,7 +45,8 @@ class _IngestGroup(typer.core.TyperGroup):
 ingest_app = typer.Typer(
     cls=_IngestGroup,
     help=("Convert a recording into one unified MCAP file (Foxglove protobuf schemas).\n\n"
-          "fleetmine ingest PATH detects the format (and says which); fleetmine ingest FORMAT PATH names it. "
+          "fleetmine ingest PATH detects the format (and says which); fleetmine ingest FORMAT PATH names it "
+          "(kitti, kitti-tracking, kitti-odometry, kitti-object, robotcar, rosbag, euroc). "
           "The output is written under a temporary name and renamed only when complete: an error or "
           "Ctrl-C never leaves a partial file."),
     no_args_is_help=True,
@@ -121,7 +122,7 @@ def summary_table(summary: IngestSummary) -> Table:
 
 @ingest_app.command(_AUTO, hidden=True)
 def auto(
-    path: Path = typer.Argument(..., exists=True, help="A KITTI drive, RobotCar session, ROS bag (or folder of bags) or EuRoC mav0."),
+    path: Path = typer.Argument(..., exists=True, help="A KITTI Raw drive or Tracking/Odometry/Object folder, RobotCar session, ROS bag (or folder of bags) or EuRoC mav0."),
     output: Path | None = OutputOpt, vehicle: str = VehicleOpt, sequence: str | None = SequenceOpt,
     strict: bool = StrictOpt, overwrite: bool = OverwriteOpt,
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Skip lidar scans."),
@@ -145,6 +146,57 @@ def kitti(
     """
     _run(drive_dir, "kitti", output,
          IngestOptions(vehicle=vehicle, sequence=sequence, strict=strict, lidar=not no_lidar), overwrite)
+
+
+@ingest_app.command("kitti-tracking")
+def kitti_tracking(
+    root: Path = typer.Argument(..., exists=True, file_okay=False,
+                                help="The KITTI Tracking folder above training/ (or training/, testing/ itself)."),
+    sequence: str | None = typer.Option(None, "--sequence", help="The sequence to convert, e.g. 0001 (needed when ROOT holds several)."),
+    output: Path | None = OutputOpt, vehicle: str = VehicleOpt, strict: bool = StrictOpt, overwrite: bool = OverwriteOpt,
+    no_lidar: bool = typer.Option(False, "--no-lidar", help="Skip velodyne/<seq>/."),
+) -> None:
+    """KITTI Tracking sequence: image_02/03 PNG passthrough, calibration and rig, OXTS pose and GPS, label_02 as ground truth.
+
+    The labels are stored as the attachment ground_truth/label_02.txt (frame k = the k-th frame written):
+    fleetmine eval tracking 0001.tracks.mcap 0001.mcap reads them.
+
+    Example: fleetmine ingest kitti-tracking kitti_tracking/ --sequence 0001 -o 0001.mcap
+    """
+    _run(root, "kitti-tracking", output or _default_output(Path(sequence or root.resolve().name)),
+         IngestOptions(vehicle=vehicle, sequence=sequence, strict=strict, lidar=not no_lidar), overwrite)
+
+
+@ingest_app.command("kitti-odometry")
+def kitti_odometry(
+    root: Path = typer.Argument(..., exists=True, file_okay=False,
+                                help="The KITTI Odometry folder holding sequences/ (and poses/), or sequences/NN itself."),
+    sequence: str | None = typer.Option(None, "--sequence", help="The sequence to convert, e.g. 02 (needed when ROOT holds several)."),
+    output: Path | None = OutputOpt, vehicle: str = VehicleOpt, strict: bool = StrictOpt, overwrite: bool = OverwriteOpt,
+    no_lidar: bool = typer.Option(False, "--no-lidar", help="Skip velodyne/."),
+) -> None:
+    """KITTI Odometry sequence: image_0..3 PNG passthrough, calib.txt, times.txt, poses/NN.txt as /tf.
+
+    Example: fleetmine ingest kitti-odometry dataset/ --sequence 02 -o seq02.mcap
+    """
+    _run(root, "kitti-odometry", output or _default_output(Path(sequence or root.resolve().name)),
+         IngestOptions(vehicle=vehicle, sequence=sequence, strict=strict, lidar=not no_lidar), overwrite)
+
+
+@ingest_app.command("kitti-object")
+def kitti_object(
+    root: Path = typer.Argument(..., exists=True, file_okay=False,
+                                help="The KITTI Object folder above training/ (or training/, testing/ itself)."),
+    frames: str | None = typer.Option(None, "--sequence", "--frames", help="Frames to convert: 'A-B' or 'A' (default all)."),
+    output: Path | None = OutputOpt, vehicle: str = VehicleOpt, strict: bool = StrictOpt, overwrite: bool = OverwriteOpt,
+    no_lidar: bool = typer.Option(False, "--no-lidar", help="Skip velodyne/."),
+) -> None:
+    """KITTI Object frames: image_2/3 PNG passthrough, per-frame calibration, label_2 as ground truth (one track per object).
+
+    Example: fleetmine ingest kitti-object object/ --frames 0-99 -o object100.mcap
+    """
+    _run(root, "kitti-object", output,
+         IngestOptions(vehicle=vehicle, sequence=frames, strict=strict, lidar=not no_lidar), overwrite)
 
 
 @ingest_app.command("robotcar")

@@ -11,6 +11,7 @@ Frame k of the predictions is frame k of the ground truth.
 
 from __future__ import annotations
 
+import io
 import os
 from collections import defaultdict
 from collections.abc import Iterable
@@ -61,11 +62,12 @@ def load_label_02(path: str | os.PathLike[str], *, num_frames: int | None = None
     (frame, track id) -> (visible fraction, distance) to override what the file implies;
     ``inclusive_boxes`` adds 1 px to x2/y2 (the synthetic world writes inclusive pixel boxes)."""
     path = Path(path)
+    text = _recording_labels(path) if path.suffix == ".mcap" else None
     rows: dict[int, list] = defaultdict(list)
     ignore: dict[int, list] = defaultdict(list)
     tracks: dict[int, GroundTruthTrack] = {}
     known = _known_labels()
-    with open(path) as fh:
+    with open(path) if text is None else io.StringIO(text) as fh:
         for number, line in enumerate(fh, start=1):
             parsed = _parse_label_line(path, number, line)
             if parsed is None:
@@ -91,6 +93,19 @@ def load_label_02(path: str | os.PathLike[str], *, num_frames: int | None = None
                     ignore=[np.array(ignore.get(t, []), np.float64).reshape(-1, 4) for t in range(n)])
 
 
+def _recording_labels(path: Path) -> str:
+    """The ground truth an ingested KITTI Tracking / Object recording carries as an attachment."""
+    from fleetmine.core.mcapio import RecordingReader
+
+    name = "ground_truth/label_02.txt"  # fleetmine.ingest.kitti_bench.GROUND_TRUTH_ATTACHMENT
+    with RecordingReader(path) as reader:
+        data = reader.attachments().get(name)
+    if data is None:
+        raise MiningError(f"recording {str(path)!r} has no {name!r} attachment; only KITTI Tracking and Object "
+                          "recordings (fleetmine ingest kitti-tracking / kitti-object) carry their labels.")
+    return data.decode()
+
+
 def _objects_extras(path: Path) -> dict[tuple[int, int], tuple[float, float]] | None:
     if not path.is_file():
         return None
@@ -107,7 +122,8 @@ def _objects_extras(path: Path) -> dict[tuple[int, int], tuple[float, float]] | 
 
 
 def load_ground_truth_sequence(gt: str | os.PathLike[str], *, num_frames: int | None = None) -> Sequence:
-    """Ground truth from a ``label_02`` file or a synthetic ground-truth directory."""
+    """Ground truth from a ``label_02`` file, a synthetic ground-truth directory or an ingested
+    KITTI Tracking / Object recording (``.mcap`` with the ``ground_truth/label_02.txt`` attachment)."""
     gt = Path(gt)
     if gt.is_dir():
         label = gt / "label_02.txt"
