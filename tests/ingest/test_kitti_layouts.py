@@ -287,3 +287,46 @@ def test_object_bad_label_names_file_and_line(real_data: Path, tmp_path: Path) -
     root = _object_tree(real_data, tmp_path / "obj", HAND_LABEL + "Car 0 0\n")
     with pytest.raises(IngestError, match=r"label_2/000000\.txt' line 3: a KITTI object label has 15 fields"):
         ingest_path(root, tmp_path / "o.mcap")
+
+
+# -- a synthetic drive in the Tracking layout: ingest, mine, evaluate against the attachment --
+def _synthetic_tracking(root: Path, frames: int, seed: int) -> tuple[Path, Path]:
+    """A seeded synthetic street drive written as KITTI Raw, re-laid as KITTI Tracking sequence
+    0007 (symlinked PNGs, calibration translated to P0..P3, label_02 from the ground truth)."""
+    from fleetmine.samples import feed, generate
+    from fleetmine.samples.writers.ground_truth import GroundTruthSink
+    from fleetmine.samples.writers.kitti import KittiRawSink
+    from fleetmine.ingest.textparse import parse_calib
+
+    drive = generate(kind="kitti", frames=frames, seed=seed, size="small")
+    raw, gt = feed(drive, [KittiRawSink(drive, root / "raw"), GroundTruthSink(drive, root / "gt")])
+    split = root / "tracking" / "training"
+    for folder in ("image_02", "image_03"):
+        (split / folder / "0007").mkdir(parents=True)
+        for i in range(frames):
+            os.symlink(raw / folder / "data" / f"{i:010d}.png", split / folder / "0007" / f"{i:06d}.png")
+    cam = parse_calib((raw.parent / "calib_cam_to_cam.txt").read_text(), "cam")
+    (split / "calib").mkdir()
+    (split / "calib" / "0007.txt").write_text("".join(
+        f"P{n}: {' '.join(f'{v:e}' for v in cam.values[f'P_rect_0{n}'])}\n" for n in range(4)))
+    (split / "label_02").mkdir()
+    os.symlink(gt / "label_02.txt", split / "label_02" / "0007.txt")
+    return split.parent, gt
+
+
+@pytest.mark.slow  # ~16 s: renders, ingests and mines 8 frames
+def test_synthetic_tracking_sequence_mines_and_evaluates_from_the_recording(tmp_path: Path) -> None:
+    from fleetmine.mining import evaluate_tracking, mine_recording
+
+    root, gt_dir = _synthetic_tracking(tmp_path, frames=8, seed=4)
+    out = tmp_path / "0007.mcap"
+    summary = ingest_path(root, out, sequence="0007")
+    assert summary.frames["/cam_left/image"] == 8 and summary.frames["/cam_right/image"] == 8
+    result = mine_recording(out, tmp_path / "mined")
+    from_recording = evaluate_tracking(result.sidecar, out)
+    from_gt_dir = evaluate_tracking(result.sidecar, gt_dir)
+    assert from_recording.frames == from_gt_dir.frames == 8
+    assert from_recording.gt_tracks == from_gt_dir.gt_tracks > 0
+    assert from_recording.pred_tracks == from_gt_dir.pred_tracks > 0
+    # the same boxes up to the synthetic world's inclusive pixel corners (+1 px in its own loader)
+    assert abs(from_recording.metrics["HOTA"] - from_gt_dir.metrics["HOTA"]) < 0.1
