@@ -76,6 +76,9 @@ def make(
     mcap: bool = typer.Option(True, "--mcap/--no-mcap", help="Also write the unified MCAP <out>/<name>.mcap."),
     velodyne: bool = typer.Option(False, "--velodyne/--no-velodyne",
                                   help="kitti: add velodyne_points sampled from the rendered depth."),
+    world: str = typer.Option("default", "--world",
+                              help="Street profile: default, or real-calibrated (object statistics tuned towards "
+                                   "KITTI's labels; vegetation, verges, terrain mounds, parked rows both sides)."),
 ) -> None:
     """Render a seeded drive and write its source-format tree (KITTI Raw / RobotCar session /
     ROS1 bag), the unified MCAP and the ground truth (<out>/ground_truth) in one rendering pass."""
@@ -89,8 +92,9 @@ def make(
     console = Console()
     try:
         drive = generate(kind=kind.value, frames=frames, seed=seed, size=size.value, domain=domain,
-                         scene=scene.value if scene else None)
-        name = f"{drive.kind}_{drive.scene}_seed{seed}"
+                         scene=scene.value if scene else None, world=world)
+        profile = "" if world == "default" else f"_{world.replace('-', '_')}"
+        name = f"{drive.kind}_{drive.scene}{profile}_seed{seed}"
         out.mkdir(parents=True, exist_ok=True)
         sinks = _sinks(drive, out, name, mcap, velodyne)
         with Progress(TextColumn("[bold]rendering"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
@@ -101,7 +105,7 @@ def make(
         console.print(f"[red]error:[/red] {err}")
         raise typer.Exit(1) from err
     table = Table(title=f"{frames} frames of a {drive.size} {drive.kind} {drive.scene} drive, "
-                        f"seed {seed}, domain {drive.domain.name}")
+                        f"seed {seed}, domain {drive.domain.name}, world {drive.profile}")
     table.add_column("what")
     table.add_column("path")
     table.add_column("size", justify="right")

@@ -11,7 +11,7 @@ import logging
 import os
 from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from types import MappingProxyType
 
@@ -29,13 +29,17 @@ from fleetmine.samples.render import render, shadows_at
 from fleetmine.samples.scene import World
 from fleetmine.samples.shadows import ShadowMap
 
-__all__ = ["EPOCH_NS", "Drive", "SyntheticFrame", "generate"]
+__all__ = ["EPOCH_NS", "WORLD_PROFILES", "Drive", "SyntheticFrame", "generate"]
 
 log = logging.getLogger(__name__)
 
 EPOCH_NS = int(datetime(2026, 6, 1, 12, 0, 0, tzinfo=UTC).timestamp()) * 1_000_000_000
 """UTC time of frame 0 of every synthetic drive (2026-06-01 12:00:00)."""
 SCENES = ("street", "airport")
+WORLD_PROFILES = ("default", "real-calibrated")
+"""Street profiles: ``default`` (the world every pinned figure was measured on) and
+``real-calibrated`` (tuned towards KITTI's real object statistics, with vegetation and terrain;
+``fleetmine.samples.street_real``)."""
 _KIND_CODE = {"kitti": 1, "robotcar": 2, "rgbd": 3}
 
 
@@ -80,6 +84,7 @@ class Drive:
         camera_names: unified-MCAP camera names (``cam_left``/``cam_right`` or ``rgbd_front``).
         rig: the stereo rig (None for RGB-D); calibration: the reference camera.
         setup, world, ego: the sensor set-up, the scene and the ego motion.
+        profile: the street profile the world was built with (``WORLD_PROFILES``).
     """
 
     kind: str
@@ -94,6 +99,7 @@ class Drive:
     setup: Setup
     world: World
     ego: EgoMotion
+    profile: str = "default"
 
     def __len__(self) -> int:
         return len(self.timestamps_ns)
@@ -189,7 +195,7 @@ def _ego(rng: np.random.Generator, s: Setup) -> EgoMotion:
 
 
 def generate(kind: str = "kitti", frames: int = 20, seed: int = 0, size: str = "small",
-             domain: Domain | str = "default", scene: str | None = None) -> Drive:
+             domain: Domain | str = "default", scene: str | None = None, world: str = "default") -> Drive:
     """A seeded synthetic drive.
 
     Args:
@@ -199,6 +205,7 @@ def generate(kind: str = "kitti", frames: int = 20, seed: int = 0, size: str = "
         size: ``full`` (the sensor's size) or ``small`` (a third / quarter / half, for tests).
         domain: a ``Domain`` or the name of a preset in DOMAINS.
         scene: ``street`` or ``airport``; None picks airport for rgbd and street otherwise.
+        world: the street profile, ``default`` or ``real-calibrated`` (street scenes only).
     """
     if isinstance(domain, str):
         if domain not in DOMAINS:
@@ -210,14 +217,25 @@ def generate(kind: str = "kitti", frames: int = 20, seed: int = 0, size: str = "
     scene = scene or ("airport" if kind == "rgbd" else "street")
     if scene not in SCENES:
         raise SamplesError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
+    if world not in WORLD_PROFILES:
+        raise SamplesError(f"unknown world profile {world!r}; choose one of {', '.join(WORLD_PROFILES)}")
+    if world != "default" and scene != "street":
+        raise SamplesError(f"the world profile {world!r} is a street; the {scene} scene has only the default")
     rng = np.random.default_rng([seed, _KIND_CODE[kind], SCENES.index(scene)])
-    ego = _ego(rng, s)
-    duration = frames / s.fps
-    world = (build_airport if scene == "airport" else build_street)(rng, ego=ego, duration_s=duration)
-    log.info("generated a %s %s drive (seed %d, %d frames, %d objects)", kind, size, seed, frames, len(world.objects))
+    if world == "default":
+        ego = _ego(rng, s)
+        duration = frames / s.fps
+        built = (build_airport if scene == "airport" else build_street)(rng, ego=ego, duration_s=duration)
+    else:
+        from fleetmine.samples.street_real import EGO_SPEED, build_street_calibrated
+
+        ego = _ego(rng, replace(s, speed=EGO_SPEED))
+        built = build_street_calibrated(rng, ego=ego, duration_s=frames / s.fps)
+    log.info("generated a %s %s drive (seed %d, %d frames, %d objects, world %s)", kind, size, seed, frames,
+             len(built.objects), world)
     rig = s.rig()
     calibration = rig.left if rig is not None else s.calibration("rgbd_front")
     names = ("cam_left", "cam_right") if rig is not None else ("rgbd_front",)
     return Drive(kind=kind, size=size, seed=seed, domain=domain, scene=scene,
                  timestamps_ns=[EPOCH_NS + i * s.period_ns for i in range(frames)], camera_names=names, rig=rig,
-                 calibration=calibration, setup=s, world=world, ego=ego)
+                 calibration=calibration, setup=s, world=built, ego=ego, profile=world)

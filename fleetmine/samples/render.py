@@ -279,7 +279,8 @@ def _draw_object(cv: _Canvas, obj: SceneObject, time_s: float, own: dict[int, in
     count = int(hit.sum())
     if count == 0:
         return
-    own[obj.track_id] = count
+    if obj.track_id:  # scenery (id 0) is background: no ground-truth pixel count
+        own[obj.track_id] = count
     win = np.flatnonzero(best < cv.depth[box].reshape(-1))
     if len(win) == 0:
         return
@@ -310,10 +311,15 @@ def _draw_object(cv: _Canvas, obj: SceneObject, time_s: float, own: dict[int, in
 
 def visible_objects(world: World, pose: npt.NDArray[np.float64], time_s: float) -> list[SceneObject]:
     """Objects that exist at ``time_s`` and lie within the world's draw distance, nearest first."""
+    return _within_reach(world.objects, world, pose, time_s)
+
+
+def _within_reach(objects: tuple[SceneObject, ...], world: World, pose: npt.NDArray[np.float64],
+                  time_s: float) -> list[SceneObject]:
     centre = pose[:3, 3]
     forward = pose[:3, 2]
     found = []
-    for obj in world.objects:
+    for obj in objects:
         if not obj.mover.active(time_s):
             continue
         x, z = obj.mover.position(time_s)
@@ -357,6 +363,9 @@ def render(world: World, view: View, pose: npt.NDArray[np.float64], time_s: floa
     own: dict[int, int] = {}
     for obj in visible_objects(world, _pose_of(cv), time_s):
         _draw_object(cv, obj, time_s, own)
+    if world.scenery:
+        for obj in _within_reach(world.scenery, world, _pose_of(cv), time_s):
+            _draw_object(cv, obj, time_s, own)
     if shadows is not None:
         _shade_ground(cv, shadows)
     sky = ~np.isfinite(cv.depth)

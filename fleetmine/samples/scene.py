@@ -172,6 +172,8 @@ class GroundStyle:
     floor: tuple[float, float, float] = (0.55, 0.52, 0.48)
     carpet: tuple[float, float, float] = (0.25, 0.08, 0.1)
     ceiling: tuple[float, float, float] = (0.7, 0.7, 0.72)
+    verge: tuple[float, float, float] | None = None
+    """Street: grass beyond the sidewalks (world x > 8 or < -11.5) instead of paving; None = paving."""
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -185,6 +187,8 @@ class World:
         ceiling: world y of the ceiling (indoor), None outdoors.
         max_distance: objects beyond this distance (m) from the camera are not drawn.
         ground: ground / floor colours and markings.
+        scenery: untracked static solids drawn like objects but not in the ground truth
+            (vegetation, terrain mounds beside the road; their pixels are background, id 0).
     """
 
     scene: str
@@ -193,3 +197,4 @@ class World:
     ceiling: float | None = None
     max_distance: float = 100.0
     ground: GroundStyle = field(default_factory=GroundStyle)
+    scenery: tuple[SceneObject, ...] = ()

@@ -39,6 +39,10 @@ _EDGES = np.array([-7.68, -7.5, 1.75, 3.5, 3.68], np.float32)
 """Street zone borders across the road (world x): sidewalk | kerb | road | bike lane | kerb | sidewalk."""
 
 
+_VERGE = (-11.5, 8.0)
+"""Outer edges of the sidewalks (world x); beyond them lies grass when ``GroundStyle.verge`` is set."""
+
+
 def ground_albedo(style: GroundStyle, x: F32, z: F32, footprint: F32, bank: TextureBank, domain: Domain) -> F32:
     """Street: asphalt lanes, red bike lane, kerbs, paved sidewalks, lane markings, zebra crossings.
     Airport: large floor tiles with a carpet runner."""
@@ -62,6 +66,10 @@ def ground_albedo(style: GroundStyle, x: F32, z: F32, footprint: F32, bank: Text
         gain[road] = textured(bank, "asphalt", xr, zr, footprint[road], 0.008, domain)
     if len(side):
         gain[side] = textured(bank, "paving", x[side], z[side], footprint[side], 0.0125, domain)
+    if style.verge is not None:
+        grass = np.flatnonzero((x > _VERGE[1]) | (x < _VERGE[0]))
+        colour[grass] = style.verge
+        gain[grass] = textured(bank, "foliage", x[grass], z[grass], footprint[grass], 0.01, domain, 0.6)
     return colour * gain[:, None]
 
 

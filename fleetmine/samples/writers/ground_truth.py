@@ -119,6 +119,8 @@ class GroundTruthSink:
                 "frames": len(self.times), "width": d.calibration.width, "height": d.calibration.height,
                 "P_left": d.calibration.P.reshape(-1).tolist(),
                 "baseline": d.rig.baseline if d.rig is not None else 0.0}
+        if d.profile != "default":  # the default world's drive.json stays as it was
+            meta["world"] = d.profile
         (root / "drive.json").write_text(json.dumps(meta, indent=2) + "\n")
         return self.out.commit()
 
