@@ -16,6 +16,11 @@ ground truth, then prints
 
 Targets checked at the end: >= 5 frames/s (full size), track recall >= 0.8 within 30 m for known and
 for unknown classes, proposals / tracks >= 10.
+
+    .venv/bin/python benchmarks/mining.py --per-kind            # quality per source kind, tuning + held-out seeds
+
+reports KITTI-like, RobotCar and RGB-D drives on named tuning seeds and five held-out seeds (mean
+and worst): see benchmarks/mining_kinds.py.
 """
 
 from __future__ import annotations
@@ -203,8 +208,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=int(THREADS))
     parser.add_argument("--repeat", type=int, default=3,
                         help="mine each drive this many times; speed figures are those of the median run")
+    parser.add_argument("--per-kind", action="store_true",
+                        help="quality per source kind on the tuning seeds and held-out seeds (benchmarks/mining_kinds.py); "
+                             "--kinds defaults to kitti,robotcar,rgbd and --frames to 20 / 16 / 30 there")
+    parser.add_argument("--held-out", default=None, help="--per-kind: comma-separated held-out seeds (default 11-15)")
+    parser.add_argument("--world", default="default", help="street profile of the drives: default or real-calibrated")
     args = parser.parse_args(argv)
     _set_threads(args.threads)
+    if args.per_kind:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from mining_kinds import run_per_kind
+
+        if "--kinds" not in (argv if argv is not None else sys.argv):
+            args.kinds = "kitti,robotcar,rgbd"
+        if "--frames" not in (argv if argv is not None else sys.argv) and "-n" not in (argv if argv is not None else sys.argv):
+            args.frames = None
+        run_per_kind(args, console)
+        return 0
     outcomes = [run_kind(kind, args) for kind in args.kinds.split(",")]
     summary(outcomes, args.size)
     return 0

@@ -43,7 +43,8 @@ def demo(
     out: Path = typer.Option(Path("fleetmine-demo"), "-o", "--out", help="Directory for every output (created)."),
     frames: int = typer.Option(30, help="Frames in the synthetic drive."),
     seed: int = typer.Option(0, help="Seed of the synthetic world."),
-    size: str = typer.Option("small", help="Image size: small (fast) or full (KITTI 1242x375)."),
+    size: str = typer.Option("full", help="Image size: full (KITTI 1242x375, what mining is made for) or small "
+                                          "(414x125: fast, for tests; mining finds far fewer objects there)."),
 ) -> None:
     """Generate a seeded synthetic KITTI-like drive, run ingest, check, mining and evaluation on it, and end
     with the HTML report of every output (and a Foxglove layout)."""
@@ -109,6 +110,11 @@ def _run_mining(console: Console, mcap_path: Path, out: Path, gt_dir: Path,
         console.print("[yellow]mining stage not installed; stopping after ingest[/yellow]")
         return None
     t0 = _step(console, "4. mine category-agnostic tracks")
+    from fleetmine.mining.cli import resolution_warning
+
+    warning = resolution_warning(mcap_path)
+    if warning:
+        console.print(f"[yellow]warning:[/yellow] {warning}", soft_wrap=True)
     result = mine_recording(mcap_path, out / "mined")
     seconds = time.perf_counter() - t0
     console.print(f"mined in {seconds:.1f} s: {result.statistics}")

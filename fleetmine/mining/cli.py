@@ -82,6 +82,31 @@ def _config(config_path: Path | None, proposals: str | None, weights: Path | Non
 EGOMOTION_NAMES = {"tf": "/tf", "gps": "/gps fixes", "vo": "visual odometry", "none": "nothing (identity poses)"}
 
 
+# Image widths below which mining recalls far fewer objects than at the sensors' full size
+# (KITTI 1242x375 and RobotCar 1280x960 stereo, RGB-D 640x480): the samples' "small" sizes are below.
+MIN_STEREO_WIDTH = 800
+MIN_RGBD_WIDTH = 480
+
+
+def resolution_warning(recording: Path, camera: str | None = None) -> str | None:
+    """A sentence saying that the recording's images are too small to mine well, or None."""
+    from fleetmine.core.mcapio import RecordingReader
+    from fleetmine.mining.pipeline import detect_sensors
+
+    try:
+        with RecordingReader(recording) as reader:
+            setup = detect_sensors(reader, camera)
+            cal = reader.calibration(setup.camera)
+    except (FleetmineError, OSError, KeyError):
+        return None  # mining itself reports what is wrong with the recording
+    floor = MIN_STEREO_WIDTH if setup.kind == "stereo" else MIN_RGBD_WIDTH
+    if cal.width >= floor:
+        return None
+    return (f"{setup.camera} images are {cal.width}x{cal.height}: below {floor} px wide mining finds far fewer "
+            "objects than at the sensor's full resolution (KITTI 1242x375, RobotCar 1280x960, RGB-D 640x480); "
+            "mine full-size recordings (fleetmine samples make / demo --size full, the default)")
+
+
 def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (stereo or RGB-D)."),
          out: Path | None = typer.Option(None, "-o", "--out", help="Output directory (default: beside the recording)."),
          config: Path | None = typer.Option(None, "--config", help="Mining config TOML (see fleetmine/mining/default.toml)."),
@@ -99,6 +124,9 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
     from fleetmine.mining.pipeline import mine_recording
 
     columns = (TextColumn("mining"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn())
+    warning = resolution_warning(recording, camera) if recording.is_file() else None
+    if warning:
+        console.print(f"[yellow]warning:[/yellow] {warning}", soft_wrap=True)
     try:
         cfg = _config(config, proposals, weights, egomotion)
         with Progress(*columns, console=console) as bar:

@@ -70,7 +70,8 @@ def make(
     out: Path = typer.Option(..., "--out", "-o", help="Output directory (created; its entries must not exist)."),
     frames: int = typer.Option(20, "--frames", "-n", min=1, help="Number of frames."),
     seed: int = typer.Option(0, "--seed", "-s", help="Seed of scene, motion and sensor noise."),
-    size: Size = typer.Option(Size.small, "--size", help="full: the sensor's resolution; small: 1/3, 1/4 or 1/2 of it."),
+    size: Size = typer.Option(Size.full, "--size", help="full (default): the sensor's resolution; small: 1/3, 1/4 or "
+                                                        "1/2 of it (fast, for tests; too small to mine well)."),
     domain: str = typer.Option("default", "--domain", "-d", help="Domain preset (see `fleetmine samples domains`)."),
     scene: Scene | None = typer.Option(None, "--scene", help="street or airport (default: airport for rgbd)."),
     mcap: bool = typer.Option(True, "--mcap/--no-mcap", help="Also write the unified MCAP <out>/<name>.mcap."),

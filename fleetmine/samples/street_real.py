@@ -156,7 +156,7 @@ def mound(rng: np.random.Generator, across: float, along: float, rise: float) ->
 # -- the street ----------------------------------------------------------------------------------
 def _traffic(b: _Builder, ego: EgoMotion, duration: float, z_hi: float) -> None:
     rng = b.rng
-    z = rng.uniform(8, 22)
+    z = rng.uniform(6, 14)
     for _ in range(int(rng.integers(1, 4))):  # a queue ahead of the ego, never slower than it (it follows them)
         cls = str(rng.choice(["car", "van", "truck"], p=[0.88, 0.09, 0.03]))
         v = ego.speed + ego.speed_swing + rng.uniform(0.0, 0.8)

@@ -109,7 +109,7 @@ def test_demo_ends_with_the_report(tmp_path: Path) -> None:
     from fleetmine.cli import app
 
     out = tmp_path / "demo"
-    result = CliRunner().invoke(app, ["demo", "-o", str(out), "--frames", "8", "--seed", "2"], env={"COLUMNS": "80"})
+    result = CliRunner().invoke(app, ["demo", "-o", str(out), "--frames", "8", "--seed", "2", "--size", "small"], env={"COLUMNS": "80"})
     assert result.exit_code == 0, result.output
     last = [line for line in result.output.splitlines() if line.strip()][-1]
     assert last.startswith("report ") and str(out / "report.html") in last and "% of mining's" in last

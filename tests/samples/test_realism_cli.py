@@ -37,16 +37,18 @@ def test_cli_make_and_domains(tmp_path):
     from fleetmine.cli import app
 
     runner = CliRunner()
-    result = runner.invoke(app, ["samples", "make", "kitti", "-o", str(tmp_path), "--frames", "2", "--seed", "3"])
+    result = runner.invoke(app, ["samples", "make", "kitti", "-o", str(tmp_path), "--frames", "2", "--seed", "3",
+                                  "--size", "small"])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "kitti_street_seed3.mcap").is_file()
     drive_dir = tmp_path / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0001_sync"
     assert len(list((drive_dir / "image_02" / "data").glob("*.png"))) == 2
     assert len(load_ground_truth(tmp_path / "ground_truth")) == 2
-    again = runner.invoke(app, ["samples", "make", "kitti", "-o", str(tmp_path), "--frames", "2"])
+    again = runner.invoke(app, ["samples", "make", "kitti", "-o", str(tmp_path), "--frames", "2", "--size", "small"])
     assert again.exit_code == 1 and "exists" in again.output
     assert not [p for p in tmp_path.rglob(".*partial*")]  # nothing half-written left behind
-    result = runner.invoke(app, ["samples", "make", "rgbd", "-o", str(tmp_path / "bag"), "--frames", "1", "--no-mcap"])
+    result = runner.invoke(app, ["samples", "make", "rgbd", "-o", str(tmp_path / "bag"), "--frames", "1", "--no-mcap",
+                                  "--size", "small"])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "bag" / "rgbd_airport_seed0.bag").is_file() and not list((tmp_path / "bag").glob("*.mcap"))
     listing = runner.invoke(app, ["samples", "domains"])
