@@ -210,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="mine each drive this many times; speed figures are those of the median run")
     parser.add_argument("--per-kind", action="store_true",
                         help="quality per source kind on the tuning seeds and held-out seeds (benchmarks/mining_kinds.py); "
-                             "--kinds defaults to kitti,robotcar,rgbd and --frames to 20 / 16 / 30 there")
+                             "--kinds defaults to kitti,robotcar,rgbd and --frames to 20 / 12 / 30 there")
     parser.add_argument("--held-out", default=None, help="--per-kind: comma-separated held-out seeds (default 11-15)")
     parser.add_argument("--world", default="default", help="street profile of the drives: default or real-calibrated")
     args = parser.parse_args(argv)

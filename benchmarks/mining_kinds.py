@@ -31,7 +31,7 @@ from rich.table import Table
 
 TUNING = {"kitti": (1, 2), "robotcar": (5,), "rgbd": (1,)}
 HELD_OUT = (11, 12, 13, 14, 15)
-FRAMES = {"kitti": 20, "robotcar": 16, "rgbd": 30}
+FRAMES = {"kitti": 20, "robotcar": 12, "rgbd": 30}
 FAR_BAND = (30.0, 60.0)
 
 

@@ -7,7 +7,7 @@ KITTI figures are from the 20 KITTI Tracking training sequences in
 
 * **classes**: KITTI's tracks are 66 % cars, 7 % vans, 1.4 % trucks, 1.4 % trams/buses, 20 %
   people, 4 % cyclists (the default street: 28 % cars, 49 % people). Parked rows now line both
-  sides (the right row half on the sidewalk, as in Karlsruhe's residential streets), vehicle
+  sides (the right row on the sidewalk next to the kerb, as in residential Karlsruhe), vehicle
   choices are car-heavy, pedestrians and cyclists sparser.
 * **sizes**: vehicles are rescaled to (h, w, l) drawn from KITTI's per-class mean and standard
   deviation (cars 1.50 x 1.62 x 3.90 m, the default's are 1.50 x 1.78 x 4.25 m).
