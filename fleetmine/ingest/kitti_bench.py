@@ -29,7 +29,7 @@ from fleetmine.core.camera import CameraCalibration
 from fleetmine.core.errors import IngestError
 from fleetmine.core.geometry import Transform
 from fleetmine.ingest.base import Sink, StaticRepeater
-from fleetmine.ingest.common import check_size, open_png, pass_png, read_text
+from fleetmine.ingest.common import check_size, open_png, pass_png
 from fleetmine.ingest.kitti_calib import CAMERAS, camera_calibrations, static_transforms
 from fleetmine.ingest.png import HEAD_BYTES, IEND, PngError, png_ends, png_info
 from fleetmine.ingest.textparse import CalibFile

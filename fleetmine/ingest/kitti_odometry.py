@@ -22,7 +22,12 @@ import numpy as np
 from fleetmine.core.errors import IngestError
 from fleetmine.ingest.base import Sink
 from fleetmine.ingest.common import read_text
-from fleetmine.ingest.kitti_bench import BenchFrame, frame_period_note, parse_bench_calib, write_frames
+from fleetmine.ingest.kitti_bench import (
+    BenchFrame,
+    frame_period_note,
+    parse_bench_calib,
+    write_frames,
+)
 from fleetmine.ingest.kitti_calib import CAMERAS
 
 __all__ = ["KittiOdometrySource", "odometry_sequence_dir", "parse_poses", "parse_times"]

@@ -35,7 +35,7 @@ from fleetmine.ingest.kitti_bench import (
 from fleetmine.ingest.kitti_calib import pose_from_oxts
 from fleetmine.ingest.textparse import Oxts, parse_oxts
 
-__all__ = ["PERIOD_NS", "KittiTrackingSource", "tracking_split", "tracking_sequences"]
+__all__ = ["PERIOD_NS", "KittiTrackingSource", "tracking_sequences", "tracking_split"]
 
 PERIOD_NS = 100_000_000  # KITTI's 10 Hz
 

@@ -24,13 +24,22 @@ from __future__ import annotations
 from collections import Counter, defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["DISTANCE_BINS", "MAX_DISTANCE_M", "ObjectFrame", "SceneStatistics", "drive_object_frames",
-           "kitti_object_frames", "statistics", "distance_gap"]
+__all__ = [
+    "DISTANCE_BINS",
+    "MAX_DISTANCE_M",
+    "ObjectFrame",
+    "SceneStatistics",
+    "distance_gap",
+    "drive_object_frames",
+    "kitti_object_frames",
+    "statistics",
+]
 
 MAX_DISTANCE_M = 80.0
 MIN_BOX_HEIGHT_PX = 10.0
@@ -81,7 +90,7 @@ class SceneStatistics:
 
 
 def _bin_names() -> list[str]:
-    return [f"{int(a)}-{int(b)}" for a, b in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:], strict=True)]
+    return [f"{int(a)}-{int(b)}" for a, b in pairwise(DISTANCE_BINS)]
 
 
 def _shares(values: Iterable[float]) -> dict[str, float]:

@@ -32,8 +32,25 @@ import numpy as np
 
 from fleetmine.samples.ego import EgoMotion
 from fleetmine.samples.layout import HEADING, _facades
-from fleetmine.samples.objects import _model, _pick, box, build_object, ellipsoid, frustum
-from fleetmine.samples.scene import BOX, ELLIPSOID, FRUSTUM, WHEEL, GroundStyle, Mover, ObjectModel, SceneObject, World
+from fleetmine.samples.objects import (
+    _model,
+    _pick,
+    box,
+    build_object,
+    ellipsoid,
+    frustum,
+)
+from fleetmine.samples.scene import (
+    BOX,
+    ELLIPSOID,
+    FRUSTUM,
+    WHEEL,
+    GroundStyle,
+    Mover,
+    ObjectModel,
+    SceneObject,
+    World,
+)
 
 __all__ = ["KITTI_DIMENSIONS", "build_street_calibrated", "calibrated_ego_speed", "rescale"]
 
@@ -111,7 +128,7 @@ class _Builder:
 
 
 # -- vegetation and terrain (scenery models) -----------------------------------------------------
-_LEAF = dict(texture="foliage", texel=0.02, contrast=1.3)
+_LEAF: dict[str, object] = {"texture": "foliage", "texel": 0.02, "contrast": 1.3}
 
 
 def tree(rng: np.random.Generator) -> ObjectModel:

@@ -293,10 +293,10 @@ def test_object_bad_label_names_file_and_line(real_data: Path, tmp_path: Path) -
 def _synthetic_tracking(root: Path, frames: int, seed: int) -> tuple[Path, Path]:
     """A seeded synthetic street drive written as KITTI Raw, re-laid as KITTI Tracking sequence
     0007 (symlinked PNGs, calibration translated to P0..P3, label_02 from the ground truth)."""
+    from fleetmine.ingest.textparse import parse_calib
     from fleetmine.samples import feed, generate
     from fleetmine.samples.writers.ground_truth import GroundTruthSink
     from fleetmine.samples.writers.kitti import KittiRawSink
-    from fleetmine.ingest.textparse import parse_calib
 
     drive = generate(kind="kitti", frames=frames, seed=seed, size="small")
     raw, gt = feed(drive, [KittiRawSink(drive, root / "raw"), GroundTruthSink(drive, root / "gt")])
