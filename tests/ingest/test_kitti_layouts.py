@@ -330,3 +330,21 @@ def test_synthetic_tracking_sequence_mines_and_evaluates_from_the_recording(tmp_
     assert from_recording.pred_tracks == from_gt_dir.pred_tracks > 0
     # the same boxes up to the synthetic world's inclusive pixel corners (+1 px in its own loader)
     assert abs(from_recording.metrics["HOTA"] - from_gt_dir.metrics["HOTA"]) < 0.1
+
+
+def test_cli_commands(real_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from typer.testing import CliRunner
+
+    from fleetmine.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    runner = CliRunner()
+    result = runner.invoke(app, ["ingest", "kitti-tracking", str(real_data / TRACKING), "--sequence", "0016"],
+                           env={"COLUMNS": "120"})
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "0016.mcap").is_file()  # default output: the sequence's name
+    result = runner.invoke(app, ["ingest", str(real_data / ODOMETRY), "-o", str(tmp_path / "odo.mcap")],
+                           env={"COLUMNS": "120"})
+    assert result.exit_code == 0 and "detected format: kitti-odometry" in result.output
+    result = runner.invoke(app, ["ingest", "kitti-tracking", str(real_data / TRACKING)], env={"COLUMNS": "120"})
+    assert result.exit_code == 1 and "--sequence" in result.output
