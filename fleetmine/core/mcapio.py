@@ -13,7 +13,9 @@ the MCAP chunk index, so a window or topic subset does not decompress the whole 
 from __future__ import annotations
 
 import json
+import logging
 import os
+import struct
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, fields
@@ -29,11 +31,16 @@ from fleetmine.core.camera import CameraCalibration, StereoRig
 from fleetmine.core.errors import ContractError
 from fleetmine.core.frames import Image, RGBDFrame, StereoFrame
 from fleetmine.core.geometry import Transform
+from fleetmine.core.pairing import PairingCounts, TimePairer, default_tolerance_ns
 from fleetmine.core.time import TimeWindow
 
 __all__ = ["McapMessage", "RecordingInfo", "RecordingReader", "RecordingWriter", "decode_image"]
 
+log = logging.getLogger(__name__)
+
 _MIB = 1024 * 1024
+_OP_MESSAGE_INDEX = 0x07  # mcap.opcode.Opcode.MESSAGE_INDEX
+_MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, records length
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -305,6 +312,22 @@ def decode_image(message: McapMessage) -> Image:
     raise ContractError(f"{message.topic!r} carries {message.schema_name!r}, not an image schema")
 
 
+def _read_message_index(fh: BinaryIO, offset: int, channel_id: int) -> list[int] | None:
+    """The log times of one MessageIndex record at ``offset`` (read with pread: the file position
+    the mcap reader relies on does not move), or None if no such record is there."""
+    fd = fh.fileno()
+    head = os.pread(fd, _MESSAGE_INDEX_HEAD.size, offset)
+    if len(head) < _MESSAGE_INDEX_HEAD.size:
+        return None
+    opcode, length, cid, records_length = _MESSAGE_INDEX_HEAD.unpack(head)
+    if opcode != _OP_MESSAGE_INDEX or cid != channel_id or records_length % 16 or records_length + 6 > length:
+        return None
+    body = os.pread(fd, records_length, offset + _MESSAGE_INDEX_HEAD.size)
+    if len(body) < records_length:
+        return None
+    return np.frombuffer(body, dtype="<u8").reshape(-1, 2)[:, 0].astype(np.int64).tolist()
+
+
 class RecordingReader:
     """Context-managed reader of a unified MCAP; seeks with the chunk index where the file has one."""
 
@@ -320,6 +343,7 @@ class RecordingReader:
         except (McapError, ValueError, EOFError, OSError, KeyError) as err:
             self._fh.close()
             raise ContractError(f"{str(self.path)!r} is not a readable MCAP file: {err}") from err
+        self.last_pairing: PairingCounts | None = None  # what the last stereo/RGB-D frame stream paired
 
     def __enter__(self) -> RecordingReader:
         return self
@@ -404,31 +428,69 @@ class RecordingReader:
     def stereo_rig(self, left: str = "cam_left", right: str = "cam_right") -> StereoRig:
         return StereoRig(left=self.calibration(left), right=self.calibration(right))
 
-    def _pairs(self, topic_a: str, topic_b: str, window: TimeWindow | None) -> Iterator[tuple[Image, Image]]:
-        """(image on topic_a, image on topic_b) with equal log time; unpaired images are skipped."""
-        pending: dict[str, dict[int, Image]] = {topic_a: {}, topic_b: {}}
-        for message in self.messages([topic_a, topic_b], window):
-            image = decode_image(message)
-            other = topic_b if message.topic == topic_a else topic_a
-            mate = pending[other].pop(image.log_time_ns, None)
-            if mate is None:
-                pending[message.topic][image.log_time_ns] = image
-                for t in [t for t in pending[other] if t < image.log_time_ns]:
-                    del pending[other][t]  # older unpaired images never pair: drop them
-                continue
-            yield (image, mate) if message.topic == topic_a else (mate, image)
+    # -- per-topic times and paired frames ----------------------------------------------------
+    def log_times(self, topic: str, window: TimeWindow | None = None) -> list[int]:
+        """The sorted log times (ns) of ``topic`` in ``window``, from the message indexes when the
+        file has them (no message data is read), else by reading the topic's messages."""
+        window = window or TimeWindow()
+        indexed = self._indexed_log_times(topic)
+        times = indexed if indexed is not None else [m.log_time_ns for m in self.messages([topic])]
+        return sorted(t for t in times if t in window)
 
-    def stereo_frames(self, left: str = "cam_left", right: str = "cam_right",
-                      window: TimeWindow | None = None) -> Iterator[StereoFrame]:
-        """Stereo pairs: left and right images of equal log time."""
+    def _indexed_log_times(self, topic: str) -> list[int] | None:
+        summary = self._summary
+        if summary is None or not summary.chunk_indexes:
+            return None
+        ids = [cid for cid, ch in summary.channels.items() if ch.topic == topic]
+        if not ids:
+            return []
+        times: list[int] = []
+        for index in summary.chunk_indexes:
+            for cid in ids:
+                offset = index.message_index_offsets.get(cid)
+                if offset is None:
+                    continue
+                found = _read_message_index(self._fh, offset, cid)
+                if found is None:
+                    return None  # not a message index where the chunk index says: read the messages
+                times.extend(found)
+        return times
+
+    def pairing_tolerance_ns(self, topic: str, window: TimeWindow | None = None) -> int:
+        """The default pairing tolerance for frames whose reference images are on ``topic``: half
+        its frame period (median interval of its log times in ``window``)."""
+        return default_tolerance_ns(self.log_times(topic, window))
+
+    def _pairs(self, topic_a: str, topic_b: str, window: TimeWindow | None,
+               tolerance_ns: int | None) -> Iterator[tuple[Image, Image]]:
+        """(image on topic_a, nearest image on topic_b within the tolerance); unpaired ones are left out."""
+        tol = self.pairing_tolerance_ns(topic_a, window) if tolerance_ns is None else int(tolerance_ns)
+        pairer: TimePairer[McapMessage] = TimePairer(tolerance_ns=tol)
+        for message in self.messages([topic_a, topic_b], window):
+            for a, b in pairer.push(message.log_time_ns, message, reference=message.topic == topic_a):
+                yield decode_image(a), decode_image(b)
+        for a, b in pairer.finish():
+            yield decode_image(a), decode_image(b)
+        counts = pairer.counts
+        self.last_pairing = counts
+        if counts.unpaired_reference or counts.unpaired_partner:
+            log.info("%r: %d %s and %d %s images had no partner within %.3f ms", str(self.path),
+                     counts.unpaired_reference, topic_a, counts.unpaired_partner, topic_b, tol / 1e6)
+
+    def stereo_frames(self, left: str = "cam_left", right: str = "cam_right", window: TimeWindow | None = None,
+                      *, tolerance_ns: int | None = None) -> Iterator[StereoFrame]:
+        """Stereo pairs: each left image with the nearest right image within ``tolerance_ns``
+        (default: half the left camera's frame period). The frame's time is the left image's."""
         rig = self.stereo_rig(left, right)
-        for l_img, r_img in self._pairs(c.image_topic(left), c.image_topic(right), window):
+        for l_img, r_img in self._pairs(c.image_topic(left), c.image_topic(right), window, tolerance_ns):
             yield StereoFrame(log_time_ns=l_img.log_time_ns, left=l_img, right=r_img, rig=rig)
 
-    def rgbd_frames(self, camera: str, window: TimeWindow | None = None) -> Iterator[RGBDFrame]:
-        """Colour images paired with the depth image of equal log time."""
+    def rgbd_frames(self, camera: str, window: TimeWindow | None = None, *,
+                    tolerance_ns: int | None = None) -> Iterator[RGBDFrame]:
+        """Colour images, each with the nearest depth image within ``tolerance_ns`` (default: half
+        the colour stream's frame period). The frame's time is the colour image's."""
         calibration = self.calibration(camera)
-        for color, depth in self._pairs(c.image_topic(camera), c.depth_topic(camera), window):
+        for color, depth in self._pairs(c.image_topic(camera), c.depth_topic(camera), window, tolerance_ns):
             yield RGBDFrame(log_time_ns=color.log_time_ns, color=color, depth=depth, calibration=calibration)
 
     def transforms(self, window: TimeWindow | None = None, *, static: bool = False) -> Iterator[Transform]:

@@ -6,9 +6,8 @@ Streams written (DESIGN.md 2.1): ``/<cam>/image`` (PNG bytes passed through unto
 ``timestamps.txt`` read as UTC. Line i of a timestamps file belongs to file i: a blank line or a
 missing file skips that frame (counted) and never shifts later frames.
 
-Within a stereo pair the right image's log time is the left image's time of the same frame, so
-``RecordingReader.stereo_frames`` pairs them; its own time is kept in the message's ``timestamp``
-and ``publish_time``.
+Every image keeps its own camera's time as log time (the right camera of a KITTI pair fires about
+0.5 ms before the left one); ``RecordingReader.stereo_frames`` pairs them within a tolerance.
 """
 
 from __future__ import annotations
@@ -51,7 +50,6 @@ __all__ = ["KittiSource"]
 log = logging.getLogger(__name__)
 
 CALIB_FILES = ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt")
-_PAIR_LEFT = {"image_01": "image_00", "image_03": "image_02"}
 _OXTS, _VELO = "oxts", "velodyne_points"
 
 
@@ -155,9 +153,6 @@ class _KittiRun:
         return self._calib(path)
 
     def run(self) -> None:
-        if self.rectified:
-            self.sink.note("stereo_log_time", "right images (image_01, image_03) carry the left image's time of the "
-                           "same frame as log time; their own time is CompressedImage.timestamp and publish_time")
         streams, handlers, events = self._plan()
         if not any(events):
             raise IngestError(f"{str(self.drive)!r} has no frame with both a timestamp and a file to convert.")
@@ -183,7 +178,6 @@ class _KittiRun:
         if self.sink.options.lidar and (self.drive / _VELO / "timestamps.txt").is_file():
             streams.append(_load_stream(self.drive, _VELO, ".bin" if self.rectified else ".txt"))
             handlers.append(self._lidar)
-        self.by_folder = {s.folder: s for s in streams}
         names = {_OXTS: "/gps", _VELO: "/lidar/points"}
         topics = [f"/{CAMERAS[s.folder]}/image" if s.folder in CAMERAS else names[s.folder] for s in streams]
         events = [_events(s, self.drive, i, self.sink, topic)
@@ -212,26 +206,14 @@ class _KittiRun:
         except IngestError:
             os.close(png.fd)
             raise
-        log_time = self._pair_time(stream, event)
-        if log_time < self.last_log.get(camera, -1):  # left times unordered where the right ones are not
-            log_time = event.time_ns
+        log_time = event.time_ns
         if log_time < self.last_log.get(camera, -1):
             os.close(png.fd)
             self.sink.skip(f"/{camera}/image: timestamp out of order",
                            f"frame {event.index} of {str(self.drive / stream.folder)!r} cannot keep its time order")
             return
         self.last_log[camera] = log_time
-        pass_png(self.sink, png, camera=camera, log_time_ns=log_time, stamp_ns=event.time_ns)
-
-    def _pair_time(self, stream: _Stream, event: Event) -> int:
-        """The left image's time of this frame for a right camera in a rectified drive, else its own."""
-        left = self.by_folder.get(_PAIR_LEFT.get(stream.folder, ""))
-        if not self.rectified or left is None or event.index >= len(left.times):
-            return event.time_ns
-        t_left = left.times[event.index]
-        if t_left is None or f"{event.index:010d}.png" not in left.files:
-            return event.time_ns
-        return t_left
+        pass_png(self.sink, png, camera=camera, log_time_ns=log_time)
 
     def _oxts(self, stream: _Stream, event: Event) -> None:
         path = Path(stream.path(self.drive, event.index))

@@ -107,4 +107,5 @@ def test_chunks_written_with_end_equal_to_start_fail_check(tmp_path: Path, monke
     out = tmp_path / "k.mcap"
     ingest_path(tree.drive, out)
     errors = _errors(out)
-    assert any("[/cam_left/image]" in e and "windowed reads skip them" in e for e in errors), errors
+    # the first message outside [start, start] is the second of the chunk (each camera keeps its own time)
+    assert any("[/cam_right/image]" in e and "windowed reads skip them" in e for e in errors), errors

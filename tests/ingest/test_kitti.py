@@ -36,16 +36,19 @@ def test_sync_drive_round_trip_is_exact(tmp_path: Path) -> None:
         assert [im.data for im in left] == tree.images["image_02"]  # PNG bytes untouched
         assert [im.log_time_ns for im in left] == tree.times["image_02"]
         right = list(reader.messages(["/cam_right/image"]))
-        # the right image carries the left image's time as log time and its own as stamp
-        assert [m.log_time_ns for m in right] == tree.times["image_02"]
+        # every camera keeps its own time (the builder offsets image_03 by 0.48 ms from image_02)
+        assert [m.log_time_ns for m in right] == tree.times["image_03"]
         assert [m.decode().timestamp.ToNanoseconds() for m in right] == tree.times["image_03"]
         assert [m.publish_time_ns for m in right] == tree.times["image_03"]
-        assert len(list(reader.stereo_frames())) == 5
+        pairs = list(reader.stereo_frames())
+        assert [p.log_time_ns for p in pairs] == tree.times["image_02"]
+        assert [p.right.log_time_ns for p in pairs] == tree.times["image_03"]
+        assert [p.right.data for p in pairs] == tree.images["image_03"]
         info = reader.recording_info()
         assert info is not None and info.source_format == "kitti" and info.vehicle == "car-7"
         assert info.sequence == "2011_09_26_drive_0001_sync" and "UTC" in info.timezone
         assert set(reader.attachments()) >= {"calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt"}
-        assert "stereo_log_time" in reader.metadata()[INGEST_METADATA]
+        assert "stereo_log_time" not in reader.metadata()[INGEST_METADATA]
 
 
 def test_rectified_calibration_and_baseline(tmp_path: Path) -> None:
