@@ -67,10 +67,10 @@ LISTED = (
              "_GUARD = \"log_id = ? AND owner = ? AND epoch = ? AND state = 'running'\"",
              "_GUARD = \"log_id = ? AND owner = ? AND (epoch = ? OR 1 = 1) AND state = 'running'\"",
              ("tests/fleet/test_ledger.py",)),
-    Mutation("passthrough: chunk end time = start time", "fleetmine/ingest/passthrough.py",
+    Mutation("passthrough: chunk end time = start time", "fleetmine/core/mcapchunks.py",
              "start, end = min(p.log_time_ns for p in pending), max(p.log_time_ns for p in pending)",
              "start = end = min(p.log_time_ns for p in pending)",
-             ("tests/ingest/test_passthrough.py", "tests/ingest/test_check_integrity.py")),
+             ("tests/core/test_mcapchunks.py", "tests/ingest/test_check_integrity.py")),
 )
 
 

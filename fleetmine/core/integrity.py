@@ -1,7 +1,7 @@
 """Byte-level integrity checks of ``fleetmine check``: one pass over an MCAP file's records.
 
 * Chunk CRCs and the data-section CRC, where the writer computed them (a CRC of 0 means "not
-  computed" in MCAP; the zero-copy ingest path, ``fleetmine.ingest.passthrough``, writes 0).
+  computed" in MCAP; the zero-copy ingest path, ``RecordingWriter.write_image_file``, writes 0).
 * Chunk time ranges: every message's log time lies in its chunk record's [start, end], and each
   chunk record's range equals its chunk index's in the summary (readers skip chunks by these
   ranges, so a wrong one silently drops messages from windowed reads).

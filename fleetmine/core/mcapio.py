@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import struct
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, fields
@@ -31,6 +30,8 @@ from fleetmine.core.camera import CameraCalibration, StereoRig
 from fleetmine.core.errors import ContractError
 from fleetmine.core.frames import Image, RGBDFrame, StereoFrame
 from fleetmine.core.geometry import Transform
+from fleetmine.core.mcapchunks import FileChunks, McapInternals, compressed_image_head
+from fleetmine.core.mcapindex import indexed_log_times
 from fleetmine.core.pairing import PairingCounts, TimePairer, default_tolerance_ns
 from fleetmine.core.time import TimeWindow
 
@@ -39,8 +40,6 @@ __all__ = ["McapMessage", "RecordingInfo", "RecordingReader", "RecordingWriter",
 log = logging.getLogger(__name__)
 
 _MIB = 1024 * 1024
-_OP_MESSAGE_INDEX = 0x07  # mcap.opcode.Opcode.MESSAGE_INDEX
-_MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, records length
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -94,6 +93,12 @@ class RecordingWriter:
         self._tmp = self.path.with_name(f".{self.path.name}.partial-{os.getpid()}")
         self._fh: BinaryIO = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
         self._writer = Writer(self._fh, chunk_size=1 << 40, compression=CompressionType.ZSTD)
+        try:
+            self._internals = McapInternals(self._writer)
+        except ContractError:
+            self._fh.close()
+            self._tmp.unlink(missing_ok=True)
+            raise
         self._compression_types = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
         self._writer.start(profile=profile, library=f"fleetmine {__version__}")
         self._schemas: dict[str, int] = {}
@@ -105,6 +110,7 @@ class RecordingWriter:
             "raw": _Stream("zstd", chunk_size, []),
         }
         self._closed = False
+        self._files: FileChunks | None = None  # image files passed through (write_image_file), made on first use
         self.message_counts: dict[str, int] = defaultdict(int)
         self.bytes_written_payload = 0
         if recording is not None:
@@ -124,6 +130,12 @@ class RecordingWriter:
         """Flush all streams, write the summary, and rename the file to its final name."""
         if self._closed:
             return self.path
+        if self._files is not None:
+            try:
+                self._files.close()
+            except BaseException:
+                self.abort()
+                raise
         for name in self._streams:
             self._flush_stream(name)
         self._writer.finish()
@@ -139,6 +151,13 @@ class RecordingWriter:
         if self._closed:
             return
         self._closed = True
+        try:
+            if self._files is not None:
+                self._files.abort()
+        finally:
+            self._close_and_unlink()
+
+    def _close_and_unlink(self) -> None:
         try:
             self._fh.close()
         finally:
@@ -184,8 +203,9 @@ class RecordingWriter:
         s = self._streams[name]
         if not s.pending:
             return
+        self._wait_files()
         # mcap's Writer has one compression setting; switch it per stream before the chunk closes.
-        self._writer._Writer__compression = self._compression_types[s.compression]  # type: ignore[attr-defined]
+        self._internals.set_compression(self._compression_types[s.compression])
         for cid, log_time, data, publish_time in s.pending:
             self._writer.add_message(cid, log_time, data, publish_time)
         self._writer.flush()
@@ -265,11 +285,41 @@ class RecordingWriter:
             msg.fields.append(PackedElementField(name=name, offset=4 * i, type=PackedElementField.FLOAT32))
         self.write_protobuf(c.LIDAR, msg, log_time_ns, stream="raw")
 
+    def write_image_file(self, *, camera: str, fd: int, size: int, path: str, fmt: str, log_time_ns: int,
+                         publish_time_ns: int | None = None) -> None:
+        """Queue ``size`` bytes of the open file ``fd`` (``path``, for messages) as a CompressedImage
+        (``format`` = ``fmt``) on ``/<camera>/image``, without copying them in Python: the same
+        message ``write_image`` writes for those bytes. The writer takes over ``fd`` and closes it
+        once the bytes are written (or on error)."""
+        topic = c.image_topic(camera)
+        try:
+            if self._closed:
+                raise ContractError(f"writer for {str(self.path)!r} is closed")
+            cid = self._channel(topic, "foxglove.CompressedImage", "protobuf")
+            if self._files is None:
+                self._files = FileChunks(self._fh, self._internals, self._streams["image"].flush_bytes)
+        except BaseException:
+            os.close(fd)
+            raise
+        publish = log_time_ns if publish_time_ns is None else publish_time_ns
+        head, message_bytes = compressed_image_head(cid, frame_id=camera, fmt=fmt, log_time_ns=log_time_ns,
+                                                    publish_time_ns=publish, size=size)
+        self.message_counts[topic] += 1
+        self.bytes_written_payload += message_bytes
+        self._files.add(channel_id=cid, log_time_ns=log_time_ns, head=head, fd=fd, size=size, path=path)
+
+    def _wait_files(self) -> None:
+        """Anything else that writes to the file first waits for the image chunk in flight."""
+        if self._files is not None:
+            self._files.wait()
+
     def add_attachment(self, name: str, data: bytes, *, media_type: str = "text/plain", log_time_ns: int = 0) -> None:
+        self._wait_files()
         self._writer.add_attachment(create_time=log_time_ns, log_time=log_time_ns, name=name,
                                     media_type=media_type, data=data)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._wait_files()
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
 
@@ -310,22 +360,6 @@ def decode_image(message: McapMessage) -> Image:
         return Image(camera=camera, log_time_ns=message.log_time_ns, frame_id=msg.frame_id, encoding=msg.encoding,
                      data=msg.data, width=msg.width, height=msg.height, step=msg.step)
     raise ContractError(f"{message.topic!r} carries {message.schema_name!r}, not an image schema")
-
-
-def _read_message_index(fh: BinaryIO, offset: int, channel_id: int) -> list[int] | None:
-    """The log times of one MessageIndex record at ``offset`` (read with pread: the file position
-    the mcap reader relies on does not move), or None if no such record is there."""
-    fd = fh.fileno()
-    head = os.pread(fd, _MESSAGE_INDEX_HEAD.size, offset)
-    if len(head) < _MESSAGE_INDEX_HEAD.size:
-        return None
-    opcode, length, cid, records_length = _MESSAGE_INDEX_HEAD.unpack(head)
-    if opcode != _OP_MESSAGE_INDEX or cid != channel_id or records_length % 16 or records_length + 6 > length:
-        return None
-    body = os.pread(fd, records_length, offset + _MESSAGE_INDEX_HEAD.size)
-    if len(body) < records_length:
-        return None
-    return np.frombuffer(body, dtype="<u8").reshape(-1, 2)[:, 0].astype(np.int64).tolist()
 
 
 class RecordingReader:
@@ -433,28 +467,9 @@ class RecordingReader:
         """The sorted log times (ns) of ``topic`` in ``window``, from the message indexes when the
         file has them (no message data is read), else by reading the topic's messages."""
         window = window or TimeWindow()
-        indexed = self._indexed_log_times(topic)
+        indexed = indexed_log_times(self._fh, self._summary, topic)
         times = indexed if indexed is not None else [m.log_time_ns for m in self.messages([topic])]
         return sorted(t for t in times if t in window)
-
-    def _indexed_log_times(self, topic: str) -> list[int] | None:
-        summary = self._summary
-        if summary is None or not summary.chunk_indexes:
-            return None
-        ids = [cid for cid, ch in summary.channels.items() if ch.topic == topic]
-        if not ids:
-            return []
-        times: list[int] = []
-        for index in summary.chunk_indexes:
-            for cid in ids:
-                offset = index.message_index_offsets.get(cid)
-                if offset is None:
-                    continue
-                found = _read_message_index(self._fh, offset, cid)
-                if found is None:
-                    return None  # not a message index where the chunk index says: read the messages
-                times.extend(found)
-        return times
 
     def pairing_tolerance_ns(self, topic: str, window: TimeWindow | None = None) -> int:
         """The default pairing tolerance for frames whose reference images are on ``topic``: half

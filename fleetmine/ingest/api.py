@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from fleetmine.core.errors import IngestError
-from fleetmine.core.mcapio import RecordingInfo
+from fleetmine.core.mcapio import RecordingInfo, RecordingWriter
 from fleetmine.ingest.base import (
     IngestOptions,
     IngestSummary,
@@ -16,7 +16,6 @@ from fleetmine.ingest.base import (
     Sink,
     Source,
 )
-from fleetmine.ingest.passthrough import PassthroughWriter
 from fleetmine.ingest.registry import SOURCES
 
 __all__ = ["INGEST_METADATA", "detect_format", "ingest_path"]
@@ -79,7 +78,7 @@ def ingest_path(path: str | os.PathLike[str], out_mcap: str | os.PathLike[str], 
                          sequence=sequence or source.default_sequence(src_path))
     started = time.perf_counter()
     out = Path(out_mcap)
-    with PassthroughWriter(out, recording=info, overwrite=overwrite) as writer:
+    with RecordingWriter(out, recording=info, overwrite=overwrite) as writer:
         sink = Sink(writer, opts, progress)
         source.ingest(src_path, sink)
         frames = sink.frames()

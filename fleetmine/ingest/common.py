@@ -10,12 +10,10 @@ from pathlib import Path
 
 from fleetmine.core.camera import CameraCalibration
 from fleetmine.core.errors import IngestError
-from fleetmine.core.frames import Image
 from fleetmine.ingest.base import Sink
-from fleetmine.ingest.passthrough import PassthroughWriter
 from fleetmine.ingest.png import HEAD_BYTES, IEND, PngError, PngInfo, png_ends, png_info
 
-__all__ = ["Event", "PngFile", "check_size", "merge_events", "open_png", "pass_png", "read_text", "write_png"]
+__all__ = ["Event", "PngFile", "check_size", "merge_events", "open_png", "pass_png", "read_text"]
 
 
 def read_text(path: Path, what: str) -> str:
@@ -69,20 +67,12 @@ def open_png(path: str | Path, sink: Sink, reason: str) -> PngFile | None:
     return PngFile(path=str(path), fd=fd, size=size, info=info)
 
 
-def pass_png(sink: Sink, png: PngFile, *, camera: str, log_time_ns: int, stamp_ns: int | None = None) -> None:
-    """Pass a checked PNG file through untouched (takes over ``png.fd``): zero-copy when the writer
-    supports it, else read into memory and written as bytes."""
-    writer = sink.writer
-    if isinstance(writer, PassthroughWriter) and writer.supported:
-        writer.write_image_file(camera=camera, fd=png.fd, size=png.size, path=png.path, fmt="png",
-                                log_time_ns=log_time_ns, stamp_ns=stamp_ns)
-        sink.note_time(log_time_ns)
-        return
-    try:
-        data = os.pread(png.fd, png.size, 0)
-    finally:
-        os.close(png.fd)
-    write_png(sink, camera=camera, data=data, log_time_ns=log_time_ns, stamp_ns=stamp_ns)
+def pass_png(sink: Sink, png: PngFile, *, camera: str, log_time_ns: int) -> None:
+    """Pass a checked PNG file through untouched, without copying it in Python (the core writer's
+    ``write_image_file``; takes over ``png.fd``)."""
+    sink.writer.write_image_file(camera=camera, fd=png.fd, size=png.size, path=png.path, fmt="png",
+                                 log_time_ns=log_time_ns)
+    sink.note_time(log_time_ns)
 
 
 def check_size(path: str | Path, info: PngInfo, calibration: CameraCalibration, source: str) -> None:
@@ -92,32 +82,6 @@ def check_size(path: str | Path, info: PngInfo, calibration: CameraCalibration, 
             f"image {str(path)!r} is {info.width}x{info.height} but the calibration in {source} says "
             f"{calibration.width}x{calibration.height} for {calibration.frame_id!r}; the calibration "
             "does not belong to these images.")
-
-
-def write_png(sink: Sink, *, camera: str, data: bytes, log_time_ns: int,
-              stamp_ns: int | None = None) -> None:
-    """Pass PNG bytes through untouched as a CompressedImage on ``/<camera>/image``.
-
-    ``stamp_ns`` (the message's own timestamp) defaults to ``log_time_ns``; it differs for the
-    right camera of a pair, whose log time is the left camera's so the pair shares one time.
-    """
-    stamp = log_time_ns if stamp_ns is None else stamp_ns
-    image = Image(camera=camera, log_time_ns=log_time_ns, frame_id=camera, encoding="png", data=data)
-    if stamp == log_time_ns:
-        sink.writer.write_image(image)
-    else:
-        _write_compressed_with_stamp(sink, image, stamp)
-    sink.note_time(log_time_ns)
-
-
-def _write_compressed_with_stamp(sink: Sink, image: Image, stamp_ns: int) -> None:
-    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-
-    from fleetmine.core.contract import image_topic
-
-    msg = CompressedImage(frame_id=image.frame_id, data=image.data, format=image.encoding)
-    msg.timestamp.FromNanoseconds(stamp_ns)
-    sink.writer.write_protobuf(image_topic(image.camera), msg, image.log_time_ns, stamp_ns, stream="image")
 
 
 @dataclass(frozen=True, order=True)

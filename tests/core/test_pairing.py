@@ -11,8 +11,14 @@ import pytest
 from fleetmine.core.camera import CameraCalibration
 from fleetmine.core.errors import ContractError
 from fleetmine.core.frames import Image
+from fleetmine.core.mcapindex import indexed_log_times
 from fleetmine.core.mcapio import RecordingInfo, RecordingReader, RecordingWriter
-from fleetmine.core.pairing import DEFAULT_FRAME_PERIOD_NS, TimePairer, default_tolerance_ns, frame_period_ns
+from fleetmine.core.pairing import (
+    DEFAULT_FRAME_PERIOD_NS,
+    TimePairer,
+    default_tolerance_ns,
+    frame_period_ns,
+)
 from fleetmine.core.time import TimeWindow, parse_iso_ns
 
 T0 = 1_700_000_000_000_000_000
@@ -95,8 +101,8 @@ def test_frame_period_is_the_median_interval() -> None:
     assert default_tolerance_ns([3]) == DEFAULT_FRAME_PERIOD_NS // 2
     from mcap.opcode import Opcode
 
-    from fleetmine.core import mcapio
-    assert mcapio._OP_MESSAGE_INDEX == Opcode.MESSAGE_INDEX
+    from fleetmine.core import mcapindex
+    assert mcapindex.OP_MESSAGE_INDEX == Opcode.MESSAGE_INDEX
 
 
 # -- recordings ------------------------------------------------------------------------------
@@ -158,7 +164,7 @@ def test_log_times_come_from_the_message_index_and_match_a_scan(tmp_path: Path) 
     _stereo(path, times, [None if t is None else t + MS for t in times])
     with RecordingReader(path) as reader:
         scanned = [m.log_time_ns for m in reader.messages(["/cam_right/image"])]
-        assert reader._indexed_log_times("/cam_right/image") == scanned
+        assert indexed_log_times(reader._fh, reader.summary, "/cam_right/image") == scanned
         assert reader.log_times("/cam_right/image") == scanned
         assert reader.log_times("/nothing") == []
         window = TimeWindow(start_ns=T0 + P, stop_ns=T0 + 3 * P)
@@ -178,7 +184,7 @@ def test_log_times_of_an_unindexed_file_are_read_from_the_messages(tmp_path: Pat
             w.add_message(cid, t, b"{}", t)
         w.finish()
     with RecordingReader(path) as reader:
-        assert reader._indexed_log_times("/a") is None
+        assert indexed_log_times(reader._fh, reader.summary, "/a") is None
         assert reader.log_times("/a") == [5, 17, 29]
 
 

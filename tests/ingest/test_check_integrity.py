@@ -15,7 +15,7 @@ from fleetmine.core.check import validate
 from fleetmine.core.integrity import png_crc_error
 from fleetmine.core.mcapio import RecordingReader
 from fleetmine.ingest import ingest_path
-from fleetmine.ingest import passthrough
+from fleetmine.core import mcapchunks as passthrough
 
 
 def _errors(path: Path) -> list[str]:

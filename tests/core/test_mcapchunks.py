@@ -1,4 +1,5 @@
-"""The zero-copy image path (PassthroughWriter): a valid, indexed MCAP whatever the chunking."""
+"""The zero-copy image path (RecordingWriter.write_image_file): a valid, indexed MCAP whatever the
+chunking; and the guard on the mcap internals it relies on."""
 
 from __future__ import annotations
 
@@ -12,12 +13,13 @@ from helpers_ts import decode_with_ts, node_available
 from ingest_builders import png_bytes, write_kitti
 
 from fleetmine.core.check import validate
-from fleetmine.core.errors import IngestError
+from fleetmine.core.errors import ContractError, IngestError
+from fleetmine.core.frames import Image
 from fleetmine.core.geometry import Transform
-from fleetmine.core.mcapio import RecordingInfo, RecordingReader
+from fleetmine.core.mcapchunks import McapInternals
+from fleetmine.core.mcapio import RecordingInfo, RecordingReader, RecordingWriter
 from fleetmine.core.time import TimeWindow
 from fleetmine.ingest import ingest_path
-from fleetmine.ingest.passthrough import PassthroughWriter
 
 
 def _files(tmp_path: Path, n: int) -> list[Path]:
@@ -30,27 +32,28 @@ def _files(tmp_path: Path, n: int) -> list[Path]:
     return out
 
 
-def _queue(writer: PassthroughWriter, path: Path, camera: str, t: int, stamp: int | None = None) -> None:
+def _queue(writer: RecordingWriter, path: Path, camera: str, t: int, publish: int | None = None) -> None:
     fd = os.open(path, os.O_RDONLY)
     writer.write_image_file(camera=camera, fd=fd, size=os.fstat(fd).st_size, path=str(path), fmt="png",
-                            log_time_ns=t, stamp_ns=stamp)
+                            log_time_ns=t, publish_time_ns=publish)
 
 
 def test_small_chunks_interleaved_with_other_streams(tmp_path: Path) -> None:
     files = _files(tmp_path, 12)
     out = tmp_path / "p.mcap"
-    with PassthroughWriter(out, recording=RecordingInfo(source_format="test", source_path="x"), chunk_size=5000) as w:
-        assert w.supported
+    with RecordingWriter(out, recording=RecordingInfo(source_format="test", source_path="x"), chunk_size=5000) as w:
         for i, f in enumerate(files):
-            _queue(w, f, "cam_left" if i % 2 == 0 else "cam_right", 1000 * (i // 2), stamp=1000 * (i // 2) + i % 2)
+            _queue(w, f, "cam_left" if i % 2 == 0 else "cam_right", 1000 * (i // 2) + i % 2, publish=7 + i)
             w.write_transforms([Transform.from_matrix(parent="world", child="imu", timestamp_ns=i, matrix=np.eye(4))], i)
     assert [p for p in validate(out) if p.severity == "error" and "calibration" not in p.message] == []
     with RecordingReader(out) as reader:
         assert reader.message_counts() == {"/cam_left/image": 6, "/cam_right/image": 6, "/tf": 12}
         left = list(reader.images("cam_left"))
         assert [im.data for im in left] == [f.read_bytes() for f in files[0::2]]
-        right = [m.decode() for m in reader.messages(["/cam_right/image"])]
-        assert [m.timestamp.ToNanoseconds() for m in right] == [1000 * i + 1 for i in range(6)]
+        right = list(reader.messages(["/cam_right/image"]))
+        assert [m.log_time_ns for m in right] == [1000 * i + 1 for i in range(6)]
+        assert [m.decode().timestamp.ToNanoseconds() for m in right] == [1000 * i + 1 for i in range(6)]
+        assert [m.publish_time_ns for m in right] == [8 + 2 * i for i in range(6)]
         assert len(reader.summary.chunk_indexes) > 6
     if node_available():
         rows = decode_with_ts(out, ["/cam_left/image"])
@@ -61,24 +64,32 @@ def test_small_chunks_interleaved_with_other_streams(tmp_path: Path) -> None:
 def test_file_shrinking_while_queued_is_an_error_and_leaves_nothing(tmp_path: Path) -> None:
     files = _files(tmp_path, 2)
     out = tmp_path / "p.mcap"
-    with pytest.raises(IngestError, match="shrank"), PassthroughWriter(out) as w:
+    with pytest.raises(IngestError, match="shrank"), RecordingWriter(out) as w:
         _queue(w, files[0], "cam_left", 1)
         files[0].write_bytes(b"")
     assert not out.exists() and not list(tmp_path.glob(".p.mcap*"))
 
 
-def test_fallback_without_the_fast_path_gives_the_same_images(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    tree = write_kitti(tmp_path / "raw", frames=3)
-    ingest_path(tree.drive, tmp_path / "fast.mcap")
-    monkeypatch.setattr(PassthroughWriter, "supported", property(lambda self: False))
-    ingest_path(tree.drive, tmp_path / "slow.mcap")
-    images = []
-    for name in ("fast.mcap", "slow.mcap"):
+def test_file_path_writes_the_message_write_image_writes(tmp_path: Path) -> None:
+    """The same CompressedImage (timestamp, frame id, format, bytes) and counts as the generic path."""
+    files = _files(tmp_path, 5)
+    images, counts = [], []
+    for name, by_file in (("fast.mcap", True), ("slow.mcap", False)):
+        with RecordingWriter(tmp_path / name) as w:
+            for i, f in enumerate(files):
+                camera, t = ("cam_left", "cam_right")[i % 2], 1_000 + 10 * i
+                if by_file:
+                    _queue(w, f, camera, t)
+                else:
+                    w.write_image(Image(camera=camera, log_time_ns=t, frame_id=camera, encoding="png",
+                                        data=f.read_bytes()))
+            counts.append((dict(w.message_counts), w.bytes_written_payload))
         with RecordingReader(tmp_path / name) as reader:
             images.append([(m.topic, m.log_time_ns, m.publish_time_ns, m.decode().SerializeToString(deterministic=True))
-                           for m in reader.messages(["/cam_left/image", "/cam_right/image"])])
-            assert [p for p in validate(tmp_path / name) if p.severity == "error"] == []
-    assert images[0] == images[1] and len(images[0]) == 6
+                           for m in reader.messages()])
+            assert reader.message_counts() == {"/cam_left/image": 3, "/cam_right/image": 2}
+    assert images[0] == images[1] and len(images[0]) == 5
+    assert counts[0] == counts[1]
 
 
 def test_many_tiny_files_do_not_exhaust_file_descriptors(tmp_path: Path) -> None:
@@ -120,7 +131,7 @@ def test_windowed_image_read_returns_exactly_the_frames_in_the_half_open_window(
     out = tmp_path / "w.mcap"
     kwargs = {} if chunk_size is None else {"chunk_size": chunk_size}
     times = [1_000_000 + 100_000 * i for i in range(20)]
-    with PassthroughWriter(out, recording=RecordingInfo(source_format="test", source_path="x"), **kwargs) as w:
+    with RecordingWriter(out, recording=RecordingInfo(source_format="test", source_path="x"), **kwargs) as w:
         for f, t in zip(files, times):
             _queue(w, f, "cam_left", t)
     with RecordingReader(out) as reader:
@@ -150,7 +161,7 @@ def _round_trip(tmp_path: Path, payloads: list[bytes]) -> list[bytes]:
         p.write_bytes(data)
         paths.append(p)
     out = tmp_path / "blobs.mcap"
-    with PassthroughWriter(out, recording=RecordingInfo(source_format="test", source_path="x"), chunk_size=8000) as writer:
+    with RecordingWriter(out, recording=RecordingInfo(source_format="test", source_path="x"), chunk_size=8000) as writer:
         for i, p in enumerate(paths):
             _queue(writer, p, "cam_left", 1_000 + i)
     with RecordingReader(out) as reader:
@@ -196,3 +207,65 @@ def test_sendfile_errors_other_than_unsupported_propagate(tmp_path: Path, monkey
     with pytest.raises(OSError, match="disk on fire"):
         _round_trip(tmp_path, [b"x" * 100])
     assert not (tmp_path / "blobs.mcap").exists()
+
+
+# -- the guard on mcap's internals --------------------------------------------------------------
+def test_the_installed_mcap_passes_the_guard(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    with open(tmp_path / "x.mcap", "wb") as fh:
+        McapInternals(Writer(fh))  # the version and every private field are as verified
+
+
+def test_another_mcap_major_version_is_refused_loudly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import mcap.writer
+
+    monkeypatch.setattr(mcap.writer, "__version__", "2.0.0")
+    with pytest.raises(ContractError, match=r"mcap 2\.0\.0 is installed.*verified with mcap 1\.x"):
+        RecordingWriter(tmp_path / "x.mcap")
+    assert list(tmp_path.iterdir()) == []  # no partial file left behind
+
+
+@pytest.mark.parametrize("field", ["_Writer__chunk_indices", "_Writer__statistics", "_Writer__channels",
+                                   "_Writer__schemas", "_Writer__compression"])
+def test_a_renamed_private_field_is_refused_loudly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, field: str) -> None:
+    import mcap.writer
+
+    real_init = mcap.writer.Writer.__init__
+
+    def renamed(self, *args, **kwargs):  # type: ignore[no-untyped-def]  # a later mcap that renamed one field
+        real_init(self, *args, **kwargs)
+        setattr(self, field.replace("__", "__renamed_", 1), getattr(self, field))
+        delattr(self, field)
+
+    monkeypatch.setattr(mcap.writer.Writer, "__init__", renamed)
+    with pytest.raises(ContractError, match=rf"no longer has the private fields \['{field}'\]"):
+        RecordingWriter(tmp_path / "x.mcap")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_field_of_another_kind_or_data_crcs_are_refused(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    with open(tmp_path / "x.mcap", "wb") as fh:
+        with pytest.raises(ContractError, match="_Writer__enable_data_crcs"):
+            McapInternals(Writer(fh, enable_data_crcs=True))
+        writer = Writer(fh)
+        writer._Writer__chunk_indices = ()  # type: ignore[attr-defined]
+        with pytest.raises(ContractError, match="_Writer__chunk_indices"):
+            McapInternals(writer)
+        writer = Writer(fh)
+        writer._Writer__statistics = object()  # type: ignore[attr-defined]
+        with pytest.raises(ContractError, match="_Writer__statistics"):
+            McapInternals(writer)
+        for name, value in (("_Writer__channels", []), ("_Writer__schemas", []), ("_Writer__compression", "zstd")):
+            writer = Writer(fh)
+            setattr(writer, name, value)
+            with pytest.raises(ContractError, match=name):
+                McapInternals(writer)
+    for version in ("1.0.0", "1.99.3"):
+        with open(tmp_path / "y.mcap", "wb") as fh:
+            McapInternals(Writer(fh), version=version)
+    for version in ("0.9.0", "10.0", "11.2.0"):
+        with open(tmp_path / "y.mcap", "wb") as fh, pytest.raises(ContractError, match=f"mcap {version} is installed"):
+            McapInternals(Writer(fh), version=version)
