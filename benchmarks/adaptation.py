@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fleetmine.adaptation.experiment import ExperimentConfig, quick_config, run_experiment
+from fleetmine.samples import WORLD
 
 
 def _args(argv: list[str] | None) -> argparse.Namespace:
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {what}  {done}/{total}", file=sys.stderr, flush=True)
 
     start = time.perf_counter()
-    results = run_experiment(config, args.work or args.out / "work", args.out, progress=progress)
+    results = run_experiment(config, args.work or args.out / "work", args.out, world=WORLD, progress=progress)
     classes = list(results[0].curve[0]["ap"])
     print(f"\nAP on held-out domain-{config.target_domain} drives {list(config.target_eval_seeds)} (pycocotools; IoU 0.7 car, 0.5 others)")
     for title, points in (("at the last step", lambda c: c[-1:]), ("mean over the evaluated steps > 0", lambda c: c[1:] or c)):

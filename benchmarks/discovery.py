@@ -4,7 +4,7 @@
     .venv/bin/python benchmarks/discovery.py --train            # also retrain the embedder (seeds 0-23)
 
 The collection: ``--seeds`` synthetic KITTI-like street drives (small size, 120 frames, every 3rd
-frame rendered), each object's visible ground-truth boxes one track (``fleetmine.discovery.synthetic``),
+frame rendered), each object's visible ground-truth boxes one track (``fleetmine.samples.collection``),
 14 classes of which 8 (traffic_cone, pole, road_sign, rubbish_bin, bench, potted_tree, fire_hydrant,
 bollard) are never seen by the embedding, which is trained on the 6 known classes of drives with
 other seeds (0-23). Rendered drives and crops are cached under --work (gitignored), so only the
@@ -38,7 +38,7 @@ from fleetmine.discovery.compare import compare_methods  # noqa: E402
 from fleetmine.discovery.crops import CropConfig, load_track_crops  # noqa: E402
 from fleetmine.discovery.evaluation import plot_sweep, sweep_table  # noqa: E402
 from fleetmine.discovery.gallery import cluster_infos, write_galleries  # noqa: E402
-from fleetmine.discovery.synthetic import SyntheticCollectionConfig, class_counts, make_gt_collection  # noqa: E402
+from fleetmine.samples.collection import SyntheticCollectionConfig, class_counts, make_gt_collection  # noqa: E402
 
 console = Console()
 ROOT = Path(__file__).resolve().parent

@@ -1,7 +1,12 @@
 """The import DAG of DESIGN.md 1: core imports no stage (and no torch/zenoh/rosbags); a stage
-imports only core, samples and *earlier* stages; samples imports only core. ``report`` comes last
-(it reads every stage's outputs); a stage's ``cli.py`` may also import ``fleetmine.report``, so
-that ``fleetmine mine`` (or discover, adapt) can write the report of what it just wrote."""
+imports only core and *earlier* stages; samples imports only core. ``report`` comes last (it reads
+every stage's outputs); a stage's ``cli.py`` may also import ``fleetmine.report``, so that
+``fleetmine mine`` (or discover, adapt) can write the report of what it just wrote.
+
+The product does not depend on its test bed: no stage imports ``fleetmine.samples`` (the synthetic
+world) except in its ``cli.py``, which may wire it in (``discover --synthetic``); training and
+experiments take the world as an argument. Within a package, modules import each other without
+cycles (a registry imports its plugins lazily; shared helpers live in a third module)."""
 
 from __future__ import annotations
 
@@ -12,7 +17,8 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "fleetmine"
 ORDER = ["core", "samples", "ingest", "mining", "discovery", "adaptation", "fleet", "report"]
-CLI_MAY_IMPORT = {"report"}
+CLI_MAY_IMPORT = {"report", "samples"}
+TEST_BED = "samples"  # below every stage in ORDER, but only their cli.py may import it
 HEAVY = {"torch", "torchvision", "zenoh", "rosbags"}
 
 
@@ -32,7 +38,7 @@ def _allowed(stage: str) -> set[str]:
         return {"core"}
     if stage == "samples":
         return {"core", "samples"}
-    return set(ORDER[: ORDER.index(stage) + 1])
+    return set(ORDER[: ORDER.index(stage) + 1]) - {TEST_BED}
 
 
 def _violations(stage_dir: Path, stage: str) -> list[str]:
@@ -81,6 +87,18 @@ def test_cli_exception_is_only_for_cli_modules(tmp_path: Path) -> None:
     (stage / "cli.py").write_text("from fleetmine.report import build_report\n")
     (stage / "pipeline.py").write_text("from fleetmine.report import build_report\n")
     assert _violations(stage, "mining") == [f"{stage / 'pipeline.py'} imports fleetmine.report"]
+
+
+@pytest.mark.parametrize("stage", ["ingest", "mining", "discovery", "adaptation", "fleet"])
+def test_stages_do_not_import_the_test_bed(tmp_path: Path, stage: str) -> None:
+    """Not at module level, not inside a function; a stage's cli.py may wire the synthetic world in."""
+    folder = tmp_path / stage
+    folder.mkdir()
+    (folder / "cli.py").write_text("from fleetmine.samples import WORLD\n")
+    (folder / "train.py").write_text("def f():\n    from fleetmine.samples.drive import generate\n")
+    (folder / "gt.py").write_text("import fleetmine.samples\n")
+    assert sorted(_violations(folder, stage)) == [f"{folder / 'gt.py'} imports fleetmine.samples",
+                                                  f"{folder / 'train.py'} imports fleetmine.samples.drive"]
 
 
 def test_report_import_loads_no_heavy_module() -> None:

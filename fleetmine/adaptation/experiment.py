@@ -13,6 +13,9 @@ labels using tracks mined from B's drives, and evaluated on held-out labelled B 
 * ``tracks_subselection``: the mined tracks with anchor subselection (the paper's method);
 * ``joint``: the same plus A's labels, each step's image drawn from either with p = 0.5;
 * ``negatives1`` / ``negatives2``: the ablations of ``subselect.SubselectionRules``.
+
+The drives come from the ``world`` the caller hands in (``ExperimentWorld``; the benchmark and the
+tests hand in ``fleetmine.samples.WORLD``): adaptation does not import the synthetic world.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -33,7 +37,7 @@ from fleetmine.adaptation.model import build_detector, load_detector, save_detec
 from fleetmine.adaptation.subselect import SubselectionRules
 from fleetmine.adaptation.summary import SetupResult, curve_point, write_summary
 
-__all__ = ["SETUPS", "ExperimentConfig", "run_experiment"]
+__all__ = ["SETUPS", "ExperimentConfig", "ExperimentWorld", "run_experiment"]
 
 log = logging.getLogger(__name__)
 
@@ -97,31 +101,39 @@ def _cached(path: Path, make: Callable[[], object]) -> object:
     return value
 
 
-def _labelled(config: ExperimentConfig, seeds: Sequence[int], domain: str, min_height_px: float = 6.0
-              ) -> list[DetectionSample]:
-    from fleetmine.samples import generate
+class ExperimentWorld(Protocol):
+    """Seeded labelled drives (``fleetmine.samples.WORLD`` is one): ``generate`` returns a drive whose
+    frames carry their ground-truth objects; ``record`` writes it as a unified MCAP + GT folder."""
 
+    def generate(self, *, kind: str, frames: int, seed: int, size: str, domain: str) -> Any: ...
+
+    def record(self, drive: Any, mcap: Path, gt_dir: Path) -> None: ...
+
+
+def _labelled(config: ExperimentConfig, world: ExperimentWorld, seeds: Sequence[int], domain: str,
+              min_height_px: float = 6.0) -> list[DetectionSample]:
     out: list[DetectionSample] = []
     for seed in seeds:
-        drive = generate(kind="kitti", frames=config.frames, seed=seed, size=config.size, domain=domain)
+        drive = world.generate(kind="kitti", frames=config.frames, seed=seed, size=config.size, domain=domain)
         out += synthetic_samples(drive, step=config.frame_step, min_height_px=min_height_px)
     return out
 
 
-def _mined(config: ExperimentConfig, work: Path) -> tuple[list[DetectionSample], list[DetectionSample], dict]:
+def _mined(config: ExperimentConfig, world: ExperimentWorld, work: Path
+           ) -> tuple[list[DetectionSample], list[DetectionSample], dict]:
     """(mined samples, GT samples of the same frames, mining statistics) of the B train drives."""
     from fleetmine.adaptation.labelled import ground_truth_samples
     from fleetmine.adaptation.mined import mined_samples
     from fleetmine.mining import mine_recording
-    from fleetmine.samples import GroundTruthSink, McapSink, feed, generate
 
     mined, gt, stats = [], [], {}
     for seed in config.target_train_seeds:
-        drive = generate(kind="kitti", frames=config.frames, seed=seed, size=config.size, domain=config.target_domain)
+        drive = world.generate(kind="kitti", frames=config.frames, seed=seed, size=config.size,
+                               domain=config.target_domain)
         name = f"b_{config.target_domain}_{seed}"
         rec, gt_dir, mined_dir = work / f"{name}.mcap", work / f"{name}_gt", work / f"{name}_mined"
         if not rec.exists():
-            feed(drive, [McapSink(drive, rec), GroundTruthSink(drive, gt_dir)])
+            world.record(drive, rec, gt_dir)
         if not mined_dir.exists():
             result = mine_recording(rec, mined_dir, overwrite=True)
             stats[seed] = {"tracks": result.statistics.tracks, "known": result.statistics.known,
@@ -175,10 +187,10 @@ def _source(config: ExperimentConfig, work: Path, data_a: list[DetectionSample],
     return save_detector(detector, path)
 
 
-def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str | Path, *,
+def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str | Path, *, world: ExperimentWorld,
                    progress: Progress | None = None) -> list[SetupResult]:
-    """Run every setup of ``config.setups``; writes ``out_dir/adaptation.json`` and the plot.
-    Rendered samples, mined drives and the source checkpoint are cached in ``work_dir``."""
+    """Run every setup of ``config.setups`` on drives of ``world``; writes ``out_dir/adaptation.json``
+    and the plot. Rendered samples, mined drives and the source checkpoint are cached in ``work_dir``."""
     import torch
 
     torch.set_num_threads(config.threads)
@@ -187,12 +199,12 @@ def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str 
     work.mkdir(parents=True, exist_ok=True)
     tag = f"{config.size}_{config.frames}_{config.frame_step}"
     btag = f"{config.target_domain}_{tag}_{config.mined_step}_{config.eval_min_height_px:g}"
-    data_a = _cached(work / f"a_{tag}.pkl", lambda: _labelled(config, config.source_seeds, config.source_domain))
-    val_a = _cached(work / f"aval_{tag}.pkl", lambda: _labelled(config, config.source_val_seeds, config.source_domain))
+    data_a = _cached(work / f"a_{tag}.pkl", lambda: _labelled(config, world, config.source_seeds, config.source_domain))
+    val_a = _cached(work / f"aval_{tag}.pkl", lambda: _labelled(config, world, config.source_val_seeds, config.source_domain))
     seeds = "-".join(map(str, config.target_eval_seeds))
-    eval_b = _cached(work / f"beval_{btag}_{seeds}.pkl", lambda: _labelled(config, config.target_eval_seeds, config.target_domain,
+    eval_b = _cached(work / f"beval_{btag}_{seeds}.pkl", lambda: _labelled(config, world, config.target_eval_seeds, config.target_domain,
                                                                    config.eval_min_height_px))
-    mined_b, gt_b, stats = _cached(work / f"bmined_{btag}.pkl", lambda: _mined(config, work))
+    mined_b, gt_b, stats = _cached(work / f"bmined_{btag}.pkl", lambda: _mined(config, world, work))
     source = _source(config, work, data_a, progress)
     src = load_detector(source)
     threshold = _f1_threshold(src, val_a)

@@ -28,7 +28,7 @@ def ground_truth_samples(recording: str | os.PathLike[str], gt_dir: str | os.Pat
                          step: int = 1) -> list[DetectionSample]:
     """Samples of the recording's ``camera`` images that have ground truth in ``gt_dir``."""
     from fleetmine.core.mcapio import RecordingReader
-    from fleetmine.samples import load_ground_truth
+    from fleetmine.core.groundtruth import load_ground_truth
 
     gt = load_ground_truth(gt_dir)
     by_time = {t: i for i, t in enumerate(gt.timestamps_ns)}

@@ -109,8 +109,8 @@ def embed_train(out: Path = typer.Option(..., "-o", "--out", help="Checkpoint fi
         if image_folder is not None:
             data = training.from_image_folder(image_folder, size=input_size)
         elif synthetic_seeds is not None:
-            from fleetmine.discovery.synthetic import SyntheticCollectionConfig, make_gt_collection
-            from fleetmine.samples import KNOWN_CLASSES
+            from fleetmine.core.taxonomy import KNOWN_CLASSES
+            from fleetmine.samples.collection import SyntheticCollectionConfig, make_gt_collection
 
             a, _, b = synthetic_seeds.partition("-")
             seeds = tuple(range(int(a), int(b or a) + 1))

@@ -8,7 +8,7 @@ Training data (``LabelledCrops``) comes from:
 
 * ``from_image_folder``: an ImageFolder layout, ``ROOT/<class>/*.png|jpg`` (e.g. crops cut from COCO);
 * ``from_collection``: the labelled crops of a track collection, e.g. the synthetic world's ground
-  truth (``fleetmine.discovery.synthetic``), restricted to ``classes`` (the known classes);
+  truth (``fleetmine.samples.collection``), restricted to ``classes`` (the known classes);
 * ``track_supervised``: no labels: each track is its own label, and the other labels of a batch
   are tracks of the same recording that overlap it in time (objects seen in the same frames).
 """

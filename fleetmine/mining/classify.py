@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
+from fleetmine.core.taxonomy import KNOWN_CLASSES
 from fleetmine.mining.types import Classifier, FrameData, Observation
 
 __all__ = ["CLASSIFIERS", "CROP_SIZE", "DEFAULT_WEIGHTS", "KNOWN_CLASSES", "CropCNNClassifier",
@@ -29,7 +30,6 @@ __all__ = ["CLASSIFIERS", "CROP_SIZE", "DEFAULT_WEIGHTS", "KNOWN_CLASSES", "Crop
            "make_classifier"]
 
 log = logging.getLogger(__name__)
-KNOWN_CLASSES: tuple[str, ...] = ("car", "van", "truck", "bus", "person", "cyclist")
 CROP_SIZE = 64
 DEFAULT_WEIGHTS = Path(__file__).with_name("weights") / "crop_cnn.pt"
 

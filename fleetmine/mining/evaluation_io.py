@@ -20,21 +20,18 @@ import numpy as np
 
 from fleetmine.core import contract as c
 from fleetmine.core.errors import MiningError
+from fleetmine.core.taxonomy import KNOWN_CLASSES
 from fleetmine.mining.evaluation import FrameBoxes, GroundTruthTrack, Sequence
 
 __all__ = ["KNOWN_LABELS", "load_ground_truth_sequence", "load_label_02", "load_predictions", "load_sequence"]
 
-# KITTI tracking classes a classifier "knows"; the synthetic world's known classes are added at load time.
+# KITTI tracking classes a classifier "knows"; the taxonomy's known classes are added at load time.
 KNOWN_LABELS = frozenset({"car", "van", "truck", "pedestrian", "person", "person_sitting", "cyclist", "tram", "bus"})
 MIN_VISIBLE_FRACTION = 0.1
 MIN_BOX_AREA = 100.0
 
 
 def _known_labels() -> frozenset[str]:
-    try:
-        from fleetmine.samples import KNOWN_CLASSES
-    except ImportError:
-        return KNOWN_LABELS
     return KNOWN_LABELS | {str(k).lower() for k in KNOWN_CLASSES}
 
 
@@ -192,7 +189,7 @@ def load_sequence(pred: str | os.PathLike[str], gt: str | os.PathLike[str], *, r
 
 
 def ground_truth_from_frames(frames: Iterable) -> Sequence:
-    """Ground truth of ``fleetmine.samples`` frames (``objects`` with box2d, distance, visible
+    """Ground truth of frames whose ``objects`` are ``core.groundtruth.GTObject``s (box2d, distance, visible
     fraction); a frame's GT box counts as visible with visible fraction >= 0.1 and >= 100 px area."""
     gt, tracks = [], {}
     for frame in frames:

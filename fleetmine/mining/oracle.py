@@ -19,6 +19,8 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.camera import CameraCalibration
+from fleetmine.core.groundtruth import load_ground_truth
+from fleetmine.core.taxonomy import KNOWN_CLASSES
 from fleetmine.mining.depth import point_cloud
 from fleetmine.mining.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, GroundPlane, Mask, Observation
@@ -81,8 +83,6 @@ def oracle_frames(drive: Any, *, classes: Sequence[str] | None = None, start: in
                   min_box_area: float = 100.0) -> Iterator[tuple[FrameData, list[Observation]]]:
     """Oracle (FrameData, observations) for the frames [start, stop) of a synthetic drive."""
     if classes is None:
-        from fleetmine.samples import KNOWN_CLASSES
-
         classes = list(KNOWN_CLASSES)
     rig = drive.rig
     calibration = rig.left if rig is not None else drive.calibration
@@ -100,8 +100,6 @@ def oracle_from_ground_truth(gt_dir: str | os.PathLike[str], calibration: Camera
                              min_box_area: float = 100.0) -> Iterator[tuple[FrameData, list[Observation]]]:
     """Oracle (FrameData, observations) from a ground-truth directory (``write_ground_truth``):
     instance PNGs, GT depth (mm PNG), poses and ground planes; the image is left black."""
-    from fleetmine.samples import KNOWN_CLASSES, load_ground_truth
-
     gt = load_ground_truth(gt_dir)
     classes = list(KNOWN_CLASSES) if classes is None else list(classes)
     first = np.linalg.inv(gt.poses[0])

@@ -1,8 +1,10 @@
 """Train the ``crop_cnn`` known/unknown classifier on labelled crops of the synthetic world.
 
-    python -m fleetmine.mining.train_classifier --out fleetmine/mining/weights/crop_cnn.pt --seed 1
+    python tools/train_classifier.py --out fleetmine/mining/weights/crop_cnn.pt --seed 1
 
-Crops (64x64) come from seeded synthetic KITTI-like drives (``fleetmine.samples``): every visible
+Crops (64x64) come from seeded labelled drives that the caller hands in as ``world``
+(``DriveWorld``: the script above hands in the synthetic world, ``fleetmine.samples.WORLD``; mining
+itself never imports its test bed). Every visible
 ground-truth object of a known class is a positive of its class; unknown-class objects and random
 background boxes are the background / unknown class; boxes are jittered like proposal boxes.
 Held-out crops come from drives with other seeds. The command logs per-epoch loss and prints the
@@ -22,15 +24,17 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
 from fleetmine.core.geometry import box_iou_matrix
+from fleetmine.core.groundtruth import GTObject
 from fleetmine.mining.classify import CROP_SIZE, KNOWN_CLASSES, build_crop_cnn, crop_batch
 
-__all__ = ["EVALUATION_SEEDS", "TrainConfig", "drive_seeds", "evaluate", "main", "synthetic_crops",
+__all__ = ["EVALUATION_SEEDS", "DriveWorld", "TrainConfig", "drive_seeds", "evaluate", "main", "synthetic_crops",
            "train_one_epoch"]
 
 log = logging.getLogger(__name__)
@@ -88,21 +92,33 @@ def _background_boxes(shape: tuple[int, int], objects: npt.NDArray[np.float64], 
     return out
 
 
-def synthetic_crops(seeds: Sequence[int], config: TrainConfig, *, domains: Sequence[str] = ("default",)
-                    ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
-    """(N, 64, 64, 3) crops and (N,) class indices (``CLASSES``) from synthetic drives; drive k
-    uses ``domains[k % len(domains)]``, every ``frame_stride``-th frame."""
-    try:
-        from fleetmine.samples import generate
-    except ImportError:  # the package __init__ may not re-export it yet
-        from fleetmine.samples.drive import generate
+class LabelledFrame(Protocol):
+    """One frame of a labelled drive: the reference image and its ground-truth objects."""
 
+    left: npt.NDArray[np.uint8]  # (H, W, 3) RGB
+    objects: Sequence[GTObject]
+
+
+class LabelledDrive(Protocol):
+    def frame(self, index: int) -> LabelledFrame: ...
+
+
+class DriveWorld(Protocol):
+    """Where training drives come from (``fleetmine.samples.WORLD`` is one): seeded, labelled drives."""
+
+    def generate(self, *, kind: str, frames: int, seed: int, size: str, domain: str) -> LabelledDrive: ...
+
+
+def synthetic_crops(seeds: Sequence[int], config: TrainConfig, *, world: DriveWorld,
+                    domains: Sequence[str] = ("default",)) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
+    """(N, 64, 64, 3) crops and (N,) class indices (``CLASSES``) from the drives of ``world``; drive k
+    uses ``domains[k % len(domains)]``, every ``frame_stride``-th frame."""
     crops: list[npt.NDArray[np.uint8]] = []
     labels: list[int] = []
     for k, seed in enumerate(seeds):
         rng = np.random.default_rng(10_000 + seed)
-        drive = generate(kind=config.kind, frames=config.frames, seed=seed, size=config.size,
-                         domain=domains[k % len(domains)])
+        drive = world.generate(kind=config.kind, frames=config.frames, seed=seed, size=config.size,
+                               domain=domains[k % len(domains)])
         for index in range(0, config.frames, config.frame_stride):
             frame = drive.frame(index)
             boxes, classes = [], []
@@ -132,7 +148,7 @@ def drive_seeds(config: TrainConfig) -> tuple[list[int], list[int]]:
             [config.seed * 100 + 50 + i for i in range(config.test_drives)])
 
 
-def _crops(config: TrainConfig) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.uint8],
+def _crops(config: TrainConfig, world: DriveWorld) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.uint8],
                                           npt.NDArray[np.int64]]:
     """Train and held-out crops (held-out drives: other seeds, default domain); optionally cached."""
     train_seeds, test_seeds = drive_seeds(config)
@@ -143,8 +159,8 @@ def _crops(config: TrainConfig) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.i
     if cache is not None and cache.is_file():
         data = np.load(cache)
         return data["train_x"], data["train_y"], data["test_x"], data["test_y"]
-    train_x, train_y = synthetic_crops(train_seeds, config, domains=config.domains)
-    test_x, test_y = synthetic_crops(test_seeds, config)
+    train_x, train_y = synthetic_crops(train_seeds, config, world=world, domains=config.domains)
+    test_x, test_y = synthetic_crops(test_seeds, config, world=world)
     if cache is not None:
         np.savez(cache, train_x=train_x, train_y=train_y, test_x=test_x, test_y=test_y)
     return train_x, train_y, test_x, test_y
@@ -193,15 +209,16 @@ def evaluate(model, crops, labels, mean, std) -> dict[str, float]:
             "known_vs_unknown_accuracy": float(np.mean((pred != bg) == known)), "n": int(len(labels))}
 
 
-def main(config: TrainConfig) -> dict[str, float]:
-    """Generate crops, train, evaluate on held-out drives, save the checkpoint; returns the metrics."""
+def main(config: TrainConfig, *, world: DriveWorld) -> dict[str, float]:
+    """Generate crops from ``world``'s drives, train, evaluate on held-out drives, save the
+    checkpoint; returns the metrics."""
     import torch
 
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     start = time.perf_counter()
-    train_x, train_y, test_x, test_y = _crops(config)
+    train_x, train_y, test_x, test_y = _crops(config, world)
     log.info("crops: %d train, %d held-out (%.1f s)", len(train_x), len(test_x), time.perf_counter() - start)
     mean = _tensor(train_x[:2000]).mean(dim=(0, 2, 3)).view(1, 3, 1, 1)
     std = _tensor(train_x[:2000]).std(dim=(0, 2, 3)).view(1, 3, 1, 1)
@@ -243,11 +260,8 @@ def _parse(argv: Sequence[str] | None) -> TrainConfig:
                        test_drives=args.test_drives, frames=args.frames, size=args.size, crops_cache=args.crops_cache)
 
 
-def cli(argv: Sequence[str] | None = None) -> None:
+def cli(argv: Sequence[str] | None = None, *, world: DriveWorld) -> None:
+    """The training command (``tools/train_classifier.py`` hands in the synthetic world)."""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    metrics = main(_parse(argv))
+    metrics = main(_parse(argv), world=world)
     print(" ".join(f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
-
-
-if __name__ == "__main__":
-    cli()

@@ -24,10 +24,11 @@ from fleetmine.samples.writers.kitti import KittiRawSink, write_kitti_raw
 from fleetmine.samples.writers.mcap import McapSink, write_mcap
 from fleetmine.samples.writers.robotcar import RobotCarSink, write_robotcar
 from fleetmine.samples.writers.rosbag import RosbagSink, write_ros1_bag
+from fleetmine.samples.world import WORLD, SyntheticWorld
 
 __all__ = [
     "DOMAINS", "EPOCH_NS", "KITTI_TYPES", "KNOWN_CLASSES", "UNKNOWN_CLASSES", "Domain", "Drive", "FrameSink",
     "GTObject", "GroundTruth", "GroundTruthSink", "KittiRawSink", "McapSink", "RobotCarSink", "RosbagSink",
-    "SyntheticFrame", "feed", "generate", "load_ground_truth", "write_ground_truth", "write_kitti_raw",
+    "SyntheticFrame", "SyntheticWorld", "WORLD", "feed", "generate", "load_ground_truth", "write_ground_truth", "write_kitti_raw",
     "write_mcap", "write_robotcar", "write_ros1_bag",
 ]

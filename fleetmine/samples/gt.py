@@ -9,11 +9,10 @@ without occluders): >= 0.9 -> 0, >= 0.6 -> 1, >= 0.3 -> 2, else 3 (barely visibl
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import numpy.typing as npt
 
+from fleetmine.core.groundtruth import GTObject, wrap_angle
 from fleetmine.samples.render import Layers, View
 from fleetmine.samples.scene import SceneObject, World
 
@@ -21,49 +20,6 @@ __all__ = ["GTObject", "MIN_PIXELS", "ground_plane", "objects_in_frame", "occlus
 
 MIN_PIXELS = 4
 """Objects with fewer visible pixels are not listed in a frame's ground truth."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class GTObject:
-    """Ground truth of one object in one frame (reference camera).
-
-    Attributes:
-        track_id: id constant over the drive (also the value in the instance-id image).
-        cls: class name; ``known`` says whether it is one of KNOWN_CLASSES.
-        box2d: (x1, y1, x2, y2) of the visible pixels, inclusive pixel coordinates.
-        location: (x, y, z) bottom centre of the 3D box, camera frame (m).
-        dimensions: (h, w, l) in m.
-        rotation_y: yaw about the camera y axis (rad, KITTI convention).
-        truncation: fraction of the projected 3D box outside the image, 0..1.
-        occlusion: KITTI level 0..3 from ``visible_fraction``.
-        visible_fraction: visible pixels / pixels without occluders (truncation not counted).
-        distance: Euclidean distance from the camera to the 3D box centre (m).
-        moving: whether the object moves in the world.
-        pixels: number of visible pixels.
-    """
-
-    track_id: int
-    cls: str
-    known: bool
-    box2d: tuple[float, float, float, float]
-    location: tuple[float, float, float]
-    dimensions: tuple[float, float, float]
-    rotation_y: float
-    truncation: float
-    occlusion: int
-    visible_fraction: float
-    distance: float
-    moving: bool
-    pixels: int = 0
-
-    @property
-    def alpha(self) -> float:
-        """KITTI observation angle: rotation_y - atan2(x, z), wrapped to [-pi, pi)."""
-        return _wrap(self.rotation_y - float(np.arctan2(self.location[0], self.location[2])))
-
-
-def _wrap(angle: float) -> float:
-    return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
 def occlusion_level(visible_fraction: float) -> int:
@@ -136,7 +92,7 @@ def objects_in_frame(world: World, layers: Layers, view: View, pose: npt.NDArray
             box2d=tuple(float(b) for b in box[tid]),  # type: ignore[arg-type]
             location=tuple(float(c) for c in loc),  # type: ignore[arg-type]
             dimensions=(float(h), float(w), float(length)),
-            rotation_y=_wrap(obj.mover.yaw - ego_yaw), truncation=_truncation(corners, view),
+            rotation_y=wrap_angle(obj.mover.yaw - ego_yaw), truncation=_truncation(corners, view),
             occlusion=occlusion_level(vis), visible_fraction=vis, distance=float(np.linalg.norm(centre_cam)),
             moving=obj.mover.moving, pixels=int(count[tid])))
     return out

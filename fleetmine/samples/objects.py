@@ -11,13 +11,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from fleetmine.core.taxonomy import KNOWN_CLASSES, UNKNOWN_CLASSES
 from fleetmine.samples.scene import BOX, ELLIPSOID, FRUSTUM, WHEEL, ObjectModel, Primitive
 
 __all__ = ["BUILDERS", "KNOWN_CLASSES", "UNKNOWN_CLASSES", "build_object"]
 
-KNOWN_CLASSES = ("car", "van", "truck", "bus", "person", "cyclist")
-UNKNOWN_CLASSES = ("traffic_cone", "pole", "road_sign", "rubbish_bin", "bench", "potted_tree",
-                   "fire_hydrant", "bollard", "suitcase", "trolley", "screen", "christmas_tree")
 
 RGB = tuple[float, float, float]
 PAINTS: tuple[RGB, ...] = ((0.6, 0.05, 0.04), (0.05, 0.1, 0.4), (0.7, 0.7, 0.72), (0.04, 0.04, 0.05),

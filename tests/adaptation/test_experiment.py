@@ -12,11 +12,12 @@ import pytest
 @pytest.mark.slow
 def test_micro_experiment_writes_the_summary(tmp_path: Path) -> None:
     from fleetmine.adaptation.experiment import quick_config, run_experiment
+    from fleetmine.samples import WORLD
 
     config = replace(quick_config(), frames=6, source_seeds=(11,), source_steps=6, adapt_steps=2, eval_every=1,
                      setups=("source_only", "bn_stats", "self_detections", "tracks_subselection", "joint"),
                      start_from_bn_stats=True, threads=1)
-    results = run_experiment(config, tmp_path / "work", tmp_path / "out")
+    results = run_experiment(config, tmp_path / "work", tmp_path / "out", world=WORLD)
     assert [r.name for r in results] == list(config.setups)
     data = json.loads((tmp_path / "out" / "adaptation.json").read_text())
     assert data["fleetmine"] == "adaptation" and data["version"] == 1 and data["plot"] == "ap_curves.png"

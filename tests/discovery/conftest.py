@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from fleetmine.discovery.synthetic import SyntheticCollectionConfig, make_gt_collection
+from fleetmine.samples.collection import SyntheticCollectionConfig, make_gt_collection
 
 TINY = SyntheticCollectionConfig(seeds=(7, 8), frames=30, frame_stride=3, min_length=2)
 

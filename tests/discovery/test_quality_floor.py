@@ -11,7 +11,7 @@ import pytest
 
 from fleetmine.discovery.compare import compare_methods
 from fleetmine.discovery.crops import CropConfig, load_track_crops
-from fleetmine.discovery.synthetic import SyntheticCollectionConfig, make_gt_collection
+from fleetmine.samples.collection import SyntheticCollectionConfig, make_gt_collection
 
 pytestmark = pytest.mark.slow
 

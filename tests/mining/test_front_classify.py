@@ -47,11 +47,21 @@ def test_packaged_weights_were_trained_on_no_drive_that_is_evaluated():
     assert {1, 2, 3} <= EVALUATION_SEEDS  # benchmarks/mining.py's drives and the quality drive (seed 3)
 
 
+class _NoWorld:
+    """A world that must not be asked for drives (the seed check comes first)."""
+
+    def generate(self, **kwargs):  # type: ignore[no-untyped-def]
+        raise AssertionError(f"no drive should be generated, asked for {kwargs}")
+
+
+_NO_WORLD = _NoWorld()
+
+
 def test_training_refuses_seeds_whose_drives_are_evaluated(tmp_path):
     from fleetmine.mining.train_classifier import TrainConfig, main
 
     with pytest.raises(MiningError, match=r"would train on drive seeds \[1, 2, 3\]"):
-        main(TrainConfig(out=tmp_path / "x.pt", seed=0))
+        main(TrainConfig(out=tmp_path / "x.pt", seed=0), world=_NO_WORLD)
     assert not (tmp_path / "x.pt").exists()
 
 
@@ -62,7 +72,7 @@ def test_accuracy_on_held_out_synthetic_crops():
     from fleetmine.mining.train_classifier import TrainConfig, synthetic_crops
 
     config = TrainConfig(out=Path("unused.pt"), frames=21, frame_stride=10)  # frames 0, 10, 20
-    crops, labels = synthetic_crops(list(HELD_OUT_SEEDS), config)
+    crops, labels = synthetic_crops(list(HELD_OUT_SEEDS), config, world=samples.WORLD)
     clf = make_classifier("crop_cnn")
     pred = clf.predict_crops(crops).argmax(axis=1)
     background = len(KNOWN_CLASSES)

@@ -90,7 +90,7 @@ def test_ground_truth_round_trip(tmp_path, kitti_drive):
 
 
 def test_load_ground_truth_of_a_missing_folder_says_which(tmp_path):
-    from fleetmine.core import SamplesError
+    from fleetmine.core import ContractError
 
-    with pytest.raises(SamplesError, match="not a complete ground-truth directory"):
+    with pytest.raises(ContractError, match="not a complete ground-truth directory"):
         load_ground_truth(tmp_path / "nothing")

@@ -1,6 +1,7 @@
 """Ground truth on disk: KITTI tracking labels, a Parquet table, instance / depth PNGs, poses.
 
-Layout of ``out_dir``:
+The format is fleetmine's (``fleetmine.core.groundtruth`` reads it; re-exported here). Layout of
+``out_dir``:
     label_02.txt        KITTI tracking format, one line per object per frame:
                         frame track_id type truncated occluded alpha x1 y1 x2 y2 h w l x y z rotation_y
                         (type: Car/Van/Truck/Pedestrian/Cyclist/Bus for known classes, the class name
@@ -17,22 +18,20 @@ Layout of ``out_dir``:
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 
 from fleetmine.core import SamplesError
+from fleetmine.core.groundtruth import GroundTruth, GTObject, load_ground_truth
+from fleetmine.core.taxonomy import KITTI_TYPES
 from fleetmine.samples.drive import Drive, SyntheticFrame
-from fleetmine.samples.gt import GTObject
 from fleetmine.samples.writers.common import AtomicDir
 
 __all__ = ["KITTI_TYPES", "GroundTruth", "GroundTruthSink", "load_ground_truth", "truncation_level",
            "write_ground_truth"]
 
-KITTI_TYPES = {"car": "Car", "van": "Van", "truck": "Truck", "person": "Pedestrian", "cyclist": "Cyclist", "bus": "Bus"}
-_FROM_KITTI = {v: k for k, v in KITTI_TYPES.items()}
 
 
 def truncation_level(truncation: float) -> int:
@@ -131,77 +130,3 @@ def write_ground_truth(drive: Drive, out_dir: str | Path) -> Path:
     from fleetmine.samples.writers.common import feed
 
     return feed(drive, [GroundTruthSink(drive, out_dir)])[0]
-
-
-@dataclass(frozen=True, kw_only=True, eq=False)
-class GroundTruth:
-    """Ground truth read back from ``write_ground_truth`` output.
-
-    Attributes:
-        root: the directory.
-        meta: drive.json contents.
-        timestamps_ns: per frame.
-        poses: (N, 4, 4) camera->world.
-        ground_planes: per frame (n (3,), d).
-        objects: per frame, the GTObjects (from objects.parquet).
-    """
-
-    root: Path
-    meta: dict[str, object]
-    timestamps_ns: list[int]
-    poses: npt.NDArray[np.float64]
-    ground_planes: list[tuple[npt.NDArray[np.float64], float]]
-    objects: list[list[GTObject]]
-
-    def __len__(self) -> int:
-        return len(self.timestamps_ns)
-
-    def instance_ids(self, index: int) -> npt.NDArray[np.int32]:
-        """(H, W) int32 instance ids of frame ``index``, read on demand."""
-        return self._png(self.root / "instances" / f"{index:06d}.png").astype(np.int32)
-
-    def depth_m(self, index: int) -> npt.NDArray[np.float32]:
-        """(H, W) float32 GT depth in metres of frame ``index``, NaN where invalid."""
-        mm = self._png(self.root / "depth" / f"{index:06d}.png")
-        out = mm.astype(np.float32) / 1000.0
-        out[mm == 0] = np.nan
-        return out
-
-    @staticmethod
-    def _png(path: Path) -> npt.NDArray[np.uint16]:
-        import cv2
-
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if image is None:
-            raise SamplesError(f"ground-truth image {str(path)!r} is missing or does not decode")
-        return image
-
-
-def _objects(path: Path, frames: int) -> list[list[GTObject]]:
-    import pyarrow.parquet as pq
-
-    per_frame: list[list[GTObject]] = [[] for _ in range(frames)]
-    for r in pq.read_table(path).to_pylist():
-        per_frame[r["frame"]].append(GTObject(
-            track_id=r["track_id"], cls=r["cls"], known=r["known"], box2d=(r["x1"], r["y1"], r["x2"], r["y2"]),
-            location=(r["x"], r["y"], r["z"]), dimensions=(r["h"], r["w"], r["l"]), rotation_y=r["rotation_y"],
-            truncation=r["truncation"], occlusion=r["occlusion"], visible_fraction=r["visible_fraction"],
-            distance=r["distance"], moving=r["moving"], pixels=r["pixels"]))
-    return per_frame
-
-
-def load_ground_truth(out_dir: str | Path) -> GroundTruth:
-    """Read a ground-truth directory written by ``write_ground_truth``."""
-    root = Path(out_dir)
-    try:
-        meta = json.loads((root / "drive.json").read_text())
-        times = [int(line) for line in (root / "timestamps.txt").read_text().split()]
-        pose_rows = np.loadtxt(root / "poses.txt", ndmin=2)
-        plane_rows = np.loadtxt(root / "ground_planes.txt", ndmin=2)
-    except (OSError, ValueError) as err:
-        raise SamplesError(f"{str(root)!r} is not a complete ground-truth directory: {err}") from err
-    poses = np.tile(np.eye(4), (len(times), 1, 1))
-    poses[:, :3, :] = pose_rows.reshape(-1, 3, 4)
-    planes = [(row[:3].copy(), float(row[3])) for row in plane_rows]
-    return GroundTruth(root=root, meta=meta, timestamps_ns=times, poses=poses, ground_planes=planes,
-                       objects=_objects(root / "objects.parquet", len(times)))

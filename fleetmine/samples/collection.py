@@ -1,4 +1,5 @@
-"""A ground-truth track collection from seeded synthetic drives (benchmarks, tests, training data).
+"""A ground-truth track collection from seeded synthetic drives (benchmarks, tests, training data
+for discovery; ``fleetmine discover --synthetic`` and the discovery benchmark wire it in).
 
 Each drive is rendered once into ``<out>/<recording>.mcap`` (the unified MCAP, as the fleet
 would record it) and its ground-truth objects become tracks of ``<out>/collection``: one
@@ -20,7 +21,10 @@ from pathlib import Path
 
 from fleetmine.core.collection import write_recording
 from fleetmine.core.tracks import TrackObservation, TrackSummary
-from fleetmine.samples import KNOWN_CLASSES, Drive, FrameSink, McapSink, SyntheticFrame, feed, generate
+from fleetmine.core.taxonomy import KNOWN_CLASSES
+from fleetmine.samples.drive import Drive, SyntheticFrame, generate
+from fleetmine.samples.writers.common import FrameSink, feed
+from fleetmine.samples.writers.mcap import McapSink
 
 __all__ = ["SyntheticCollectionConfig", "class_counts", "make_gt_collection"]
 
