@@ -111,3 +111,101 @@ def test_report_import_loads_no_heavy_module() -> None:
             "print(','.join(sorted(m for m in %r if m in sys.modules)))" % heavy)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+# -- no import cycles within a package ------------------------------------------------------------
+def _module_name(path: Path, root: Path) -> str:
+    parts = list(path.relative_to(root.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _runtime_import_nodes(tree: ast.AST):  # -> Iterator[ast.Import | ast.ImportFrom]
+    """Import statements anywhere (lazy ones in functions included), except under ``if TYPE_CHECKING:``
+    (annotations only: never executed, so no cycle at run time)."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            stack.extend(node.orelse)
+            continue
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            yield node
+        stack.extend(ast.iter_child_nodes(node))
+
+
+def _module_graph(root: Path) -> dict[str, set[str]]:
+    """module -> the modules of the same tree it imports (``from pkg import sub`` counts as pkg.sub)."""
+    paths = {_module_name(p, root): p for p in root.rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for name, path in paths.items():
+        targets: set[str] = set()
+        for node in _runtime_import_nodes(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                targets.update(a.name for a in node.names if a.name in paths)
+            elif node.module and node.level == 0:
+                for alias in node.names:
+                    sub = f"{node.module}.{alias.name}"
+                    if sub in paths:
+                        targets.add(sub)
+                    elif node.module in paths:
+                        targets.add(node.module)
+        graph[name] = targets - {name}
+    return graph
+
+
+def _package_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components (> 1 module) among the modules of each package (Tarjan)."""
+    def package(module: str) -> str:
+        return ".".join(module.split(".")[:2])
+
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if package(w) != package(v):
+                continue
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(cycles)
+
+
+def test_no_import_cycles_within_a_package() -> None:
+    assert _package_cycles(_module_graph(PACKAGE)) == []
+
+
+def test_cycle_finder_sees_lazy_imports_and_ignores_type_checking_ones(tmp_path: Path) -> None:
+    root = tmp_path / "fleetmine"
+    (root / "mining").mkdir(parents=True)
+    (root / "__init__.py").write_text("")
+    (root / "mining" / "__init__.py").write_text("")
+    (root / "mining" / "registry.py").write_text("def make():\n    from fleetmine.mining import plugin\n")
+    (root / "mining" / "plugin.py").write_text("from fleetmine.mining.registry import make\n")
+    (root / "mining" / "typed.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from fleetmine.mining.user import X\n")
+    (root / "mining" / "user.py").write_text("import fleetmine.mining.typed\n")
+    (root / "mining" / "other.py").write_text("from fleetmine.core import errors\n")
+    graph = _module_graph(root)
+    assert graph["fleetmine.mining.registry"] == {"fleetmine.mining.plugin"}
+    assert graph["fleetmine.mining.typed"] == set()
+    assert _package_cycles(graph) == [["fleetmine.mining.plugin", "fleetmine.mining.registry"]]

@@ -66,14 +66,15 @@ class McapInternals:
         if major != str(VERIFIED_MCAP_MAJOR):
             raise ContractError(
                 f"mcap {version} is installed, but fleetmine's RecordingWriter was verified with mcap "
-                f"{VERIFIED_MCAP_MAJOR}.x only (it updates the writer's private summary fields); install "
-                f"mcap>={VERIFIED_MCAP_MAJOR},<{VERIFIED_MCAP_MAJOR + 1} or re-verify fleetmine/core/mcapchunks.py")
+                f"{VERIFIED_MCAP_MAJOR}.x only (it updates the writer's private summary fields); install "  # pragma: no mutate
+                f"mcap>={VERIFIED_MCAP_MAJOR},<{VERIFIED_MCAP_MAJOR + 1} or re-verify "  # pragma: no mutate
+                "fleetmine/core/mcapchunks.py")  # pragma: no mutate
         wrong = [name for name, ok in _FIELDS.items() if not hasattr(writer, name) or not ok(getattr(writer, name))]
         if wrong:
             raise ContractError(
                 f"mcap {version}'s Writer no longer has the private fields {wrong} as fleetmine's RecordingWriter "
-                "expects them; its chunk and summary bookkeeping would be wrong, so nothing is written "
-                "(re-verify fleetmine/core/mcapchunks.py against this mcap)")
+                "expects them; its chunk and summary bookkeeping would be wrong, so nothing is written "  # pragma: no mutate
+                "(re-verify fleetmine/core/mcapchunks.py against this mcap)")  # pragma: no mutate
         self._writer = writer
 
     def set_compression(self, compression: Any) -> None:

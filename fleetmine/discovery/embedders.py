@@ -99,7 +99,7 @@ class TripletEmbedder:
     def embed(self, crops: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
         import torch
 
-        from fleetmine.discovery.training import to_tensor
+        from fleetmine.discovery.tensors import to_tensor
 
         if len(crops) == 0:
             return np.zeros((0, self.dim), np.float32)
@@ -149,7 +149,7 @@ class RCNNFeatureEmbedder:
     def embed(self, crops: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
         import torch
 
-        from fleetmine.discovery.training import to_tensor
+        from fleetmine.discovery.tensors import to_tensor
 
         out = [np.zeros((0, self.dim), np.float32)]
         with torch.inference_mode():

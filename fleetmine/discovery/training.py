@@ -26,6 +26,7 @@ import numpy.typing as npt
 
 from fleetmine.core.errors import DiscoveryError
 from fleetmine.discovery.crops import CropConfig, TrackCrops, load_track_crops, square_crops
+from fleetmine.discovery.tensors import to_tensor
 
 __all__ = ["LabelledCrops", "TrainConfig", "TrainResult", "from_collection", "from_image_folder", "train",
            "track_supervised"]
@@ -165,17 +166,6 @@ def _augment(x, rng: np.random.Generator):
     gain = torch.from_numpy(rng.uniform(0.75, 1.25, (b, 1, 1, 1)).astype(np.float32))
     bias = torch.from_numpy(rng.uniform(-0.08, 0.08, (b, 1, 1, 1)).astype(np.float32))
     return (x * gain + bias).clamp(0, 1)
-
-
-def to_tensor(crops: npt.NDArray[np.uint8], size: int):
-    """(N, S, S, 3) uint8 -> (N, 3, size, size) float in [0, 1] (area-resized when S != size)."""
-    import torch
-    import torch.nn.functional as F
-
-    x = torch.from_numpy(np.ascontiguousarray(crops)).permute(0, 3, 1, 2).float().div_(255.0)
-    if x.shape[-1] != size:
-        x = F.interpolate(x, size=(size, size), mode="area" if x.shape[-1] > size else "bilinear")
-    return x
 
 
 def train(config: TrainConfig, data: LabelledCrops, *, progress: Progress | None = None) -> TrainResult:

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from fleetmine.core.errors import FleetError
-from fleetmine.fleet.ledger import LedgerUnavailable
+from fleetmine.fleet.ledger_errors import LedgerUnavailable
 from fleetmine.fleet.model import Announcement, Claim, JobRecord, JobState, WorkerRecord
 
 __all__ = ["PostgresLedger", "SqliteLedger"]

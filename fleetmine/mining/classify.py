@@ -23,6 +23,7 @@ import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
 from fleetmine.core.taxonomy import KNOWN_CLASSES
+from fleetmine.mining.checkpoints import load_checkpoint
 from fleetmine.mining.types import Classifier, FrameData, Observation
 
 __all__ = ["CLASSIFIERS", "CROP_SIZE", "DEFAULT_WEIGHTS", "KNOWN_CLASSES", "CropCNNClassifier",
@@ -87,22 +88,6 @@ def fuse_for_inference(model):
             layer = fuse_conv_bn_eval(layer, layers.pop(0))
         fused.append(layer)
     return nn.Sequential(*fused).eval().to(memory_format=torch.channels_last)
-
-
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """A torch checkpoint as a dict; MiningError when missing or unreadable."""
-    import torch
-
-    p = Path(path)
-    if not p.is_file():
-        raise MiningError(f"the checkpoint file {str(p)!r} does not exist.")
-    try:
-        data = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for corrupt files
-        raise MiningError(f"the checkpoint file {str(p)!r} could not be read as a torch checkpoint: {err}") from err
-    if not isinstance(data, dict):
-        raise MiningError(f"the checkpoint file {str(p)!r} holds a {type(data).__name__}, not a state dict.")
-    return data
 
 
 class UniformClassifier:

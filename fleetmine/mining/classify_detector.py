@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.geometry import box_iou_matrix
-from fleetmine.mining.classify import KNOWN_CLASSES
+from fleetmine.core.taxonomy import KNOWN_CLASSES
 from fleetmine.mining.types import FrameData, Observation
 
 __all__ = ["COCO_TO_KNOWN", "FasterRCNNClassifier", "posteriors_from_detections"]

@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -40,6 +40,7 @@ import numpy.typing as npt
 from fleetmine.core.errors import MiningError
 from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.observations import GeometryFilter, ObservationBuilder
+from fleetmine.mining.options import options_into
 from fleetmine.mining.types import FrameData, GroundPlane, Observation, ProposalGenerator
 
 __all__ = ["PROPOSAL_GENERATORS", "GroundGridProposals", "ProposalConfig", "make_proposal_generator",
@@ -93,16 +94,6 @@ class ProposalConfig:
             raise MiningError(f"scales {self.scales} must be a non-empty list of positive factors.")
         if self.max_proposals < 1 or self.stride < 1:
             raise MiningError("max_proposals and stride must be at least 1.")
-
-
-def options_into(cls: type, options: Mapping[str, Any], what: str) -> Any:
-    """``cls(**options)`` for a frozen config dataclass, with a clear error on unknown keys."""
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(options) - known)
-    if unknown:
-        raise MiningError(f"{what} has no option(s) {unknown}; known options: {sorted(known)}.")
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
-    return cls(**values)
 
 
 def ground_axes(ground: GroundPlane) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:

@@ -52,7 +52,7 @@ class MaskRCNNProposals:
 
     @classmethod
     def from_options(cls, **options: Any) -> MaskRCNNProposals:
-        from fleetmine.mining.proposals import options_into
+        from fleetmine.mining.options import options_into
 
         if "weights" not in options:
             raise MiningError("the maskrcnn proposal generator needs a local checkpoint file (weights=PATH).")
