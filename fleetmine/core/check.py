@@ -23,6 +23,7 @@ from typing import Any
 from fleetmine.core import contract as c
 from fleetmine.core.errors import ContractError
 from fleetmine.core.integrity import RecordScan, image_error, scan_records
+from fleetmine.core.mcapindex import indexed_log_times
 from fleetmine.core.mcapio import McapMessage, RecordingReader, decode_image
 
 __all__ = ["ChannelInfo", "McapInfo", "Problem", "info", "validate"]
@@ -186,10 +187,23 @@ def validate(path: str | os.PathLike[str]) -> list[Problem]:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ChannelInfo:
+    """One channel of ``fleetmine info``: ``span_ns`` is last - first log time of its messages
+    (from the message indexes; None when the file has none)."""
+
     topic: str
     schema: str
     message_encoding: str
     count: int
+    span_ns: int | None = None
+
+    def rate_hz(self, file_duration_ns: int) -> float:
+        """Messages per second: intervals over the channel's own span (a 10 Hz stream of 4 messages
+        is 10 Hz, not 4 / 0.3 s); the file's duration when the channel's span is unknown; 0 for
+        fewer than two messages or no span."""
+        span = file_duration_ns if self.span_ns is None else self.span_ns
+        if self.count < 2 or span <= 0:
+            return 0.0
+        return (self.count - 1) / (span / 1e9)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -213,6 +227,11 @@ class McapInfo:
         return (self.end_ns - self.start_ns) / 1e9
 
 
+def _span(reader: RecordingReader, topic: str) -> int | None:
+    times = indexed_log_times(reader._fh, reader.summary, topic)
+    return None if not times else max(times) - min(times)
+
+
 def info(path: str | os.PathLike[str]) -> McapInfo:
     """Summary of an MCAP file from its summary section (no message scan)."""
     path = Path(path)
@@ -229,7 +248,8 @@ def info(path: str | os.PathLike[str]) -> McapInfo:
             entry[1] += index.compressed_size
             entry[2] += index.uncompressed_size
         channels = [ChannelInfo(topic=ch.topic, schema=summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "",
-                                message_encoding=ch.message_encoding, count=stats.channel_message_counts.get(cid, 0))
+                                message_encoding=ch.message_encoding, count=stats.channel_message_counts.get(cid, 0),
+                                span_ns=_span(reader, ch.topic))
                     for cid, ch in sorted(summary.channels.items())]
         return McapInfo(path=path, size_bytes=path.stat().st_size, library=header.library, profile=header.profile,
                         start_ns=stats.message_start_time, end_ns=stats.message_end_time,

@@ -59,13 +59,13 @@ def info(file: Path = typer.Argument(..., exists=True, dir_okay=False, help="An 
     except FleetmineError as err:
         console.print(f"[red]error:[/red] {err}")
         raise typer.Exit(1) from err
-    duration = max(summary.duration_s, 1e-9)
     console.print(f"[bold]{summary.path}[/bold]  {summary.size_bytes / 1e6:.2f} MB  library: {summary.library}")
     console.print(f"start {format_iso_ns(summary.start_ns)}  end {format_iso_ns(summary.end_ns)}  "
                   f"duration {summary.duration_s:.3f} s  messages {summary.message_count}")
     table = Table("topic", "schema", "encoding", "messages", "Hz")
     for ch in summary.channels:
-        table.add_row(ch.topic, ch.schema, ch.message_encoding, str(ch.count), f"{ch.count / duration:.2f}")
+        table.add_row(ch.topic, ch.schema, ch.message_encoding, str(ch.count),
+                      f"{ch.rate_hz(summary.end_ns - summary.start_ns):.2f}")
     console.print(no_cut(table))
     chunks = Table("compression", "chunks", "compressed MB", "uncompressed MB")
     for name, (n, comp, raw) in sorted(summary.chunks.items()):

@@ -127,3 +127,34 @@ def test_reader_rejects_non_mcap(tmp_path: Path) -> None:
     path.write_bytes(b"\0" * 100)
     with pytest.raises(ContractError, match="not a readable MCAP"):
         RecordingReader(path)
+
+
+def test_info_rate_is_intervals_over_each_channels_own_span(tmp_path: Path) -> None:
+    """A 10 Hz stream of 4 messages is 10 Hz (3 intervals / 0.3 s), not 4 / 0.3 s = 13.33 Hz; a
+    2 Hz stream in the same file is 2 Hz although the file lasts longer than it."""
+    path = tmp_path / "rates.mcap"
+    with RecordingWriter(path, recording=INFO) as w:
+        for i in range(4):
+            w.write_image(_image(T0 + i * 100_000_000, (16, 32, 3)))
+        for i in range(3):
+            w.write_calibration("cam_left", CAL, T0 + 200_000_000 + i * 500_000_000)
+        w.write_location(latitude=49.0, longitude=8.4, altitude=100.0, log_time_ns=T0)
+    summary = info(path)
+    span = summary.end_ns - summary.start_ns
+    assert span == 1_200_000_000
+    rates = {ch.topic: ch.rate_hz(span) for ch in summary.channels}
+    assert rates["/cam_left/image"] == pytest.approx(3 / 0.3)
+    assert rates["/cam_left/calibration"] == pytest.approx(2 / 1.0)
+    assert rates["/gps"] == 0.0  # one message: no interval
+    out = CliRunner().invoke(app, ["info", str(path)])
+    assert out.exit_code == 0
+    row = next(line for line in out.output.splitlines() if "/cam_left/image" in line)
+    assert "10.00" in row and "13.33" not in row
+
+
+def test_info_rate_without_message_indexes_uses_the_file_span(tmp_path: Path) -> None:
+    from fleetmine.core.check import ChannelInfo
+
+    ch = ChannelInfo(topic="/a", schema="x", message_encoding="json", count=5)
+    assert ch.rate_hz(2_000_000_000) == pytest.approx(4 / 2.0)
+    assert ChannelInfo(topic="/a", schema="x", message_encoding="json", count=5, span_ns=0).rate_hz(10) == 0.0
