@@ -5,9 +5,13 @@ uncompressed chunks, raw pixel data and point clouds into zstd chunks of their o
 messages (calibration, tf, gps, annotations) into zstd chunks; chunks of different streams may
 overlap in time, which every MCAP reader handles. The file is written under a temporary name in
 the target directory and renamed only when complete; an exception (Ctrl-C included) removes it.
+``write_image_file`` puts an image file in without copying it in Python (``core.mcapchunks``,
+which also guards the private mcap fields this relies on).
 
 ``RecordingReader`` yields typed frames for a half-open time window and a subset of topics using
-the MCAP chunk index, so a window or topic subset does not decompress the whole file.
+the MCAP chunk index, so a window or topic subset does not decompress the whole file. Every
+sensor keeps its own log time; stereo and RGB-D frames are paired within a tolerance
+(``core.pairing``).
 """
 
 from __future__ import annotations
