@@ -91,6 +91,9 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
          egomotion: str | None = typer.Option(
              None, "--egomotion", help="Pose source: auto (/tf, else precise /gps, else visual odometry; the "
              "default), tf, gps, vo or none."),
+         pair_tolerance_ms: float | None = typer.Option(
+             None, "--pair-tolerance-ms", help="How far apart the two images of a stereo / RGB-D frame may be "
+             "(default: half the camera's frame period)."),
          overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing sidecar."),
          report: bool = typer.Option(True, "--report/--no-report", help="Write <recording>.report.html beside the "
                                      "outputs (fleetmine report)."),
@@ -103,7 +106,9 @@ def mine(recording: Path = typer.Argument(..., help="Unified MCAP recording (ste
         cfg = _config(config, proposals, weights, egomotion)
         with Progress(*columns, console=console) as bar:
             task = bar.add_task("frames", total=None)
+            tolerance = None if pair_tolerance_ms is None else round(pair_tolerance_ms * 1e6)
             result = mine_recording(recording, out or recording.parent, config=cfg, camera=camera, overwrite=overwrite,
+                                    pair_tolerance_ns=tolerance,
                                     progress=lambda done, total: bar.update(task, completed=done, total=total or None))
     except (FleetmineError, OSError) as err:
         raise _fail(err) from err

@@ -51,6 +51,7 @@ class SensorSetup:
     camera: str
     right: str | None = None
     egomotion: str = ""  # where the poses came from: "tf", "gps", "vo" or "none" (set once mining starts)
+    pair_tolerance_ns: int | None = None  # stereo / RGB-D pairing tolerance (None: half the frame period)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -182,12 +183,12 @@ def _frame_stream(reader: RecordingReader, setup: SensorSetup, fe_config: FrontE
         rig = reader.stereo_rig(setup.camera, setup.right or "")
         pose_source, egomotion = _pose_source(reader, rig.left.frame_id, fe_config)
         frontend = FrontEnd(fe_config, rig=rig, pose_source=pose_source)
-        frames: Iterable = reader.stereo_frames(setup.camera, setup.right or "")
+        frames: Iterable = reader.stereo_frames(setup.camera, setup.right or "", tolerance_ns=setup.pair_tolerance_ns)
     else:
         calibration = reader.calibration(setup.camera)
         pose_source, egomotion = _pose_source(reader, calibration.frame_id, fe_config)
         frontend = FrontEnd(fe_config, calibration=calibration, pose_source=pose_source)
-        frames = reader.rgbd_frames(setup.camera)
+        frames = reader.rgbd_frames(setup.camera, tolerance_ns=setup.pair_tolerance_ns)
     classes_out.extend(getattr(frontend.classifier, "classes", ()))
     egomotion_out.append(egomotion)
     stream = frontend.stream(frames)
@@ -267,10 +268,13 @@ def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording
 
 def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
                    config: MiningConfig | None = None, progress: ProgressCallback | None = None,
-                   camera: str | None = None, overwrite: bool = False, keep_proposals: bool = False) -> MiningResult:
+                   camera: str | None = None, overwrite: bool = False, keep_proposals: bool = False,
+                   pair_tolerance_ns: int | None = None) -> MiningResult:
     """Mine one unified MCAP recording into ``out_dir``: ``<recording>.tracks.mcap`` and the
     collection rows under ``out_dir/collection`` (partition ``recording=<file stem>``), and the
-    run's counts and timings in ``<recording>.mining.json`` (``fleetmine.mining.summary``)."""
+    run's counts and timings in ``<recording>.mining.json`` (``fleetmine.mining.summary``).
+    ``pair_tolerance_ns``: how far apart (ns) the two images of a stereo / RGB-D frame may be
+    (default: half the camera's frame period; ``RecordingReader.stereo_frames``)."""
     path = Path(mcap_path)
     if not path.is_file():
         raise FileNotFoundError(f"recording {str(path)!r} does not exist")
@@ -279,7 +283,7 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
 
     fe_config = FrontEndConfig.from_mapping(config.frontend)
     with RecordingReader(path) as reader:
-        setup = detect_sensors(reader, camera)
+        setup = dataclasses.replace(detect_sensors(reader, camera), pair_tolerance_ns=pair_tolerance_ns)
         image_topic = c.image_topic(setup.camera)
         total = reader.message_counts().get(image_topic, 0)
         timings: dict[str, float] = {}
