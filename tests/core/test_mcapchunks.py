@@ -362,6 +362,10 @@ def test_exactly_size_bytes_from_the_file_start_whatever_the_descriptor_position
         w.write_image_file(camera="cam_left", fd=fd, size=size, path=str(src), fmt="png", log_time_ns=1)
     with RecordingReader(out) as reader:
         assert [im.data for im in reader.images("cam_left")] == [data[:size]]
+        # nothing more was written than the chunk holds: the message index follows it where its index says
+        assert indexed_log_times(reader._fh, reader.summary, "/cam_left/image") == [1]
+    expected = ("PNG signature", "fleetmine.recording", "calibration")  # random bytes, a bare writer
+    assert [p.message for p in validate(out) if p.severity == "error" and not any(e in p.message for e in expected)] == []
     assert (len(calls) >= 2) == (path == "sendfile")
 
 
