@@ -237,3 +237,21 @@ def test_real_kitti_drive_ingests_with_each_cameras_own_time(real_data: Path, tm
         assert reader.log_times("/cam_right/image") == right  # not rewritten to the left camera's
         frames = list(reader.stereo_frames())
         assert [(f.log_time_ns, f.right.log_time_ns) for f in frames] == list(zip(left, right, strict=True))
+
+
+def test_a_window_pairs_its_edge_images_as_a_full_read_does(tmp_path: Path) -> None:
+    """The right camera fires 0.5 ms before the left (KITTI): a window that starts at a left image
+    still pairs it with its right image, which lies just outside; the right image just inside the
+    window's end belongs to a left image outside it and is neither yielded nor counted as lost."""
+    left: list[int | None] = [T0 + i * P for i in range(8)]
+    right: list[int | None] = [t - MS // 2 for t in left if t is not None]
+    right[4] = None  # one lost right image inside the window
+    path = tmp_path / "early_right.mcap"
+    _stereo(path, left, right)
+    with RecordingReader(path) as reader:
+        window = TimeWindow(start_ns=left[3], stop_ns=left[6])  # right images 5 and 6 inside, 3 just before
+        frames = list(reader.stereo_frames(window=window))
+        assert _values(frames) == [(3, 103), (5, 105)]
+        counts = reader.last_pairing
+        assert counts is not None and (counts.pairs, counts.unpaired_reference, counts.unpaired_partner) == (2, 1, 0)
+        assert _values(reader.stereo_frames()) == [(i, 100 + i) for i in range(8) if i != 4]
