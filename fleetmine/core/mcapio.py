@@ -36,7 +36,7 @@ from fleetmine.core.frames import Image, RGBDFrame, StereoFrame
 from fleetmine.core.geometry import Transform
 from fleetmine.core.mcapchunks import FileChunks, McapInternals, compressed_image_head
 from fleetmine.core.mcapindex import indexed_log_times
-from fleetmine.core.pairing import PairingCounts, TimePairer, default_tolerance_ns
+from fleetmine.core.pairing import PairingCounts, default_tolerance_ns, pair_in_window, widened
 from fleetmine.core.time import TimeWindow
 
 __all__ = ["McapMessage", "RecordingInfo", "RecordingReader", "RecordingWriter", "decode_image"]
@@ -483,36 +483,15 @@ class RecordingReader:
     def _pairs(self, topic_a: str, topic_b: str, window: TimeWindow | None,
                tolerance_ns: int | None) -> Iterator[tuple[Image, Image]]:
         """(image on topic_a in ``window``, nearest image on topic_b within the tolerance, which may lie
-        just outside the window); unpaired ones are left out and counted in ``last_pairing``.
-
-        Images up to the tolerance outside the window take part in the pairing, so that an image
-        near the window's edge pairs as it does in a full read; only pairs whose topic_a image lies
-        in the window are yielded and counted, and images outside it are never counted as unpaired.
-        """
+        just outside the window: ``core.pairing.pair_in_window``); unpaired ones are left out and
+        counted in ``last_pairing``."""
         window = window or TimeWindow()
         tol = self.pairing_tolerance_ns(topic_a, window) if tolerance_ns is None else int(tolerance_ns)
-        widened = TimeWindow(start_ns=None if window.start_ns is None else max(window.start_ns - tol, 0),
-                             stop_ns=None if window.stop_ns is None else window.stop_ns + tol)
-        pairer: TimePairer[tuple[McapMessage, bool]] = TimePairer(tolerance_ns=tol)  # (message, inside the window)
-        outside = {"ref": 0, "partner": 0, "ref paired": 0, "partner paired": 0}
-
-        def pairs(settled: list[tuple[tuple[McapMessage, bool], tuple[McapMessage, bool]]]) -> Iterator[tuple[Image, Image]]:
-            for (a, a_inside), (b, b_inside) in settled:
-                outside["partner paired"] += not b_inside
-                if not a_inside:
-                    outside["ref paired"] += 1
-                    continue
-                yield decode_image(a), decode_image(b)
-
-        for message in self.messages([topic_a, topic_b], widened):
-            reference, inside = message.topic == topic_a, message.log_time_ns in window
-            outside["ref" if reference else "partner"] += not inside
-            yield from pairs(pairer.push(message.log_time_ns, (message, inside), reference=reference))
-        yield from pairs(pairer.finish())
-        counts = pairer.counts
-        counts.pairs -= outside["ref paired"]
-        counts.unpaired_reference -= outside["ref"] - outside["ref paired"]
-        counts.unpaired_partner -= outside["partner"] - outside["partner paired"]
+        read = self.messages([topic_a, topic_b], widened(window, tol))
+        messages = ((m.log_time_ns, m.topic == topic_a, m) for m in read)
+        counts = PairingCounts()
+        for a, b in pair_in_window(messages, window, tol, counts):
+            yield decode_image(a), decode_image(b)
         self.last_pairing = counts
         if counts.unpaired_reference or counts.unpaired_partner:
             log.info("%r: %d %s and %d %s images had no partner within %.3f ms", str(self.path),

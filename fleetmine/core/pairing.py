@@ -16,15 +16,17 @@ the largest that can never pair an image with the neighbour of its true partner.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
 import numpy as np
 
 from fleetmine.core.errors import ContractError
+from fleetmine.core.time import TimeWindow
 
-__all__ = ["DEFAULT_FRAME_PERIOD_NS", "PairingCounts", "TimePairer", "default_tolerance_ns", "frame_period_ns"]
+__all__ = ["DEFAULT_FRAME_PERIOD_NS", "PairingCounts", "TimePairer", "default_tolerance_ns", "frame_period_ns",
+           "pair_in_window", "widened"]
 
 T = TypeVar("T")
 
@@ -132,3 +134,42 @@ class TimePairer(Generic[T]):
             if dt < best_dt:
                 best, best_dt = i, dt
         return best
+
+
+def widened(window: TimeWindow, tolerance_ns: int) -> TimeWindow:
+    """``window`` grown by ``tolerance_ns`` on each bounded side (never below 0): what to read so
+    that images at the window's edges find their partners."""
+    return TimeWindow(start_ns=None if window.start_ns is None else max(window.start_ns - tolerance_ns, 0),
+                      stop_ns=None if window.stop_ns is None else window.stop_ns + tolerance_ns)
+
+
+def pair_in_window(items: Iterable[tuple[int, bool, T]], window: TimeWindow, tolerance_ns: int,
+                   counts: PairingCounts) -> Iterator[tuple[T, T]]:
+    """Pairs of ``items`` ((log time, is reference, item) in log-time order, read from
+    ``widened(window, tolerance_ns)``) whose reference lies in ``window``.
+
+    Items outside the window take part in the pairing, so that the images at its edges pair as in
+    a full read; pairs with a reference outside are not yielded, and items outside the window are
+    never counted as unpaired. ``counts`` is filled in when the iteration ends.
+    """
+    pairer: TimePairer[tuple[T, bool]] = TimePairer(tolerance_ns=tolerance_ns)
+    outside = {"ref": 0, "partner": 0, "ref paired": 0, "partner paired": 0}
+
+    def inside_pairs(settled: list[tuple[tuple[T, bool], tuple[T, bool]]]) -> Iterator[tuple[T, T]]:
+        for (ref, ref_inside), (partner, partner_inside) in settled:
+            outside["partner paired"] += not partner_inside
+            if ref_inside:
+                yield ref, partner
+            else:
+                outside["ref paired"] += 1
+
+    for t_ns, reference, item in items:
+        inside = t_ns in window
+        outside["ref" if reference else "partner"] += not inside
+        yield from inside_pairs(pairer.push(t_ns, (item, inside), reference=reference))
+    yield from inside_pairs(pairer.finish())
+    done = pairer.counts
+    counts.pairs = done.pairs - outside["ref paired"]
+    counts.unpaired_reference = done.unpaired_reference - (outside["ref"] - outside["ref paired"])
+    counts.unpaired_partner = done.unpaired_partner - (outside["partner"] - outside["partner paired"])
+    counts.largest_offset_ns = done.largest_offset_ns

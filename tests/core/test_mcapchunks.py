@@ -12,15 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers_ts import decode_with_ts, node_available
-from mcap.reader import make_reader
 from ingest_builders import png_bytes, write_kitti
+from mcap.reader import make_reader
 
-from fleetmine.core.check import validate
+from fleetmine.core import mcapchunks
+from fleetmine.core.check import info, validate
 from fleetmine.core.errors import ContractError, IngestError
 from fleetmine.core.frames import Image
 from fleetmine.core.geometry import Transform
-from fleetmine.core import mcapchunks
-from fleetmine.core.check import info
 from fleetmine.core.mcapchunks import MAX_OPEN, McapInternals
 from fleetmine.core.mcapindex import indexed_log_times
 from fleetmine.core.mcapio import RecordingInfo, RecordingReader, RecordingWriter

@@ -15,9 +15,12 @@ from fleetmine.core.mcapindex import indexed_log_times
 from fleetmine.core.mcapio import RecordingInfo, RecordingReader, RecordingWriter
 from fleetmine.core.pairing import (
     DEFAULT_FRAME_PERIOD_NS,
+    PairingCounts,
     TimePairer,
     default_tolerance_ns,
     frame_period_ns,
+    pair_in_window,
+    widened,
 )
 from fleetmine.core.time import TimeWindow, parse_iso_ns
 
@@ -92,6 +95,18 @@ def test_out_of_order_items_and_negative_tolerance_are_refused() -> None:
         pairer.push(9, "b", reference=False)
     with pytest.raises(ContractError, match=">= 0"):
         TimePairer(tolerance_ns=-1)
+
+
+def test_widened_window_and_pairs_at_its_edges() -> None:
+    assert widened(TimeWindow(start_ns=100, stop_ns=200), 30) == TimeWindow(start_ns=70, stop_ns=230)
+    assert widened(TimeWindow(start_ns=10, stop_ns=None), 30) == TimeWindow(start_ns=0, stop_ns=None)
+    assert widened(TimeWindow(), 30) == TimeWindow()
+    # references L at 100, 200, 300; partners r 5 before each; the window [100, 300) holds L100, L200
+    items = sorted([(t, True, f"L{t}") for t in (100, 200, 300)] + [(t - 5, False, f"r{t}") for t in (100, 200, 300)])
+    counts = PairingCounts()
+    assert list(pair_in_window(items, TimeWindow(start_ns=100, stop_ns=300), 40, counts)) == [
+        ("L100", "r100"), ("L200", "r200")]
+    assert (counts.pairs, counts.unpaired_reference, counts.unpaired_partner, counts.largest_offset_ns) == (2, 0, 0, 5)
 
 
 def test_frame_period_is_the_median_interval() -> None:
