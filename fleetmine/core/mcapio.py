@@ -5,14 +5,19 @@ uncompressed chunks, raw pixel data and point clouds into zstd chunks of their o
 messages (calibration, tf, gps, annotations) into zstd chunks; chunks of different streams may
 overlap in time, which every MCAP reader handles. The file is written under a temporary name in
 the target directory and renamed only when complete; an exception (Ctrl-C included) removes it.
+``write_image_file`` puts an image file in without copying it in Python (``core.mcapchunks``,
+which also guards the private mcap fields this relies on).
 
 ``RecordingReader`` yields typed frames for a half-open time window and a subset of topics using
-the MCAP chunk index, so a window or topic subset does not decompress the whole file.
+the MCAP chunk index, so a window or topic subset does not decompress the whole file. Every
+sensor keeps its own log time; stereo and RGB-D frames are paired within a tolerance
+(``core.pairing``).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping
@@ -29,9 +34,14 @@ from fleetmine.core.camera import CameraCalibration, StereoRig
 from fleetmine.core.errors import ContractError
 from fleetmine.core.frames import Image, RGBDFrame, StereoFrame
 from fleetmine.core.geometry import Transform
+from fleetmine.core.mcapchunks import FileChunks, McapInternals, compressed_image_head
+from fleetmine.core.mcapindex import indexed_log_times
+from fleetmine.core.pairing import PairingCounts, default_tolerance_ns, pair_in_window, widened
 from fleetmine.core.time import TimeWindow
 
 __all__ = ["McapMessage", "RecordingInfo", "RecordingReader", "RecordingWriter", "decode_image"]
+
+log = logging.getLogger(__name__)
 
 _MIB = 1024 * 1024
 
@@ -87,6 +97,12 @@ class RecordingWriter:
         self._tmp = self.path.with_name(f".{self.path.name}.partial-{os.getpid()}")
         self._fh: BinaryIO = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
         self._writer = Writer(self._fh, chunk_size=1 << 40, compression=CompressionType.ZSTD)
+        try:
+            self._internals = McapInternals(self._writer)
+        except ContractError:
+            self._fh.close()
+            self._tmp.unlink(missing_ok=True)
+            raise
         self._compression_types = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
         self._writer.start(profile=profile, library=f"fleetmine {__version__}")
         self._schemas: dict[str, int] = {}
@@ -98,6 +114,7 @@ class RecordingWriter:
             "raw": _Stream("zstd", chunk_size, []),
         }
         self._closed = False
+        self._files: FileChunks | None = None  # image files passed through (write_image_file), made on first use
         self.message_counts: dict[str, int] = defaultdict(int)
         self.bytes_written_payload = 0
         if recording is not None:
@@ -117,6 +134,12 @@ class RecordingWriter:
         """Flush all streams, write the summary, and rename the file to its final name."""
         if self._closed:
             return self.path
+        if self._files is not None:
+            try:
+                self._files.close()
+            except BaseException:
+                self.abort()
+                raise
         for name in self._streams:
             self._flush_stream(name)
         self._writer.finish()
@@ -132,6 +155,13 @@ class RecordingWriter:
         if self._closed:
             return
         self._closed = True
+        try:
+            if self._files is not None:
+                self._files.abort()
+        finally:
+            self._close_and_unlink()
+
+    def _close_and_unlink(self) -> None:
         try:
             self._fh.close()
         finally:
@@ -177,8 +207,9 @@ class RecordingWriter:
         s = self._streams[name]
         if not s.pending:
             return
+        self._wait_files()
         # mcap's Writer has one compression setting; switch it per stream before the chunk closes.
-        self._writer._Writer__compression = self._compression_types[s.compression]  # type: ignore[attr-defined]
+        self._internals.set_compression(self._compression_types[s.compression])
         for cid, log_time, data, publish_time in s.pending:
             self._writer.add_message(cid, log_time, data, publish_time)
         self._writer.flush()
@@ -258,11 +289,41 @@ class RecordingWriter:
             msg.fields.append(PackedElementField(name=name, offset=4 * i, type=PackedElementField.FLOAT32))
         self.write_protobuf(c.LIDAR, msg, log_time_ns, stream="raw")
 
+    def write_image_file(self, *, camera: str, fd: int, size: int, path: str, fmt: str, log_time_ns: int,
+                         publish_time_ns: int | None = None) -> None:
+        """Queue ``size`` bytes of the open file ``fd`` (``path``, for messages) as a CompressedImage
+        (``format`` = ``fmt``) on ``/<camera>/image``, without copying them in Python: the same
+        message ``write_image`` writes for those bytes. The writer takes over ``fd`` and closes it
+        once the bytes are written (or on error)."""
+        topic = c.image_topic(camera)
+        try:
+            if self._closed:
+                raise ContractError(f"writer for {str(self.path)!r} is closed")
+            cid = self._channel(topic, "foxglove.CompressedImage", "protobuf")
+            if self._files is None:
+                self._files = FileChunks(self._fh, self._internals, self._streams["image"].flush_bytes)
+        except BaseException:
+            os.close(fd)
+            raise
+        publish = log_time_ns if publish_time_ns is None else publish_time_ns
+        head, message_bytes = compressed_image_head(cid, frame_id=camera, fmt=fmt, log_time_ns=log_time_ns,
+                                                    publish_time_ns=publish, size=size)
+        self.message_counts[topic] += 1
+        self.bytes_written_payload += message_bytes
+        self._files.add(channel_id=cid, log_time_ns=log_time_ns, head=head, fd=fd, size=size, path=path)
+
+    def _wait_files(self) -> None:
+        """Anything else that writes to the file first waits for the image chunk in flight."""
+        if self._files is not None:
+            self._files.wait()
+
     def add_attachment(self, name: str, data: bytes, *, media_type: str = "text/plain", log_time_ns: int = 0) -> None:
+        self._wait_files()
         self._writer.add_attachment(create_time=log_time_ns, log_time=log_time_ns, name=name,
                                     media_type=media_type, data=data)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._wait_files()
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
 
@@ -320,6 +381,7 @@ class RecordingReader:
         except (McapError, ValueError, EOFError, OSError, KeyError) as err:
             self._fh.close()
             raise ContractError(f"{str(self.path)!r} is not a readable MCAP file: {err}") from err
+        self.last_pairing: PairingCounts | None = None  # what the last stereo/RGB-D frame stream paired
 
     def __enter__(self) -> RecordingReader:
         return self
@@ -404,31 +466,51 @@ class RecordingReader:
     def stereo_rig(self, left: str = "cam_left", right: str = "cam_right") -> StereoRig:
         return StereoRig(left=self.calibration(left), right=self.calibration(right))
 
-    def _pairs(self, topic_a: str, topic_b: str, window: TimeWindow | None) -> Iterator[tuple[Image, Image]]:
-        """(image on topic_a, image on topic_b) with equal log time; unpaired images are skipped."""
-        pending: dict[str, dict[int, Image]] = {topic_a: {}, topic_b: {}}
-        for message in self.messages([topic_a, topic_b], window):
-            image = decode_image(message)
-            other = topic_b if message.topic == topic_a else topic_a
-            mate = pending[other].pop(image.log_time_ns, None)
-            if mate is None:
-                pending[message.topic][image.log_time_ns] = image
-                for t in [t for t in pending[other] if t < image.log_time_ns]:
-                    del pending[other][t]  # older unpaired images never pair: drop them
-                continue
-            yield (image, mate) if message.topic == topic_a else (mate, image)
+    # -- per-topic times and paired frames ----------------------------------------------------
+    def log_times(self, topic: str, window: TimeWindow | None = None) -> list[int]:
+        """The sorted log times (ns) of ``topic`` in ``window``, from the message indexes when the
+        file has them (no message data is read), else by reading the topic's messages."""
+        window = window or TimeWindow()
+        indexed = indexed_log_times(self._fh, self._summary, topic)
+        times = indexed if indexed is not None else [m.log_time_ns for m in self.messages([topic])]
+        return sorted(t for t in times if t in window)
 
-    def stereo_frames(self, left: str = "cam_left", right: str = "cam_right",
-                      window: TimeWindow | None = None) -> Iterator[StereoFrame]:
-        """Stereo pairs: left and right images of equal log time."""
+    def pairing_tolerance_ns(self, topic: str, window: TimeWindow | None = None) -> int:
+        """The default pairing tolerance for frames whose reference images are on ``topic``: half
+        its frame period (median interval of its log times in ``window``)."""
+        return default_tolerance_ns(self.log_times(topic, window))
+
+    def _pairs(self, topic_a: str, topic_b: str, window: TimeWindow | None,
+               tolerance_ns: int | None) -> Iterator[tuple[Image, Image]]:
+        """(image on topic_a in ``window``, nearest image on topic_b within the tolerance, which may lie
+        just outside the window: ``core.pairing.pair_in_window``); unpaired ones are left out and
+        counted in ``last_pairing``."""
+        window = window or TimeWindow()
+        tol = self.pairing_tolerance_ns(topic_a, window) if tolerance_ns is None else int(tolerance_ns)
+        read = self.messages([topic_a, topic_b], widened(window, tol))
+        messages = ((m.log_time_ns, m.topic == topic_a, m) for m in read)
+        counts = PairingCounts()
+        for a, b in pair_in_window(messages, window, tol, counts):
+            yield decode_image(a), decode_image(b)
+        self.last_pairing = counts
+        if counts.unpaired_reference or counts.unpaired_partner:
+            log.info("%r: %d %s and %d %s images had no partner within %.3f ms", str(self.path),
+                     counts.unpaired_reference, topic_a, counts.unpaired_partner, topic_b, tol / 1e6)
+
+    def stereo_frames(self, left: str = "cam_left", right: str = "cam_right", window: TimeWindow | None = None,
+                      *, tolerance_ns: int | None = None) -> Iterator[StereoFrame]:
+        """Stereo pairs: each left image with the nearest right image within ``tolerance_ns``
+        (default: half the left camera's frame period). The frame's time is the left image's."""
         rig = self.stereo_rig(left, right)
-        for l_img, r_img in self._pairs(c.image_topic(left), c.image_topic(right), window):
+        for l_img, r_img in self._pairs(c.image_topic(left), c.image_topic(right), window, tolerance_ns):
             yield StereoFrame(log_time_ns=l_img.log_time_ns, left=l_img, right=r_img, rig=rig)
 
-    def rgbd_frames(self, camera: str, window: TimeWindow | None = None) -> Iterator[RGBDFrame]:
-        """Colour images paired with the depth image of equal log time."""
+    def rgbd_frames(self, camera: str, window: TimeWindow | None = None, *,
+                    tolerance_ns: int | None = None) -> Iterator[RGBDFrame]:
+        """Colour images, each with the nearest depth image within ``tolerance_ns`` (default: half
+        the colour stream's frame period). The frame's time is the colour image's."""
         calibration = self.calibration(camera)
-        for color, depth in self._pairs(c.image_topic(camera), c.depth_topic(camera), window):
+        for color, depth in self._pairs(c.image_topic(camera), c.depth_topic(camera), window, tolerance_ns):
             yield RGBDFrame(log_time_ns=color.log_time_ns, color=color, depth=depth, calibration=calibration)
 
     def transforms(self, window: TimeWindow | None = None, *, static: bool = False) -> Iterator[Transform]:
