@@ -1,7 +1,7 @@
 """Known / unknown classification of observations: a ``Classifier`` registry (``CLASSIFIERS``).
 
 * ``crop_cnn`` (default): a small CNN on 64x64 crops, trained by the project on labelled crops of
-  the synthetic world (``python -m fleetmine.mining.train_classifier``); its weights ship with
+  the synthetic world (``tools/train_classifier.py``); its weights ship with
   the package (``fleetmine/mining/weights/crop_cnn.pt``).
 * ``fasterrcnn``: a torchvision Faster R-CNN checkpoint with COCO categories (local file), whose
   detections are matched to observation boxes (``fleetmine.mining.classify_detector``).
