@@ -16,9 +16,9 @@ import numpy.typing as npt
 
 from fleetmine.core.camera import CameraCalibration
 from fleetmine.core.errors import ContractError, MiningError
-from fleetmine.core.frames import RGBDFrame, StereoFrame
+from fleetmine.core.frames import Image, RGBDFrame, StereoFrame
 
-__all__ = ["DepthConfig", "StereoDepth", "depth_from_rgbd", "point_cloud", "to_grey"]
+__all__ = ["BAYER_TO_RGB", "DepthConfig", "StereoDepth", "decode_pixels", "depth_from_rgbd", "point_cloud", "to_grey"]
 
 FloatImage = npt.NDArray[np.float32]
 
@@ -75,6 +75,27 @@ def to_grey(pixels: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
     if pixels.ndim == 2:
         return pixels
     return cv2.cvtColor(np.ascontiguousarray(pixels), cv2.COLOR_RGB2GRAY)
+
+
+# Bayer encodings (ROS / foxglove names: the colour of the top-left 2x2 cell, row by row) -> OpenCV's
+# demosaicing code of that pattern. RobotCar's Bumblebee XB3 writes GBRG (row 0: G B, row 1: R G).
+BAYER_TO_RGB: dict[str, int] = {
+    "bayer_gbrg8": cv2.COLOR_BayerGBRG2RGB, "bayer_rggb8": cv2.COLOR_BayerRGGB2RGB,
+    "bayer_bggr8": cv2.COLOR_BayerBGGR2RGB, "bayer_grbg8": cv2.COLOR_BayerGRBG2RGB,
+}
+
+
+def decode_pixels(image: Image) -> npt.NDArray:
+    """The pixels mining works on: ``Image.to_array``, with Bayer mosaics demosaiced to RGB.
+
+    ``to_array`` returns a ``bayer_*`` image as its raw (H, W) mosaic; read as grey, the mosaic's
+    2x2 colour pattern is a fine texture that SGBM matches and the classifier sees instead of the
+    scene. Raises ContractError when the bytes do not decode."""
+    pixels = image.to_array()
+    code = BAYER_TO_RGB.get(image.encoding)
+    if code is None:
+        return pixels
+    return cv2.cvtColor(np.ascontiguousarray(pixels), code)
 
 
 class StereoDepth:
@@ -166,7 +187,7 @@ class StereoDepth:
     def compute(self, frame: StereoFrame) -> tuple[FloatImage, FloatImage]:
         """(depth_m, disparity) of a stereo frame, both float32 (H, W), NaN invalid."""
         try:
-            left, right = frame.left.to_array(), frame.right.to_array()
+            left, right = decode_pixels(frame.left), decode_pixels(frame.right)
         except ContractError as err:
             raise MiningError(f"the stereo frame at {frame.log_time_ns} ns does not decode: {err}") from err
         disp = self.disparity(left, right, focal_baseline=frame.rig.focal_baseline)

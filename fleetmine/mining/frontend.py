@@ -24,7 +24,7 @@ from fleetmine.core.camera import CameraCalibration, StereoRig
 from fleetmine.core.errors import ContractError, MiningError
 from fleetmine.core.frames import RGBDFrame, StereoFrame
 from fleetmine.mining.classify import DEFAULT_WEIGHTS, UniformClassifier, make_classifier
-from fleetmine.mining.depth import DepthConfig, StereoDepth, depth_from_rgbd, point_cloud, to_grey
+from fleetmine.mining.depth import DepthConfig, StereoDepth, decode_pixels, depth_from_rgbd, point_cloud, to_grey
 from fleetmine.mining.egomotion import OdometryConfig, PoseSource, VisualOdometry
 from fleetmine.mining.ground import GroundConfig, GroundEstimator, vdisparity_pitch_height
 from fleetmine.mining.observations import GeometryFilter
@@ -308,7 +308,7 @@ class FrontEnd:
             rig = self.rig or frame.rig
             with self._timed("decode"):
                 try:
-                    left, right = frame.left.to_array(), frame.right.to_array()
+                    left, right = decode_pixels(frame.left), decode_pixels(frame.right)
                 except ContractError as err:
                     raise MiningError(f"the stereo frame at {frame.log_time_ns} ns does not decode: {err}") from err
             with self._timed("depth"):
@@ -319,7 +319,7 @@ class FrontEnd:
         if isinstance(frame, RGBDFrame):
             with self._timed("decode"):
                 try:
-                    image = frame.color.to_array()
+                    image = decode_pixels(frame.color)
                 except ContractError as err:
                     raise MiningError(f"the colour image at {frame.log_time_ns} ns does not decode: {err}") from err
             with self._timed("depth"):
