@@ -42,9 +42,13 @@ def draw_depth(data) -> np.ndarray:
     return _label(vis, "SGBM depth (1/z; black: none)")
 
 
-def draw_ground(data, heights: np.ndarray | None = None) -> np.ndarray:
-    """Green: ground (height < 0.1 m), red: object band 0.1-6 m, blue: above, grey: no depth."""
-    h = heights if heights is not None else data.points.reshape(-1, 3) @ data.ground.normal + data.ground.offset
+def draw_ground(data) -> np.ndarray:
+    """Green: ground (height < 0.1 m), red: object band 0.1-6 m, blue: above (height above the
+    local ground when the frame has a ground map, else above the plane)."""
+    if data.ground_map is not None:
+        h = data.ground_map.heights(data.points)
+    else:
+        h = data.points.reshape(-1, 3) @ data.ground.normal + data.ground.offset
     h = h.reshape(data.depth.shape)
     out = (0.5 * data.image).astype(np.uint8)
     colour = np.zeros_like(out)
@@ -55,7 +59,8 @@ def draw_ground(data, heights: np.ndarray | None = None) -> np.ndarray:
     valid = np.isfinite(h)
     out[valid] = (0.45 * data.image[valid] + 0.55 * colour[valid]).astype(np.uint8)
     g = data.ground
-    return _label(out, f"ground: green < 0.1 m, red 0.1-6 m (plane: camera {g.offset:.2f} m up)")
+    kind = "local ground map" if data.ground_map is not None else "plane only"
+    return _label(out, f"{kind}: green < 0.1 m, red 0.1-6 m above it (plane: camera {g.offset:.2f} m up)")
 
 
 def draw_boxes(image: np.ndarray, boxes, labels, title: str) -> np.ndarray:
@@ -78,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=Path, default=None)
     parser.add_argument("--picture", type=Path, default=None, help="also write the tracks picture of --picture-frame")
     parser.add_argument("--picture-frame", type=int, default=15)
+    parser.add_argument("--no-mine", action="store_true", help="front end only (no tracks panel)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     frames = odometry_frames(REAL)
@@ -85,10 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     mcap.unlink(missing_ok=True)
     write_recording(mcap, frames, source=str(REAL / "kitti_odometry_color_seq02_20f"))
     config = load_config(args.config)
-    start = time.perf_counter()
-    result = mine_recording(mcap, args.out / "mined", config=config, overwrite=True)
-    print(f"mined {len(frames)} frames in {time.perf_counter() - start:.1f} s: {result.statistics}")
-    predictions, known = load_predictions(result.sidecar)
+    predictions, known = None, {}
+    if not args.no_mine:
+        start = time.perf_counter()
+        result = mine_recording(mcap, args.out / "mined", config=config, overwrite=True)
+        print(f"mined {len(frames)} frames in {time.perf_counter() - start:.1f} s: {result.statistics}")
+        predictions, known = load_predictions(result.sidecar)
     front = FrontEnd(FrontEndConfig.from_mapping(config.frontend), rig=frames[0].rig)
     wanted = {int(v) for v in args.frames.split(",") if v}
     if args.picture is not None:
@@ -97,16 +105,19 @@ def main(argv: list[str] | None = None) -> int:
         if data.index not in wanted:
             continue
         top = sorted(observations, key=lambda o: -o.score)[:args.top]
-        tracks = predictions[data.index]
-        track_labels = [f"#{i} {'known' if known.get(int(i)) else 'unknown'}" for i in tracks.ids]
         proposals = draw_boxes(data.image, [o.box for o in top], [f"{o.position[2]:.0f}m" for o in top],
                                f"top {len(top)} of {len(observations)} proposals (label: depth)")
-        tracked = draw_boxes(data.image, tracks.boxes, track_labels, f"mined tracks: {len(tracks.ids)}")
-        panel = np.vstack([draw_depth(data), draw_ground(data), proposals, tracked])
+        panels = [draw_depth(data), draw_ground(data), proposals]
+        if predictions is not None:
+            tracks = predictions[data.index]
+            track_labels = [f"#{i} {'known' if known.get(int(i)) else 'unknown'}" for i in tracks.ids]
+            tracked = draw_boxes(data.image, tracks.boxes, track_labels, f"mined tracks: {len(tracks.ids)}")
+            panels.append(tracked)
+        panel = np.vstack(panels)
         path = args.out / f"frame_{data.index:02d}.png"
         cv2.imwrite(str(path), panel[..., ::-1])
         print(f"wrote {path}")
-        if args.picture is not None and data.index == args.picture_frame:
+        if args.picture is not None and predictions is not None and data.index == args.picture_frame:
             args.picture.parent.mkdir(parents=True, exist_ok=True)
             small = cv2.resize(tracked, (tracked.shape[1] * 3 // 4, tracked.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
             cv2.imwrite(str(args.picture), small[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])

@@ -26,7 +26,7 @@ from fleetmine.core.frames import RGBDFrame, StereoFrame
 from fleetmine.mining.classify import DEFAULT_WEIGHTS, UniformClassifier, make_classifier
 from fleetmine.mining.depth import DepthConfig, StereoDepth, decode_pixels, depth_from_rgbd, point_cloud, to_grey
 from fleetmine.mining.egomotion import OdometryConfig, PoseSource, VisualOdometry
-from fleetmine.mining.ground import GroundConfig, GroundEstimator, vdisparity_pitch_height
+from fleetmine.mining.ground import GroundConfig, GroundEstimator, local_ground_map, vdisparity_pitch_height
 from fleetmine.mining.observations import GeometryFilter
 from fleetmine.mining.proposals import ProposalConfig, make_proposal_generator, options_into
 from fleetmine.mining.types import Classifier, FrameData, Observation, ProposalGenerator
@@ -354,12 +354,14 @@ class FrontEnd:
         with self._timed("ground"):
             points = point_cloud(depth, calibration)
             plane = self.ground.update(points, reference_height_m=reference_height)
+            ground_map = (local_ground_map(points, plane, self.config.ground)  # stereo streets; indoor floors are flat
+                          if plane is not None and baseline > 0 and self.config.ground.local_ground else None)
         with self._timed("egomotion"):
             pose = self._pose(frame.log_time_ns, image, depth, calibration)
         return FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,
                          image=image, depth=depth, points=points, ground=plane, pose=pose,
                          disparity_sigma_px=self.config.disparity_sigma_px if baseline > 0 else 0.0,
-                         baseline=baseline)
+                         baseline=baseline, ground_map=ground_map)
 
     def observe(self, data: FrameData) -> list[Observation]:
         """Proposals of a prepared frame with their class posteriors (<= max proposals)."""

@@ -68,6 +68,11 @@ class GeometryFilter:
     min_top_m: float = 0.3      # the highest point must reach this far above ground (CAMOT: 0.5)
     max_bottom_m: float = 2.0   # the lowest point must be this close to the ground
     min_points: int = 10
+    # fleetmine: proposals taller than tall_top_m (98 % height quantile) AND wider than wide_lateral_m (2-98 %
+    # lateral extent) are dropped: tree crowns and rows of trees, facades; no street object of interest is both
+    # (buses 3.3 m, trucks <= 3.7 m tall; poles and signs are thin). 0 = off.
+    tall_top_m: float = 4.0
+    wide_lateral_m: float = 3.0
 
 
 class ObservationBuilder:
@@ -110,15 +115,20 @@ class ObservationBuilder:
         frac = np.linspace(0.0, 1.0, STAT_POINTS)
         sample = np.stack([pixel_sets[i][np.round(frac * (sizes[i] - 1)).astype(np.int64)] for i in keep])
         pts = flat_points[sample].astype(np.float64)                       # (P, K, 3)
-        heights = pts @ ground.normal + ground.offset                        # (P, K)
+        if frame.ground_map is not None:  # above the local ground (verges, track beds, slopes)
+            heights = frame.ground_map.heights(pts.reshape(-1, 3)).reshape(pts.shape[:2]).astype(np.float64)
+        else:
+            heights = pts @ ground.normal + ground.offset                    # (P, K)
         stacked = np.concatenate([pts, heights[..., None]], axis=2)
         lo, mid, hi = np.quantile(stacked, [0.02, 0.5, 0.98], axis=1)      # (P, 4) each
         positions = mid[:, :3]
         feet = ground.project(positions)
-        centre_h = ground.distance(positions)
+        centre_h = mid[:, 3]
         ok = ((centre_h > g.min_height_m) & (centre_h < g.max_height_m) & (np.abs(feet[:, 0]) < g.max_lateral_m)
               & (feet[:, 2] > 0) & (feet[:, 2] < g.max_depth_m) & (hi[:, 3] >= g.min_top_m) & (lo[:, 3] <= g.max_bottom_m)
               & np.isfinite(positions).all(axis=1))
+        if g.tall_top_m > 0:
+            ok &= ~((hi[:, 3] > g.tall_top_m) & (hi[:, 0] - lo[:, 0] > g.wide_lateral_m))
         chosen = np.flatnonzero(ok)[:limit] if limit is not None else np.flatnonzero(ok)
         covs = self.covariances(frame, positions[chosen])
         out: list[Observation] = []

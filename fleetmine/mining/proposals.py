@@ -39,10 +39,11 @@ import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
 from fleetmine.core.geometry import box_iou_matrix
+from fleetmine.mining.ground import ground_axes
 from fleetmine.mining.observations import GeometryFilter, ObservationBuilder
-from fleetmine.mining.types import FrameData, GroundPlane, Observation, ProposalGenerator
+from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
-__all__ = ["PROPOSAL_GENERATORS", "GroundGridProposals", "ProposalConfig", "make_proposal_generator",
+__all__ = ["PROPOSAL_GENERATORS", "GroundGridProposals", "ProposalConfig", "ground_axes", "make_proposal_generator",
            "options_into"]
 
 log = logging.getLogger(__name__)
@@ -105,14 +106,6 @@ def options_into(cls: type, options: Mapping[str, Any], what: str) -> Any:
     return cls(**values)
 
 
-def ground_axes(ground: GroundPlane) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Unit lateral and forward axes in the ground plane (close to camera x and z)."""
-    n = ground.normal
-    fwd = np.array([0.0, 0.0, 1.0]) - n[2] * n
-    fwd /= np.linalg.norm(fwd)
-    return np.cross(fwd, n), fwd
-
-
 @dataclass(frozen=True, kw_only=True, eq=False)
 class _Grid:
     """Points of one frame binned into BEV cells; pixels sorted by cell."""
@@ -161,14 +154,20 @@ class GroundGridProposals:
         else:
             pts = frame.points[::c.stride, ::c.stride].reshape(-1, 3)
             flat_px = (np.arange(0, h, c.stride)[:, None] * w + np.arange(0, w, c.stride)[None, :]).reshape(-1)
+        lateral_axis, forward_axis = ground_axes(ground)
+        terrain = frame.ground_map
+        lo, hi = c.height_band if frame.baseline > 0 else c.indoor_height_band
         with np.errstate(invalid="ignore"):
             height = pts @ ground.normal.astype(np.float32) + np.float32(ground.offset)
-            lo, hi = c.height_band if frame.baseline > 0 else c.indoor_height_band
-            keep = (height > lo) & (height < hi)
+            rise = float(terrain.offset.max(initial=0.0)) if terrain is not None else 0.0
+            keep = (height > lo) & (height < hi + rise)  # the map only raises the ground (offsets >= 0)
         pts, flat_px, height = pts[keep], flat_px[keep], height[keep]
-        lateral_axis, forward_axis = ground_axes(ground)
         lat = pts @ lateral_axis.astype(np.float32)
         fwd = pts @ forward_axis.astype(np.float32)
+        if terrain is not None:  # height above the local ground (verges, track beds, slopes)
+            height -= terrain.lookup(lat, fwd)
+            keep = (height > lo) & (height < hi)
+            pts, flat_px, height, lat, fwd = pts[keep], flat_px[keep], height[keep], lat[keep], fwd[keep]
         n_rows, n_cols = int(round(c.depth_range_m / c.cell_m)), int(round(c.lateral_range_m / c.cell_m))
         col = np.floor((lat + c.lateral_range_m / 2) / c.cell_m).astype(np.int64)
         row = np.floor(fwd / c.cell_m).astype(np.int64)

@@ -11,12 +11,15 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.camera import CameraCalibration
+
+if TYPE_CHECKING:
+    from fleetmine.mining.ground import GroundMap
 
 __all__ = [
     "Classifier",
@@ -119,6 +122,8 @@ class FrameData:
         pose: (4, 4) camera -> world transform (world = first frame's camera), identity if unknown.
         disparity_sigma_px: disparity noise used for stereo covariances (0 for sensor depth).
         baseline: stereo baseline in metres (0 for sensor depth).
+        ground_map: the terrain's height over ``ground`` on a bird's-eye grid (non-planar streets),
+            or None (heights above ground are then measured from the plane).
     """
 
     index: int
@@ -132,6 +137,7 @@ class FrameData:
     pose: FloatArray = field(default_factory=lambda: np.eye(4))
     disparity_sigma_px: float = 0.5
     baseline: float = 0.0
+    ground_map: GroundMap | None = None
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
