@@ -354,8 +354,12 @@ class FrontEnd:
         with self._timed("ground"):
             points = point_cloud(depth, calibration)
             plane = self.ground.update(points, reference_height_m=reference_height)
-            ground_map = (local_ground_map(points, plane, self.config.ground)  # stereo streets; indoor floors are flat
-                          if plane is not None and baseline > 0 and self.config.ground.local_ground else None)
+            ground_map = None
+            if plane is not None and baseline > 0 and self.config.ground.local_ground:  # indoor floors are flat
+                # terrain is seen below the horizon: from 0.05 fy above the principal row (2.5 m high terrain
+                # from 24 m on, 2 m from 10 m) down; the rows above hold walls, trees and sky
+                first_row = max(0, int(calibration.cy - 0.05 * calibration.fy))
+                ground_map = local_ground_map(points, plane, self.config.ground, first_row=first_row)
         with self._timed("egomotion"):
             pose = self._pose(frame.log_time_ns, image, depth, calibration)
         return FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,

@@ -213,12 +213,14 @@ class GroundMap:
         return height - self.lookup(pts @ lateral_axis.astype(np.float32), pts @ forward_axis.astype(np.float32))
 
 
-def local_ground_map(points: npt.NDArray[np.float32], plane: GroundPlane, config: GroundConfig) -> GroundMap:
-    """The ``GroundMap`` of one frame's (H, W, 3) cloud over its fitted ``plane`` (module docstring)."""
+def local_ground_map(points: npt.NDArray[np.float32], plane: GroundPlane, config: GroundConfig, *,
+                     first_row: int = 0) -> GroundMap:
+    """The ``GroundMap`` of one frame's (H, W, 3) cloud over its fitted ``plane`` (module docstring),
+    from the image rows ``first_row`` and below (the front end starts a little above the horizon)."""
     import cv2
 
     c = config
-    sub = points[::c.local_stride, ::c.local_stride].reshape(-1, 3)
+    sub = points[first_row::c.local_stride, ::c.local_stride].reshape(-1, 3)
     lateral_axis, forward_axis = ground_axes(plane)
     cell_lat, cell_fwd = c.local_cell_m
     width, depth = c.local_range_m
