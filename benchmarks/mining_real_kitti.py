@@ -75,6 +75,17 @@ def draw_boxes(image: np.ndarray, boxes, labels, title: str) -> np.ndarray:
     return _label(out, title)
 
 
+def write_picture(path: Path, rgb: np.ndarray) -> None:
+    """A small PNG (< 300 KB): 3/4 size, a 128-colour palette; written to a temp name, then renamed."""
+    from PIL import Image
+
+    small = cv2.resize(rgb, (rgb.shape[1] * 3 // 4, rgb.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    Image.fromarray(small).quantize(colors=128, method=Image.Quantize.MEDIANCUT).save(tmp, format="PNG", optimize=True)
+    tmp.replace(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("/tmp/real_kitti"))
@@ -118,9 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         cv2.imwrite(str(path), panel[..., ::-1])
         print(f"wrote {path}")
         if args.picture is not None and predictions is not None and data.index == args.picture_frame:
-            args.picture.parent.mkdir(parents=True, exist_ok=True)
-            small = cv2.resize(tracked, (tracked.shape[1] * 3 // 4, tracked.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
-            cv2.imwrite(str(args.picture), small[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
+            write_picture(args.picture, tracked)
             print(f"wrote {args.picture} ({args.picture.stat().st_size // 1024} KB)")
     return 0
 
