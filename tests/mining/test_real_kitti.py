@@ -13,11 +13,10 @@ Measured 2026-12-16 (README Mining, "Real KITTI"); each floor is the measured va
 
 from __future__ import annotations
 
-from dataclasses import replace
-from pathlib import Path
-
 import importlib.util
 import sys
+from dataclasses import replace
+from pathlib import Path
 
 import cv2
 import numpy as np
