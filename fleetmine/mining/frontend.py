@@ -24,9 +24,9 @@ from fleetmine.core.camera import CameraCalibration, StereoRig
 from fleetmine.core.errors import ContractError, MiningError
 from fleetmine.core.frames import RGBDFrame, StereoFrame
 from fleetmine.mining.classify import DEFAULT_WEIGHTS, UniformClassifier, make_classifier
-from fleetmine.mining.depth import DepthConfig, StereoDepth, depth_from_rgbd, point_cloud, to_grey
+from fleetmine.mining.depth import DepthConfig, StereoDepth, decode_pixels, depth_from_rgbd, point_cloud, to_grey
 from fleetmine.mining.egomotion import OdometryConfig, PoseSource, VisualOdometry
-from fleetmine.mining.ground import GroundConfig, GroundEstimator, vdisparity_pitch_height
+from fleetmine.mining.ground import GroundConfig, GroundEstimator, local_ground_map, vdisparity_pitch_height
 from fleetmine.mining.observations import GeometryFilter
 from fleetmine.mining.proposals import ProposalConfig, make_proposal_generator, options_into
 from fleetmine.mining.types import Classifier, FrameData, Observation, ProposalGenerator
@@ -308,7 +308,7 @@ class FrontEnd:
             rig = self.rig or frame.rig
             with self._timed("decode"):
                 try:
-                    left, right = frame.left.to_array(), frame.right.to_array()
+                    left, right = decode_pixels(frame.left), decode_pixels(frame.right)
                 except ContractError as err:
                     raise MiningError(f"the stereo frame at {frame.log_time_ns} ns does not decode: {err}") from err
             with self._timed("depth"):
@@ -319,7 +319,7 @@ class FrontEnd:
         if isinstance(frame, RGBDFrame):
             with self._timed("decode"):
                 try:
-                    image = frame.color.to_array()
+                    image = decode_pixels(frame.color)
                 except ContractError as err:
                     raise MiningError(f"the colour image at {frame.log_time_ns} ns does not decode: {err}") from err
             with self._timed("depth"):
@@ -354,12 +354,18 @@ class FrontEnd:
         with self._timed("ground"):
             points = point_cloud(depth, calibration)
             plane = self.ground.update(points, reference_height_m=reference_height)
+            ground_map = None
+            if plane is not None and baseline > 0 and self.config.ground.local_ground:  # indoor floors are flat
+                # terrain is seen below the horizon: from 0.05 fy above the principal row (2.5 m high terrain
+                # from 24 m on, 2 m from 10 m) down; the rows above hold walls, trees and sky
+                first_row = max(0, int(calibration.cy - 0.05 * calibration.fy))
+                ground_map = local_ground_map(points, plane, self.config.ground, first_row=first_row)
         with self._timed("egomotion"):
             pose = self._pose(frame.log_time_ns, image, depth, calibration)
         return FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,
                          image=image, depth=depth, points=points, ground=plane, pose=pose,
                          disparity_sigma_px=self.config.disparity_sigma_px if baseline > 0 else 0.0,
-                         baseline=baseline)
+                         baseline=baseline, ground_map=ground_map)
 
     def observe(self, data: FrameData) -> list[Observation]:
         """Proposals of a prepared frame with their class posteriors (<= max proposals)."""
