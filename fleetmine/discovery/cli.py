@@ -136,7 +136,12 @@ def embed_train(out: Path = typer.Option(..., "-o", "--out", help="Checkpoint fi
                   f"(final loss {np.mean(result.losses[-50:]):.3f})")
 
 
-def discover_cmd(collection: Path = typer.Argument(..., help="Track collection folder (one or many recordings)."),
+def discover_cmd(collection: Path | None = typer.Argument(None, help="Track collection folder (one or many "
+                                                            "recordings); or give --store."),
+                 store: str | None = typer.Option(None, "--store", help="A fleet store (folder or fsspec URL): "
+                                                  "cluster the tracks of every mined log in it together."),
+                 work: Path = typer.Option(Path("out/fleet-collection"), "--work",
+                                           help="With --store: the local fleet collection kept between runs."),
                  min_size: int = typer.Option(14, "--min-size", help="HDBSCAN min_cluster_size."),
                  min_samples: int | None = typer.Option(None, "--min-samples", help="Default: --min-size."),
                  out: Path | None = typer.Option(None, "-o", "--out", help="Folder for discovery.json and galleries."),
@@ -160,11 +165,21 @@ def discover_cmd(collection: Path = typer.Argument(..., help="Track collection f
                             min_cluster_size=min_size, min_samples=min_samples or min_size, method=method, out=out,
                             reduce=reduce, selection=selection,
                             ground_truth=gt_labels, recluster=recluster, recluster_share=recluster_share)
+    if (collection is None) == (store is None):
+        raise typer.BadParameter("give a COLLECTION folder or --store URI (not both).")
     try:
         with _progress() as progress:
-            result = discover(collection, config, progress=progress)
+            if store is not None:
+                from fleetmine.discovery.fleet_store import discover_store
+
+                result, gathered = discover_store(store, work, config, progress=progress)
+            else:
+                result = discover(collection, config, progress=progress)
     except FleetmineError as err:
         raise _fail(err) from err
+    if store is not None:
+        console.print(f"fleet store {store}: {len(gathered.recordings)} recordings ({len(gathered.added)} new) in "
+                      f"{gathered.collection}; clusters published to {store.rstrip('/')}/discovery/collection")
     c = result.clustering
     if result.assigned_only is not None:
         console.print(f"assigned {result.assigned_only} new tracks to the stored clustering (no re-clustering)")

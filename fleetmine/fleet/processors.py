@@ -23,6 +23,7 @@ from typing import Any, Protocol
 
 from fleetmine import __version__
 from fleetmine.core.errors import ContractError, FleetError, IngestError, MiningError
+from fleetmine.fleet.embedding import embed_mined, recording_id
 from fleetmine.fleet.model import LogKind
 from fleetmine.fleet.packing import MCAP_MAGIC, unpack_folder
 
@@ -200,13 +201,16 @@ def _find_source(top: Path) -> Path:
 
 @dataclass(frozen=True, kw_only=True)
 class MineProcessor:
-    """Ingest (raw uploads) then mine tracks with ``fleetmine.ingest`` / ``fleetmine.mining``."""
+    """Ingest (raw uploads), mine tracks with ``fleetmine.ingest`` / ``fleetmine.mining``, then embed
+    them (``fleetmine.fleet.embedding``); the recording id is ``<vehicle>-<log hash[:12]>``."""
 
     name: str = "mine"
     version: str = field(default_factory=lambda: f"v{__version__}")
+    embed: bool = True  # the discovery step (fleetmine.fleet.embedding); option embed=0 turns it off
 
     def __post_init__(self) -> None:
-        for module in ("fleetmine.ingest", "fleetmine.mining"):
+        needed = ("fleetmine.ingest", "fleetmine.mining") + (("fleetmine.discovery.pipeline",) if self.embed else ())
+        for module in needed:
             try:
                 importlib.import_module(module)
             except ImportError as err:
@@ -225,7 +229,10 @@ class MineProcessor:
         else:
             check_mcap(job.path)
         beat(0.3, "mine")
-        mine_recording(recording, out_dir, progress=_stage_progress(beat, "mine", 0.3, 1.0))
+        rec_id = recording_id(job.vehicle, job.log_id)
+        mine_recording(recording, out_dir, recording=rec_id, progress=_stage_progress(beat, "mine", 0.3, 0.9))
+        if self.embed:
+            embed_mined(out_dir, recording, rec_id, beat, 0.9, 1.0)
         beat(1.0, "mined")
 
 
@@ -244,7 +251,7 @@ PROCESSORS: Mapping[str, ProcessorFactory] = {
     "checksum": lambda o: ChecksumProcessor(),
     "sleep": lambda o: SleepProcessor(**_floats(o, seconds=float, steps=int)),
     "spin": lambda o: SpinProcessor(**_floats(o, rounds=int)),
-    "mine": lambda o: MineProcessor(),
+    "mine": lambda o: MineProcessor(embed=o.get("embed", "1") not in {"0", "false", "no"}),
 }
 
 

@@ -267,10 +267,12 @@ def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording
 
 def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
                    config: MiningConfig | None = None, progress: ProgressCallback | None = None,
-                   camera: str | None = None, overwrite: bool = False, keep_proposals: bool = False) -> MiningResult:
+                   camera: str | None = None, overwrite: bool = False, keep_proposals: bool = False,
+                   recording: str | None = None) -> MiningResult:
     """Mine one unified MCAP recording into ``out_dir``: ``<recording>.tracks.mcap`` and the
-    collection rows under ``out_dir/collection`` (partition ``recording=<file stem>``), and the
-    run's counts and timings in ``<recording>.mining.json`` (``fleetmine.mining.summary``)."""
+    collection rows under ``out_dir/collection`` (partition ``recording=<recording>``, by default
+    the file stem), and the run's counts and timings in ``<recording>.mining.json``
+    (``fleetmine.mining.summary``)."""
     path = Path(mcap_path)
     if not path.is_file():
         raise FileNotFoundError(f"recording {str(path)!r} does not exist")
@@ -289,7 +291,7 @@ def mine_recording(mcap_path: str | os.PathLike[str], out_dir: str | os.PathLike
         stream = _frame_stream(reader, setup, fe_config, timings, cpu_timings, classes, egomotion)
         start, cpu = time.perf_counter(), time.process_time()
         try:
-            result = mine_frames(stream, out_dir, recording=_recording_id(path), source=str(path), config=config,
+            result = mine_frames(stream, out_dir, recording=recording or _recording_id(path), source=str(path), config=config,
                                  classes=classes, progress=progress, total=total, overwrite=overwrite,
                                  extra_seconds=timings, keep_proposals=keep_proposals, extra_cpu_seconds=cpu_timings,
                                  concurrent_stream=fe_config.overlap)
