@@ -174,7 +174,7 @@ def discover(collection: str | os.PathLike[str], config: DiscoverConfig = Discov
                                            cluster_probability=result.probabilities,
                                            outlier_score=result.outlier_scores, embedding=emb))
     if assigned is None:
-        save_clusterer(root, result, config.embed.embedder)
+        save_clusterer(root, result, config.embed.embedder, emb)
     evaluation: tuple[SweepPoint, ...] = ()
     summary = None
     if config.ground_truth:

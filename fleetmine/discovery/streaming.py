@@ -5,6 +5,11 @@
 ``approximate_predict`` (``fleetmine.discovery.clustering.assign_new``) and writes their
 ``cluster_id`` / ``cluster_probability`` back; their ``outlier_score`` is ``1 - probability``
 (GLOSH is only defined for the clustered points). Tracks already clustered keep their values.
+
+Above ``KNN_MIN`` clustered tracks (20k), with faiss installed, the clustering also stores a
+faiss inverted-file index of the clustered embeddings (``.discovery/assign.faiss``), and new
+tracks are assigned by their 15 nearest clustered tracks instead (``ann.assign_knn``): no UMAP
+transform, no HDBSCAN prediction data (whose KD-tree in 128-d took > 19 min at 100k).
 """
 
 from __future__ import annotations
@@ -20,11 +25,14 @@ import numpy.typing as npt
 from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.collection import read_table
 from fleetmine.core.errors import DiscoveryError
+from fleetmine.discovery.ann import VectorIndex, assign_knn, faiss_available
 from fleetmine.discovery.clustering import Clustering, assign_new
 
 __all__ = ["AssignResult", "assign_new_tracks", "load_clusterer", "save_clusterer", "unassigned_share"]
 
 STATE = Path(".discovery") / "clusterer.pkl"
+KNN_STATE = Path(".discovery") / "assign.faiss"
+KNN_MIN = 20_000
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -34,8 +42,16 @@ class AssignResult:
     seconds: float
 
 
-def save_clusterer(collection: str | os.PathLike[str], result: Clustering, embedder: str) -> Path:
+def save_clusterer(collection: str | os.PathLike[str], result: Clustering, embedder: str,
+                   embeddings: npt.NDArray[np.float32] | None = None, *, knn_min: int | None = None) -> Path:
+    """Store the clustering; with ``embeddings`` (its rows) of more than ``knn_min`` tracks, also
+    the kNN assignment index (else a stale one is removed)."""
     path = Path(collection) / STATE
+    knn = Path(collection) / KNN_STATE
+    if embeddings is not None and len(embeddings) > (KNN_MIN if knn_min is None else knn_min) and faiss_available():
+        VectorIndex.build(embeddings, metric="l2", ann_min=0, nprobe=16).save(knn)
+    else:
+        knn.unlink(missing_ok=True)
     with replaced_when_done(path) as tmp, open(tmp, "wb") as fh:
         pickle.dump({"version": 1, "embedder": embedder, "clustering": result}, fh)
     return path
@@ -73,7 +89,12 @@ def assign_new_tracks(collection: str | os.PathLike[str], embeddings: npt.NDArra
     labels = np.array([-1 if c is None else c for c in cid], np.int64)
     proba = np.array([0.0 if v is None else v for v in tracks["cluster_probability"].to_pylist()])
     score = np.array([1.0 if v is None else v for v in tracks["outlier_score"].to_pylist()])
-    if new.any():
+    knn = Path(collection) / KNN_STATE
+    if new.any() and knn.is_file() and faiss_available():
+        index = VectorIndex.load(knn, metric="l2", nprobe=16)
+        got, p = assign_knn(index, state.labels, state.probabilities, embeddings[new])
+        labels[new], proba[new], score[new] = got, p, 1.0 - p
+    elif new.any():
         got, p = assign_new(state, embeddings[new])
         labels[new], proba[new], score[new] = got, p, 1.0 - p
     result = AssignResult(assigned=int(new.sum()), to_clusters=int((labels[new] >= 0).sum()),

@@ -10,10 +10,10 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+import fleet_helpers as fh  # registered by tests/conftest.py
 import pyarrow.parquet as pq
 import pytest
 
-import fleet_helpers as fh  # registered by tests/conftest.py
 from fleetmine.core.collection import read_table
 from fleetmine.fleet.embedding import recording_id
 from fleetmine.fleet.model import JobState
@@ -50,7 +50,7 @@ def _drive(tmp: Path, seed: int, vehicle: str, raw: bool = False) -> Path:
 def _discover(pool: fh.Pool, tmp: Path, *extra: str) -> str:
     cmd = [sys.executable, "-m", "fleetmine.cli", "discover", "--store", str(pool.store_dir), "--work",
            str(tmp / "work"), "--min-size", "3", "--reduce", "none", "--method", "hdbscan", *extra]
-    out = subprocess.run(cmd, capture_output=True, env=pool.procs.env, cwd=fh.REPO, timeout=240)
+    out = subprocess.run(cmd, capture_output=True, env=pool.procs.env, cwd=fh.REPO, timeout=240, check=False)
     assert out.returncode == 0, out.stdout.decode()[-3000:] + out.stderr.decode()[-3000:]
     return out.stdout.decode()
 
