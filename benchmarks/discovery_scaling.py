@@ -3,6 +3,14 @@ where exact is feasible, and assigning 1,000 new points to an existing clusterin
 
     .venv/bin/python benchmarks/discovery_scaling.py                      # 10k and 100k
     .venv/bin/python benchmarks/discovery_scaling.py --sizes 10000 100000 1000000
+    .venv/bin/python benchmarks/discovery_scaling.py --sizes 10000 100000 --query-sizes 1000000   # + ANN query
+
+Assigning new points: ``approximate_predict`` (HDBSCAN's prediction data) up to ``--assign-max``
+and, for every size, the kNN assignment through a faiss IVF index of the clustered points (what
+``discover`` stores above 20k tracks); the agreement of the two is printed where both run.
+``--query-sizes``: the similarity query (one track, k = 10) through the faiss IVF index against
+the exact matrix-vector product of the same normalised points (the baseline, same run), with
+recall@10 of the IVF over 200 queries.
 
 The fast and exact rows are HDBSCAN on the 128-d points themselves (excess of mass), as in
 research/discovery.md 1.1; ``--umap-sizes`` also times the default discovery path (UMAP to 8-d,
@@ -23,8 +31,9 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 from sklearn.datasets import make_blobs  # noqa: E402
-from sklearn.metrics import adjusted_mutual_info_score  # noqa: E402
+from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score  # noqa: E402
 
+from fleetmine.discovery.ann import VectorIndex, assign_knn  # noqa: E402
 from fleetmine.discovery.clustering import assign_new, cluster_hdbscan, warm_fast_path  # noqa: E402
 
 
@@ -46,9 +55,10 @@ def main() -> None:
                    help="Largest N whose clustering gets the new points (the fast path's prediction data in "
                         "128-d took > 19 min at 100k).")
     p.add_argument("--umap-sizes", type=int, nargs="*", default=[10_000], help="Sizes also run on the default path.")
+    p.add_argument("--query-sizes", type=int, nargs="*", default=[], help="Sizes of the similarity-query run.")
     args = p.parse_args()
-    print(f"warm-up (JIT) {warm_fast_path():.1f} s")
-    last = None
+    if args.sizes:
+        print(f"warm-up (JIT) {warm_fast_path():.1f} s")
     for n in args.sizes:
         x = data(n)
         fast = cluster_hdbscan(x, method="fast-hdbscan", reduce="none", selection="eom")
@@ -61,17 +71,54 @@ def main() -> None:
             umapped = cluster_hdbscan(x, method="auto", reduce="umap", selection="leaf")
             line += f"; default path (UMAP 8-d + leaf, {umapped.method}) {umapped.seconds:.1f} s"
         print(line, flush=True)
-        if n <= args.assign_max:
-            last = (x, fast)
-    if last is not None:
-        x, fast = last
-        new = data(args.new, seed=99)
+        _assign(x, fast, args.new, predict=n <= args.assign_max)
+    for n in args.query_sizes:
+        _query(n)
+
+
+def _assign(x: np.ndarray, fast, n_new: int, *, predict: bool) -> None:  # type: ignore[no-untyped-def]
+    new = data(n_new, seed=99)
+    t0 = time.perf_counter()
+    index = VectorIndex.build(x, metric="l2", ann_min=0, nprobe=16)  # stored with the clustering
+    t_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    knn, _ = assign_knn(index, fast.labels, fast.probabilities, new)
+    t_knn = time.perf_counter() - t0
+    line = (f"  assign {n_new} new points to the N={len(x)} clustering: kNN (faiss IVF) {t_knn:.3f} s "
+            f"(index built with the clustering in {t_build:.1f} s; {(knn >= 0).mean():.0%} to a cluster)")
+    if predict:
         assign_new(fast, new[:10])  # builds the prediction data once (part of the clustering's state)
         t0 = time.perf_counter()
-        labels, _ = assign_new(fast, new)
+        pred, _ = assign_new(fast, new)
         dt = time.perf_counter() - t0
-        print(f"assign {args.new} new points to the N={len(x)} clustering: {dt:.3f} s "
-              f"({(labels >= 0).mean():.0%} assigned to a cluster)")
+        line += (f"; approximate_predict {dt:.3f} s ({(pred >= 0).mean():.0%} to a cluster); same label "
+                 f"{(pred == knn).mean():.1%}, ARI(kNN, predict) {adjusted_rand_score(pred, knn):.3f}")
+    print(line, flush=True)
+
+
+def _query(n: int, queries: int = 50) -> None:
+    x = data(n)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    t0 = time.perf_counter()
+    ivf = VectorIndex.build(x, metric="ip", ann_min=0)
+    t_build = time.perf_counter() - t0
+    q = x[np.random.default_rng(1).choice(n, 200, replace=False)]
+    exact_ms, ivf_ms = [], []
+    for v in q[:queries]:
+        t0 = time.perf_counter()
+        sims = x @ v  # the exact index's query (similar.TrackIndex without ANN)
+        top = np.argpartition(-sims, 10)[:11]
+        top[np.argsort(-sims[top])]
+        exact_ms.append((time.perf_counter() - t0) * 1e3)
+        t0 = time.perf_counter()
+        ivf.search(v, 11)
+        ivf_ms.append((time.perf_counter() - t0) * 1e3)
+    got, _ = ivf.search(q, 11)
+    truth = np.concatenate([np.argpartition(-(q[i:i + 20] @ x.T), 10, axis=1)[:, :11] for i in range(0, len(q), 20)])
+    recall = np.mean([len(set(got[i, 1:]) & set(truth[i])) / 10 for i in range(len(q))])  # got[:, 0] is the query
+    print(f"similarity query N={n}: IVF (nprobe {ivf.nprobe}, {ivf.faiss_index.nlist} lists, built in {t_build:.0f} s) "
+          f"median {np.median(ivf_ms):.2f} ms, exact baseline median {np.median(exact_ms):.1f} ms "
+          f"({np.median(exact_ms) / np.median(ivf_ms):.0f}x), recall@10 {recall:.3f}", flush=True)
 
 
 if __name__ == "__main__":
