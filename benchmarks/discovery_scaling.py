@@ -60,7 +60,8 @@ def main() -> None:
     if args.sizes:
         print(f"warm-up (JIT) {warm_fast_path():.1f} s")
     for n in args.sizes:
-        x = data(n)
+        held = data(n + args.new)  # the last --new points arrive later, from the same clusters and noise
+        x, new = held[:n], held[n:]
         fast = cluster_hdbscan(x, method="fast-hdbscan", reduce="none", selection="eom")
         line = f"N={n:>8}: fast {fast.seconds:7.1f} s, {fast.n_clusters} clusters, noise {fast.noise / n:.0%}"
         if n <= args.exact_max:
@@ -71,13 +72,13 @@ def main() -> None:
             umapped = cluster_hdbscan(x, method="auto", reduce="umap", selection="leaf")
             line += f"; default path (UMAP 8-d + leaf, {umapped.method}) {umapped.seconds:.1f} s"
         print(line, flush=True)
-        _assign(x, fast, args.new, predict=n <= args.assign_max)
+        _assign(x, fast, new, predict=n <= args.assign_max)
     for n in args.query_sizes:
         _query(n)
 
 
-def _assign(x: np.ndarray, fast, n_new: int, *, predict: bool) -> None:  # type: ignore[no-untyped-def]
-    new = data(n_new, seed=99)
+def _assign(x: np.ndarray, fast, new: np.ndarray, *, predict: bool) -> None:  # type: ignore[no-untyped-def]
+    n_new = len(new)
     t0 = time.perf_counter()
     index = VectorIndex.build(x, metric="l2", ann_min=0, nprobe=16)  # stored with the clustering
     t_build = time.perf_counter() - t0

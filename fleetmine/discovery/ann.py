@@ -162,18 +162,14 @@ def assign_knn(index: VectorIndex, labels: npt.NDArray[np.int64], probabilities:
     nb = np.where(valid, labels[np.maximum(idx, 0)], -2)
     nbp = np.where(valid, probabilities[np.maximum(idx, 0)], 0.0)
     weight = np.where(valid, 1.0 / (1.0 + np.arange(idx.shape[1]))[None, :], 0.0)
-    out = np.full(len(idx), -1, np.int64)
-    proba = np.zeros(len(idx))
-    for i in range(len(idx)):
-        votes: dict[int, float] = {}
-        for lab, w in zip(nb[i], weight[i], strict=True):
-            if lab != -2:
-                votes[int(lab)] = votes.get(int(lab), 0.0) + float(w)
-        if not votes:
-            continue
-        best = max(votes, key=lambda c: (votes[c], c != -1))
-        out[i] = best
-        if best >= 0:
-            mine = nb[i] == best
-            proba[i] = votes[best] / weight[i].sum() * float(nbp[i][mine].mean())
+    same = nb[:, :, None] == nb[:, None, :]  # (Q, k, k): neighbours j and l carry the same label
+    votes = (same * weight[:, None, :]).sum(-1)  # the votes of the label at position j
+    votes = np.where(valid, votes + 1e-9 * (nb != -1), -np.inf)  # ties go to a cluster, not to noise
+    best = np.argmax(votes, axis=1)
+    rows = np.arange(len(idx))
+    out = np.where(valid.any(1), nb[rows, best], -1).astype(np.int64)
+    members = same[rows, best] & valid
+    share = (weight * members).sum(1) / np.maximum(weight.sum(1), 1e-12)
+    mean_p = (nbp * members).sum(1) / np.maximum(members.sum(1), 1)
+    proba = np.where(out >= 0, share * mean_p, 0.0)
     return out, proba
