@@ -85,8 +85,13 @@ def _assign(x: np.ndarray, fast, new: np.ndarray, *, predict: bool) -> None:  # 
     t0 = time.perf_counter()
     knn, _ = assign_knn(index, fast.labels, fast.probabilities, new)
     t_knn = time.perf_counter() - t0
+    exact = VectorIndex.build(x, metric="l2", ann_min=10**12)  # baseline: the same vote, exact neighbours
+    t0 = time.perf_counter()
+    brute, _ = assign_knn(exact, fast.labels, fast.probabilities, new)
+    t_brute = time.perf_counter() - t0
     line = (f"  assign {n_new} new points to the N={len(x)} clustering: kNN (faiss IVF) {t_knn:.3f} s "
-            f"(index built with the clustering in {t_build:.1f} s; {(knn >= 0).mean():.0%} to a cluster)")
+            f"(index built with the clustering in {t_build:.1f} s; {(knn >= 0).mean():.0%} to a cluster); "
+            f"exact-kNN baseline {t_brute:.3f} s ({t_brute / t_knn:.1f}x), same label {(brute == knn).mean():.1%}")
     if predict:
         assign_new(fast, new[:10])  # builds the prediction data once (part of the clustering's state)
         t0 = time.perf_counter()

@@ -19,7 +19,7 @@ from fleetmine.fleet.embedding import recording_id
 from fleetmine.fleet.model import JobState
 
 samples = pytest.importorskip("fleetmine.samples")
-pytestmark = pytest.mark.timeout(420)
+pytestmark = [pytest.mark.timeout(420), pytest.mark.slow]
 
 
 @pytest.fixture
