@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 from sklearn.datasets import make_blobs  # noqa: E402
 from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score  # noqa: E402
 
-from fleetmine.discovery.ann import VectorIndex, assign_knn  # noqa: E402
+from fleetmine.discovery.ann import VectorIndex, assign_knn, core_distances  # noqa: E402
 from fleetmine.discovery.clustering import assign_new, cluster_hdbscan, warm_fast_path  # noqa: E402
 
 
@@ -81,16 +81,18 @@ def _assign(x: np.ndarray, fast, new: np.ndarray, *, predict: bool) -> None:  # 
     n_new = len(new)
     t0 = time.perf_counter()
     index = VectorIndex.build(x, metric="l2", ann_min=0, nprobe=16)  # stored with the clustering
+    core = core_distances(index, x)  # likewise
     t_build = time.perf_counter() - t0
     t0 = time.perf_counter()
-    knn, _ = assign_knn(index, fast.labels, fast.probabilities, new)
+    knn, _ = assign_knn(index, fast.labels, fast.probabilities, new, core=core)
     t_knn = time.perf_counter() - t0
     exact = VectorIndex.build(x, metric="l2", ann_min=10**12)  # baseline: the same vote, exact neighbours
     t0 = time.perf_counter()
-    brute, _ = assign_knn(exact, fast.labels, fast.probabilities, new)
+    brute, _ = assign_knn(exact, fast.labels, fast.probabilities, new, core=core)
     t_brute = time.perf_counter() - t0
     line = (f"  assign {n_new} new points to the N={len(x)} clustering: kNN (faiss IVF) {t_knn:.3f} s "
-            f"(index built with the clustering in {t_build:.1f} s; {(knn >= 0).mean():.0%} to a cluster); "
+            f"(index + core distances built with the clustering in {t_build:.1f} s; {(knn >= 0).mean():.0%} to a "
+            f"cluster); "
             f"exact-kNN baseline {t_brute:.3f} s ({t_brute / t_knn:.1f}x), same label {(brute == knn).mean():.1%}")
     if predict:
         assign_new(fast, new[:10])  # builds the prediction data once (part of the clustering's state)

@@ -26,7 +26,7 @@ import numpy.typing as npt
 
 from fleetmine.core.errors import DiscoveryError
 
-__all__ = ["ANN_MIN", "VectorIndex", "assign_knn", "faiss_available"]
+__all__ = ["ANN_MIN", "VectorIndex", "assign_knn", "core_distances", "faiss_available"]
 
 ANN_MIN = 20_000
 
@@ -149,15 +149,29 @@ class VectorIndex:
         return cls(metric=metric, kind="ivf", vectors=rows, faiss_index=index, nprobe=nprobe)
 
 
+def core_distances(index: VectorIndex, x: npt.NDArray[np.floating], *, k: int = 15,
+                   batch: int = 4096) -> npt.NDArray[np.float64]:
+    """(N,) distance of each indexed point to its ``k``-th nearest neighbour (itself included),
+    HDBSCAN's core distance with min_samples = k (L2 index)."""
+    out = np.empty(len(x))
+    for i in range(0, len(x), batch):
+        _, d2 = index.search(x[i:i + batch], k)
+        out[i:i + batch] = np.sqrt(np.maximum(d2[:, -1], 0.0))
+    return out
+
+
 def assign_knn(index: VectorIndex, labels: npt.NDArray[np.int64], probabilities: npt.NDArray[np.float64],
-               x_new: npt.NDArray[np.floating], *, k: int = 15) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+               x_new: npt.NDArray[np.floating], *, k: int = 15, core: npt.NDArray[np.float64] | None = None
+               ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
     """Labels (-1 = noise) and probabilities of new points from their ``k`` nearest clustered
     points (``index`` over those points, L2, rows aligned with ``labels``): each neighbour votes
     for its label with weight 1 / (1 + rank); the probability is the winner's share of the votes
-    times its voters' mean membership probability."""
+    times its voters' mean membership probability. With ``core`` (the indexed points' core
+    distances, ``core_distances``), a new point whose own core distance exceeds every core
+    distance of its cluster's members (sparser than any of them) is noise."""
     if len(index) != len(labels):
         raise DiscoveryError(f"the index holds {len(index)} points but {len(labels)} labels were given.")
-    idx, _ = index.search(x_new, k)
+    idx, d2 = index.search(x_new, k)
     valid = idx >= 0
     nb = np.where(valid, labels[np.maximum(idx, 0)], -2)
     nbp = np.where(valid, probabilities[np.maximum(idx, 0)], 0.0)
@@ -172,4 +186,10 @@ def assign_knn(index: VectorIndex, labels: npt.NDArray[np.int64], probabilities:
     share = (weight * members).sum(1) / np.maximum(weight.sum(1), 1e-12)
     mean_p = (nbp * members).sum(1) / np.maximum(members.sum(1), 1)
     proba = np.where(out >= 0, share * mean_p, 0.0)
+    if core is not None and (labels >= 0).any():
+        top = np.full(int(labels.max()) + 1, -np.inf)
+        np.maximum.at(top, labels[labels >= 0], core[labels >= 0])
+        mine = np.sqrt(np.maximum(d2[:, max(k - 2, 0)], 0.0))  # k - 1 neighbours and the point itself
+        sparse = (out >= 0) & (mine > top[np.maximum(out, 0)])
+        out, proba = np.where(sparse, -1, out), np.where(sparse, 0.0, proba)
     return out, proba

@@ -8,8 +8,9 @@
 
 Above ``KNN_MIN`` clustered tracks (20k), with faiss installed, the clustering also stores a
 faiss inverted-file index of the clustered embeddings (``.discovery/assign.faiss``), and new
-tracks are assigned by their 15 nearest clustered tracks instead (``ann.assign_knn``): no UMAP
-transform, no HDBSCAN prediction data (whose KD-tree in 128-d took > 19 min at 100k).
+tracks are assigned by their 15 nearest clustered tracks instead (``ann.assign_knn``; a track
+sparser than every member of its cluster, by core distance, is noise): no UMAP transform, no
+HDBSCAN prediction data (whose KD-tree in 128-d took > 19 min at 100k).
 """
 
 from __future__ import annotations
@@ -25,13 +26,14 @@ import numpy.typing as npt
 from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.collection import read_table
 from fleetmine.core.errors import DiscoveryError
-from fleetmine.discovery.ann import VectorIndex, assign_knn, faiss_available
+from fleetmine.discovery.ann import VectorIndex, assign_knn, core_distances, faiss_available
 from fleetmine.discovery.clustering import Clustering, assign_new
 
 __all__ = ["AssignResult", "assign_new_tracks", "load_clusterer", "save_clusterer", "unassigned_share"]
 
 STATE = Path(".discovery") / "clusterer.pkl"
 KNN_STATE = Path(".discovery") / "assign.faiss"
+KNN_CORE = Path(".discovery") / "assign-core.npy"
 KNN_MIN = 20_000
 
 
@@ -49,9 +51,14 @@ def save_clusterer(collection: str | os.PathLike[str], result: Clustering, embed
     path = Path(collection) / STATE
     knn = Path(collection) / KNN_STATE
     if embeddings is not None and len(embeddings) > (KNN_MIN if knn_min is None else knn_min) and faiss_available():
-        VectorIndex.build(embeddings, metric="l2", ann_min=0, nprobe=16).save(knn)
+        index = VectorIndex.build(embeddings, metric="l2", ann_min=0, nprobe=16)
+        index.save(knn)
+        core = Path(collection) / KNN_CORE
+        with replaced_when_done(core) as tmp, open(tmp, "wb") as fh:
+            np.save(fh, core_distances(index, embeddings))
     else:
         knn.unlink(missing_ok=True)
+        (Path(collection) / KNN_CORE).unlink(missing_ok=True)
     with replaced_when_done(path) as tmp, open(tmp, "wb") as fh:
         pickle.dump({"version": 1, "embedder": embedder, "clustering": result}, fh)
     return path
@@ -92,7 +99,9 @@ def assign_new_tracks(collection: str | os.PathLike[str], embeddings: npt.NDArra
     knn = Path(collection) / KNN_STATE
     if new.any() and knn.is_file() and faiss_available():
         index = VectorIndex.load(knn, metric="l2", nprobe=16)
-        got, p = assign_knn(index, state.labels, state.probabilities, embeddings[new])
+        core_path = Path(collection) / KNN_CORE
+        core = np.load(core_path) if core_path.is_file() else None
+        got, p = assign_knn(index, state.labels, state.probabilities, embeddings[new], core=core)
         labels[new], proba[new], score[new] = got, p, 1.0 - p
     elif new.any():
         got, p = assign_new(state, embeddings[new])

@@ -121,3 +121,16 @@ def test_streaming_uses_the_stored_knn_index_above_its_threshold(tiny: Path, mon
     again = discover(tiny, config)
     assert again.assigned_only == 5 and calls == [1]
     assert read_table(tiny, "tracks")["cluster_id"].null_count == 0
+
+
+def test_a_point_sparser_than_its_cluster_is_noise() -> None:
+    x, _ = _blobs(1200, seed=5, d=8)
+    state = cluster_hdbscan(x, method="hdbscan", reduce="none", selection="eom")
+    index = VectorIndex.build(x, metric="l2")
+    core = ann.core_distances(index, x)
+    inside = x[state.labels >= 0][:20] + 0.01
+    far = x[state.labels >= 0][:5] + 40.0  # nearest neighbours in a cluster, but far out
+    labels, _ = assign_knn(index, state.labels, state.probabilities, np.vstack([inside, far]), core=core)
+    plain, _ = assign_knn(index, state.labels, state.probabilities, far)
+    assert (labels[:20] == state.labels[state.labels >= 0][:20]).mean() >= 0.9
+    assert (labels[20:] == -1).all() and (plain >= 0).all()
