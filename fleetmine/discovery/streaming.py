@@ -26,7 +26,12 @@ import numpy.typing as npt
 from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.collection import read_table
 from fleetmine.core.errors import DiscoveryError
-from fleetmine.discovery.ann import VectorIndex, assign_knn, core_distances, faiss_available
+from fleetmine.discovery.ann import (
+    VectorIndex,
+    assign_knn,
+    core_distances,
+    faiss_available,
+)
 from fleetmine.discovery.clustering import Clustering, assign_new
 
 __all__ = ["AssignResult", "assign_new_tracks", "load_clusterer", "save_clusterer", "unassigned_share"]

@@ -113,7 +113,7 @@ def test_streaming_uses_the_stored_knn_index_above_its_threshold(tiny: Path, mon
                             reduce="none", selection="eom")
     discover(tiny, config)
     assert (tiny / streaming.KNN_STATE).is_file()
-    part = sorted((tiny / "tracks").glob("recording=*/part-0.parquet"))[0]
+    part = min((tiny / "tracks").glob("recording=*/part-0.parquet"))
     table = pq.read_table(part)  # five tracks "arrive new": their cluster columns are empty
     cid = [None if i < 5 else c for i, c in enumerate(table["cluster_id"].to_pylist())]
     pq.write_table(table.set_column(table.column_names.index("cluster_id"), "cluster_id", pa.array(cid, pa.int32())),
