@@ -56,6 +56,7 @@ def main() -> None:
                         "128-d took > 19 min at 100k).")
     p.add_argument("--umap-sizes", type=int, nargs="*", default=[10_000], help="Sizes also run on the default path.")
     p.add_argument("--query-sizes", type=int, nargs="*", default=[], help="Sizes of the similarity-query run.")
+    p.add_argument("--no-assign", action="store_true", help="Time the clustering only.")
     args = p.parse_args()
     if args.sizes:
         print(f"warm-up (JIT) {warm_fast_path():.1f} s")
@@ -72,7 +73,8 @@ def main() -> None:
             umapped = cluster_hdbscan(x, method="auto", reduce="umap", selection="leaf")
             line += f"; default path (UMAP 8-d + leaf, {umapped.method}) {umapped.seconds:.1f} s"
         print(line, flush=True)
-        _assign(x, fast, new, predict=n <= args.assign_max)
+        if not args.no_assign:
+            _assign(x, fast, new, predict=n <= args.assign_max)
     for n in args.query_sizes:
         _query(n)
 
