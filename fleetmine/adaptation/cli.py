@@ -34,8 +34,12 @@ def _bar() -> Progress:
 def adapt_command(
     mined: list[Path] = typer.Option([], "--mined", help="Mined recording (repeatable); its tracks are in --collection."),
     collection: Path | None = typer.Option(None, "--collection", help="Track collection folder (fleetmine mine -o DIR -> DIR/collection)."),
-    labelled: list[str] = typer.Option([], "--labelled", help="Labelled data for joint training: REC.mcap:GT_DIR or a KITTI folder."),
-    evaluation: list[str] = typer.Option([], "--eval", help="Labelled data for the AP curve: REC.mcap:GT_DIR or a KITTI folder."),
+    labelled: list[str] = typer.Option([], "--labelled", help="Labelled data for joint training: REC.mcap:GT_DIR, COCO ANN.json[:IMAGES] or a KITTI folder."),
+    evaluation: list[str] = typer.Option([], "--eval", help="Labelled data for the AP curve: REC.mcap:GT_DIR, COCO ANN.json[:IMAGES] or a KITTI folder."),
+    new_classes_from: Path | None = typer.Option(None, "--new-classes-from", help="Discovery folder (fleetmine discover -o DIR): learn new classes from its clusters."),
+    cluster: list[str] = typer.Option([], "--cluster", help="ID=NAME: cluster ID of --new-classes-from becomes class NAME (repeatable; clusters may share a name)."),
+    keep_known: bool = typer.Option(False, "--keep-known", help="New classes: keep the known classes' outputs too."),
+    coco_class_map: str | None = typer.Option(None, "--coco-class-map", help="COCO labelled data: CATEGORY=CLASS,... (default person, car, bicycle)."),
     weights: Path | None = typer.Option(None, "--weights", help="Detector checkpoint to start from (default: a fresh tiny detector)."),
     class_map: str | None = typer.Option(None, "--class-map", help="'coco' or NAME=CLASS,... for the checkpoint's outputs."),
     variant: str = typer.Option("full", help="Subselection: full, negatives1, negatives2 or none (stock labels)."),
@@ -50,12 +54,15 @@ def adapt_command(
 ) -> None:
     """Adapt a detector with mined tracks (anchor subselection) and/or labelled data; AP curve on --eval."""
     from fleetmine.adaptation.adapt import AdaptConfig, adapt, parse_class_map
+    from fleetmine.adaptation.categories import parse_cluster_names
     from fleetmine.adaptation.engine import TrainConfig
 
     try:
         config = AdaptConfig(out=out, mined=tuple(mined), collection=collection, labelled=tuple(labelled),
                              evaluation=tuple(evaluation), weights=weights, class_map=parse_class_map(class_map),
-                             variant=variant, frame_step=frame_step,
+                             variant=variant, frame_step=frame_step, new_classes=parse_cluster_names(cluster),
+                             discovery=new_classes_from, keep_known=keep_known,
+                             labelled_class_map=parse_class_map(coco_class_map),
                              train=TrainConfig(steps=steps, lr=lr, eval_every=eval_every, seed=seed, threads=threads,
                                                resume=resume))
         with _bar() as bar:
@@ -92,9 +99,10 @@ def _curve_table(setup) -> Table:
 
 
 def eval_detection(
-    data: list[str] = typer.Argument(..., help="Labelled data: REC.mcap:GT_DIR (synthetic) or a KITTI folder."),
+    data: list[str] = typer.Argument(..., help="Labelled data: REC.mcap:GT_DIR (synthetic), COCO ANN.json[:IMAGES] or a KITTI folder."),
     weights: Path = typer.Option(..., "--weights", help="Detector checkpoint."),
     class_map: str | None = typer.Option(None, "--class-map", help="'coco' or NAME=CLASS,..."),
+    coco_class_map: str | None = typer.Option(None, "--coco-class-map", help="COCO labelled data: CATEGORY=CLASS,..."),
     json_out: Path | None = typer.Option(None, "--json", help="Also write the figures as JSON here."),
 ) -> None:
     """AP per class (pycocotools; IoU 0.7 car, 0.5 others) and KITTI easy / moderate / hard (R40)."""
@@ -105,7 +113,9 @@ def eval_detection(
 
     try:
         detector = load_detector(weights, class_map=parse_class_map(class_map))
-        samples = [s for spec in data for s in load_data_spec(spec)]
+        extra = [c for c in detector.classes if c not in ("car", "pedestrian", "cyclist")]  # e.g. new categories
+        samples = [s for spec in data for s in load_data_spec(spec, extra_classes=extra,
+                                                              class_map=parse_class_map(coco_class_map))]
         dets = detect(detector, [s.image for s in samples], score_threshold=0.01)
         coco = coco_ap(samples, dets, detector.classes)
         kitti = {c: kitti_ap(samples, dets, c) for c in detector.classes}

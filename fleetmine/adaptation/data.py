@@ -13,7 +13,7 @@ evaluation ignores detections there, training from labels leaves them out (stock
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -132,33 +132,41 @@ def augment(sample: DetectionSample, rng: np.random.Generator, *, flip: bool = T
     return replace(s, image=np.ascontiguousarray(image))
 
 
-def split_objects(names: Sequence[str], boxes: npt.NDArray[np.float32], heights_ok: npt.NDArray[np.bool_]
-                  ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
-    """(keep as a detector object, make dontcare) masks for source classes ``names``."""
-    ours = np.array([CLASS_ALIASES.get(n.lower()) is not None for n in names], bool)
+def split_objects(names: Sequence[str], boxes: npt.NDArray[np.float32], heights_ok: npt.NDArray[np.bool_],
+                  extra_classes: Collection[str] = ()) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """(keep as a detector object, make dontcare) masks for source classes ``names``
+    (``extra_classes``: further source classes kept under their own name, e.g. new categories)."""
+    ours = np.array([CLASS_ALIASES.get(n.lower()) is not None or n in extra_classes for n in names], bool)
     near = np.array([n.lower() in NEIGHBOURS for n in names], bool)
     keep = ours & heights_ok
     return keep, (ours & ~heights_ok) | near
 
 
+def detector_class(name: str, extra_classes: Collection[str] = ()) -> str | None:
+    """The detector class of a source class name (None: not one of ours)."""
+    return name if name in extra_classes else CLASS_ALIASES.get(name.lower())
+
+
 def samples_from_objects(key: str, image: npt.NDArray[np.uint8], objects: Sequence[object], *,
-                         min_height_px: float = 6.0) -> DetectionSample:
+                         min_height_px: float = 6.0, extra_classes: Collection[str] = ()) -> DetectionSample:
     """A labelled sample from ``fleetmine.samples`` GTObjects (inclusive boxes): known car / person
     / cyclist are the objects; van, truck, bus and objects shorter than ``min_height_px`` are
-    dontcare; unknown classes are background, as in a labelled set."""
-    known = [o for o in objects if o.known]  # type: ignore[attr-defined]
+    dontcare; unknown classes are background, as in a labelled set, except those named in
+    ``extra_classes`` (e.g. ``traffic_cone`` for a new-category detector), kept under their name."""
+    known = [o for o in objects if o.known or o.cls in extra_classes]  # type: ignore[attr-defined]
     boxes = _boxes([(o.box2d[0], o.box2d[1], o.box2d[2] + 1, o.box2d[3] + 1) for o in known])  # type: ignore[attr-defined]
     names = [o.cls for o in known]  # type: ignore[attr-defined]
-    keep, dc = split_objects(names, boxes, (boxes[:, 3] - boxes[:, 1]) >= min_height_px)
+    keep, dc = split_objects(names, boxes, (boxes[:, 3] - boxes[:, 1]) >= min_height_px, extra_classes)
     return DetectionSample(
-        key=key, image=image, boxes=boxes[keep], classes=tuple(CLASS_ALIASES[n] for n, k in zip(names, keep) if k),
+        key=key, image=image, boxes=boxes[keep],
+        classes=tuple(detector_class(n, extra_classes) for n, k in zip(names, keep) if k),  # type: ignore[misc]
         occlusion=np.array([o.occlusion for o, k in zip(known, keep) if k], np.int64),  # type: ignore[attr-defined]
         truncation=np.array([o.truncation for o, k in zip(known, keep) if k], np.float32),  # type: ignore[attr-defined]
         dontcare=boxes[dc])
 
 
 def synthetic_samples(drive: object, *, start: int = 0, stop: int | None = None, step: int = 1,
-                      min_height_px: float = 6.0) -> list[DetectionSample]:
+                      min_height_px: float = 6.0, extra_classes: Collection[str] = ()) -> list[DetectionSample]:
     """Ground-truth samples of a ``fleetmine.samples`` drive (frames [start, stop) every ``step``),
     see ``samples_from_objects``."""
     stop = len(drive) if stop is None else min(stop, len(drive))  # type: ignore[arg-type]
@@ -166,7 +174,7 @@ def synthetic_samples(drive: object, *, start: int = 0, stop: int | None = None,
     for index in range(start, stop, step):
         frame = drive.frame(index)  # type: ignore[attr-defined]
         out.append(samples_from_objects(f"seed{drive.seed}/{index}", frame.left, frame.objects,  # type: ignore[attr-defined]
-                                        min_height_px=min_height_px))
+                                        min_height_px=min_height_px, extra_classes=extra_classes))
     return out
 
 

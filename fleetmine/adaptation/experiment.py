@@ -33,7 +33,7 @@ from fleetmine.adaptation.model import build_detector, load_detector, save_detec
 from fleetmine.adaptation.subselect import SubselectionRules
 from fleetmine.adaptation.summary import SetupResult, curve_point, write_summary
 
-__all__ = ["SETUPS", "ExperimentConfig", "run_experiment"]
+__all__ = ["SETUPS", "ExperimentConfig", "run_experiment", "source_checkpoint"]
 
 log = logging.getLogger(__name__)
 
@@ -173,6 +173,20 @@ def _source(config: ExperimentConfig, work: Path, data_a: list[DetectionSample],
                                           checkpoint_dir=work / "source_ckpt", checkpoint_every=250,
                                           threads=config.threads), progress=cb)
     return save_detector(detector, path)
+
+
+def source_checkpoint(config: ExperimentConfig, work_dir: str | Path, *, progress: Progress | None = None) -> Path:
+    """The source detector of ``config`` (trained on A's labels), cached as ``work_dir/source.pt``."""
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    if (work / "source.pt").is_file():
+        return work / "source.pt"
+    import torch
+
+    torch.set_num_threads(config.threads)
+    tag = f"{config.size}_{config.frames}_{config.frame_step}"
+    data_a = _cached(work / f"a_{tag}.pkl", lambda: _labelled(config, config.source_seeds, config.source_domain))
+    return _source(config, work, data_a, progress)
 
 
 def run_experiment(config: ExperimentConfig, work_dir: str | Path, out_dir: str | Path, *,

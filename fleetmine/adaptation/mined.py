@@ -78,9 +78,7 @@ def track_boxes(collection: str | os.PathLike[str], recording: str, *, with_clus
 
 
 def _frontend(reader, fe_mapping: Mapping[str, object] | None):
-    from fleetmine.mining import load_config
-    from fleetmine.mining.frontend import FrontEnd, FrontEndConfig
-    from fleetmine.mining.pipeline import detect_sensors
+    from fleetmine.mining import FrontEnd, FrontEndConfig, detect_sensors, load_config
 
     mapping = dict(load_config().frontend if fe_mapping is None else fe_mapping)
     config = dataclasses.replace(FrontEndConfig.from_mapping(mapping), egomotion="none", classifier="uniform",

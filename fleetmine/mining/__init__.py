@@ -18,11 +18,14 @@ from __future__ import annotations
 
 from fleetmine.mining.config import MergeConfig, MiningConfig, OutputConfig, SelectionConfig, TrackletConfig, load_config
 from fleetmine.mining.evaluation import TrackingReport
-from fleetmine.mining.pipeline import MiningResult, ProgressCallback, SensorSetup, mine_frames, mine_recording
+from fleetmine.mining.frontend import FrontEnd, FrontEndConfig
+from fleetmine.mining.pipeline import MiningResult, ProgressCallback, SensorSetup, detect_sensors, mine_frames, mine_recording
 from fleetmine.mining.session import MiningSession, SessionResult, Statistics
 from fleetmine.mining.writeback import merge_recordings
 
 __all__ = [
+    "FrontEnd",
+    "FrontEndConfig",
     "MergeConfig",
     "MiningConfig",
     "MiningResult",
@@ -35,6 +38,7 @@ __all__ = [
     "Statistics",
     "TrackingReport",
     "TrackletConfig",
+    "detect_sensors",
     "evaluate_tracking",
     "load_config",
     "merge_recordings",
