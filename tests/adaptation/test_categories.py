@@ -51,3 +51,25 @@ def test_cluster_labels_come_from_the_tracks_table(mined_drive, tmp_path: Path) 
     samples = mined_samples(mined_drive.recording, coll, labeller=cluster_labeller())
     names = {c for s in samples for c in s.classes}
     assert names and names <= {"cluster_0", "cluster_1"}
+
+
+def test_named_clusters_share_outputs_and_parse() -> None:
+    from fleetmine.adaptation.categories import parse_cluster_names
+    from fleetmine.adaptation.mined import MinedBox
+    from fleetmine.adaptation.regions import TrackBox
+
+    names = parse_cluster_names(["3=traffic_cone", "7 = traffic_cone", "4=potted_tree", "9"])
+    assert names == {3: "traffic_cone", 7: "traffic_cone", 4: "potted_tree", 9: "cluster_9"}
+    det = with_new_categories(build_detector(seed=0), sorted(names), names=names)
+    assert det.classes == ("traffic_cone", "potted_tree", "cluster_9")  # first-id order, one output per name
+    assert det.model.roi_heads.box_predictor.cls_score.out_features == 4
+    label = cluster_labeller(names={7: "traffic_cone"})
+    box = lambda cid, known=False, observed=True, cls="unknown": MinedBox(  # noqa: E731
+        track=TrackBox(track_id=1, label=cls, box=(0, 0, 5, 5), position=None), known=known, observed=observed,
+        cluster_id=cid)
+    assert label(box(7)) == "traffic_cone" and label(box(3)) is None and label(box(-1)) is None
+    assert label(box(7, observed=False)) is None  # a predicted box is no positive
+    assert cluster_labeller(names={7: "traffic_cone"}, keep_known=True)(box(7, known=True, cls="car")) == "car"
+    for bad in (["3=a", "3=b"], ["-2=a"], ["x=a"], ["3="]):
+        with pytest.raises(AdaptationError):
+            parse_cluster_names(bad)
