@@ -14,7 +14,7 @@ the evaluation drives; the self-detection confidence is tuned on A's validation 
 
 The new-category part (``fleetmine.adaptation.newclass_experiment``): a ground-truth track
 collection of A-look drives (seeds 51-58) is clustered with ``fleetmine.discovery``, the clusters
-whose majority is an unknown class (potted_tree, traffic_cone) become new detector classes, the
+whose majority (>= 60 %) is a class the embedding never saw become new detector classes, the
 source detector gets a fresh classification layer for them and is trained on the clusters' tracks
 with subselection; AP per new class (IoU 0.5) on held-out drives 71-73. Written to OUT/new_category/.
 """

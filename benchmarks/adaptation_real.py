@@ -21,8 +21,10 @@ One command, no labels used for training:
    frozen, from the source) and ``bn_tracks_subselection`` (the same from ``bn_stats``).
    AP (pycocotools; IoU 0.7 car, 0.5 pedestrian / cyclist) and KITTI R40 (moderate).
 
-Writes OUT/adaptation.json, OUT/ap_curves.png and OUT/detections_real.png (source above,
-adapted below, ground truth in white, on the real frame 0001/000010). The evaluation set is
+Writes OUT/adaptation.json, OUT/ap_curves.png, OUT/detections_real.png (source above,
+adapted below, ground truth in white, on the real frame 0001/000010) and
+OUT/mined_tracks_real.png (what the adaptation learns from: the mined frame with the most
+positive boxes, positives in colour, ignore boxes in white, the background mask tinted blue). The evaluation set is
 tiny (6 images), so the figures say whether anything moves, not how much.
 """
 
@@ -142,8 +144,13 @@ def _mine(drives: list[Path], work: Path, remine: bool) -> tuple[list[DetectionS
             s = result.statistics
             stats[name] = {"frames": s.frames, "proposals": s.proposals, "tracks": s.tracks, "known": s.known,
                            "unknown": s.unknown}
-        else:
-            stats[name] = {"note": "mined output reused (--remine to mine again)"}
+        else:  # reused: the counts from the mining summary written beside it
+            import json
+
+            summary = mined / f"{rec.stem}.mining.json"
+            counts = json.loads(summary.read_text()).get("statistics", {}) if summary.is_file() else {}
+            stats[name] = {"note": "mined output reused (--remine to mine again)",
+                           **{k: counts[k] for k in ("frames", "proposals", "tracks", "known", "unknown") if k in counts}}
         try:
             part = mined_samples(rec, mined / "collection")
         except FleetmineError as err:
@@ -176,6 +183,23 @@ def _figure(before, after, sample: DetectionSample, path: Path) -> Path:
         d = detect(det, [sample.image], score_threshold=0.3)[0]
         rows.append(draw_detections(sample.image, d, classes=list(det.classes), truth=sample, threshold=0.3))
     return save_png(path, np.concatenate(rows, axis=0))
+
+
+def _mined_figure(samples: list[DetectionSample], path: Path) -> Path:
+    """The mined frame with the most positives: positive track boxes in colour, ignore boxes
+    (unknown tracks, other classes, predicted boxes) in white, ground / tall-structure mask tinted."""
+    from fleetmine.adaptation.engine import Detections
+
+    best = max(samples, key=lambda s: (len(s.boxes), len(s.ignore_boxes)))
+    image = best.image.copy()
+    if best.neg_mask is not None:
+        tint = np.array([40, 110, 255], np.float32)  # background (ground / tall structure) tinted blue
+        image[best.neg_mask] = (0.55 * image[best.neg_mask] + 0.45 * tint).astype(np.uint8)
+    boxes = Detections(boxes=best.boxes, scores=np.ones(len(best.boxes), np.float32), classes=best.classes)
+    ignore = DetectionSample(key=best.key, image=image, boxes=np.asarray(best.ignore_boxes, np.float32).reshape(-1, 4),
+                             classes=("ignore",) * len(np.asarray(best.ignore_boxes).reshape(-1, 4)))
+    return save_png(path, draw_detections(image, boxes, classes=["car", "pedestrian", "cyclist"], truth=ignore,
+                                          threshold=0.0))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -219,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     frame = next((s for s in evaluation if s.key == FIGURE_FRAME), evaluation[0])
     if adapted is not None:
         figure = _figure(src, adapted, frame, args.out / "detections_real.png")
+        _mined_figure(mined, args.out / "mined_tracks_real.png")
     gt = {c: sum(x == c for s in evaluation for x in s.classes) for c in src.classes}
     write_summary(args.out, src.classes, results, seconds=time.perf_counter() - start,
                   extra={"source": str(source), "mining": stats, "eval_set": EVAL_SET, "eval_images": len(evaluation),

@@ -13,7 +13,9 @@ Modules: ``model`` (detector, checkpoints), ``subselect`` (anchor rules in RPN /
 ``regions`` (ground / tall-structure / far masks, cyclist rule), ``data`` / ``mined`` /
 ``labelled`` (samples), ``engine`` (training), ``metrics`` (pycocotools AP, KITTI R40),
 ``summary`` (adaptation.json + plot), ``adapt`` (the CLI's run), ``experiment`` (the benchmark),
-``categories`` (new-category head), ``sidecar`` (detections as a Foxglove sidecar), ``cli``.
+``categories`` (new-category head, named clusters, discovery.json), ``newclass_experiment`` (the
+new-category benchmark), ``drawing`` (detections on an image), ``sidecar`` (detections as a
+Foxglove sidecar), ``cli``. Labelled sets: synthetic ground truth, KITTI labels, COCO json.
 Importing this package does not import torch; the functions do.
 """
 
@@ -21,7 +23,8 @@ from __future__ import annotations
 
 from fleetmine.adaptation.data import DetectionSample, JointSampler, synthetic_samples
 from fleetmine.adaptation.engine import Detections, TrainConfig, detect, reestimate_batchnorm, train
-from fleetmine.adaptation.labelled import ground_truth_samples, kitti_samples
+from fleetmine.adaptation.categories import cluster_labeller, parse_cluster_names, with_new_categories
+from fleetmine.adaptation.labelled import coco_samples, ground_truth_samples, kitti_samples
 from fleetmine.adaptation.metrics import coco_ap, kitti_ap
 from fleetmine.adaptation.mined import mined_samples
 from fleetmine.adaptation.model import COCO_TO_CLASSES, DEFAULT_CLASSES, Detector, build_detector, load_detector, save_detector
@@ -29,7 +32,8 @@ from fleetmine.adaptation.subselect import Reason, SubselectionRules, enable_sub
 
 __all__ = [
     "COCO_TO_CLASSES", "DEFAULT_CLASSES", "DetectionSample", "Detections", "Detector", "JointSampler", "Reason",
-    "SubselectionRules", "TrainConfig", "build_detector", "coco_ap", "detect", "enable_subselection",
+    "SubselectionRules", "TrainConfig", "build_detector", "cluster_labeller", "coco_ap", "coco_samples", "detect",
+    "enable_subselection", "parse_cluster_names", "with_new_categories",
     "ground_truth_samples", "kitti_ap", "kitti_samples", "load_detector", "mined_samples", "reestimate_batchnorm",
     "save_detector", "subselect_labels", "synthetic_samples", "train",
 ]

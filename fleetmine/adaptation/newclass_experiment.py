@@ -7,7 +7,8 @@ discovered clusters (the paper's sec. IV-D) on the synthetic world.
    clusters and to report their purity).
 2. ``fleetmine.discovery.discover`` embeds and clusters the tracks (packaged triplet embedding,
    trained on the known classes only; UMAP + HDBSCAN leaf clusters).
-3. Every cluster whose majority label is one of ``target_classes`` with a share of at least
+3. Every cluster whose majority label is one of ``target_classes`` (default: every class the
+   embedding never saw, ``fleetmine.samples.UNKNOWN_CLASSES``) with a share of at least
    ``min_share`` becomes that class (the step a user does by looking at the galleries,
    ``fleetmine adapt --cluster ID=NAME``).
 4. The source detector gets a fresh classification layer for the new classes
@@ -36,6 +37,7 @@ from fleetmine.adaptation.engine import TrainConfig, detect, train
 from fleetmine.adaptation.model import load_detector, save_detector
 from fleetmine.adaptation.subselect import SubselectionRules
 from fleetmine.adaptation.summary import SetupResult, curve_point, write_summary
+from fleetmine.samples import UNKNOWN_CLASSES
 
 __all__ = ["NewClassConfig", "NewClassResult", "quick_new_class_config", "run_new_class_experiment"]
 
@@ -59,7 +61,7 @@ class NewClassConfig:
     eval_seeds: tuple[int, ...] = (71, 72, 73)
     eval_frame_step: int = 2
     eval_min_height_px: float = 8.0
-    target_classes: tuple[str, ...] = ("potted_tree", "traffic_cone")
+    target_classes: tuple[str, ...] = UNKNOWN_CLASSES
     min_share: float = 0.6
     min_cluster_size: int = 8
     reduce: str = "umap"
