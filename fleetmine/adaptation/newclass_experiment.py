@@ -18,8 +18,9 @@ discovered clusters (the paper's sec. IV-D) on the synthetic world.
 5. AP of each new class (pycocotools, IoU 0.5) on held-out labelled drives whose ground truth
    keeps the target classes as objects (boxes shorter than ``eval_min_height_px`` dontcare).
 
-Setup ``gt_labels`` (optional) trains the same head on the ground-truth boxes of the target
-classes of the same frames (stock labels): what perfect clusters and perfect tracks would give.
+Setup ``perfect_clusters`` trains the same head on the same frames, tracks and subselection, but
+every track of a new class is labelled by its true class (the collection's label column): what a
+perfect clustering would give, so the gap between the two is the clustering's share.
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ class NewClassConfig:
     lr: float = 3e-4
     eval_every: int = 150
     keep_known: bool = False
-    setups: tuple[str, ...] = ("clusters", "gt_labels")
+    setups: tuple[str, ...] = ("clusters", "perfect_clusters")
     seed: int = 0
     threads: int = 1
 
@@ -122,31 +123,28 @@ def name_clusters(labels: Mapping[int, tuple[str, float]], targets: Sequence[str
             if cid >= 0 and label in targets and share >= min_share}
 
 
-def _training_frames(collection: Path, names: Mapping[int, str], keep_known: bool, work: Path
-                     ) -> list[DetectionSample]:
+def _training_frames(collection: Path, labeller, progress: Progress | None = None) -> list[DetectionSample]:
     from fleetmine.adaptation.mined import mined_samples
     from fleetmine.discovery.crops import find_recording
 
     ids = sorted(p.name.split("=", 1)[1] for p in (collection / "observations").glob("recording=*"))
     out: list[DetectionSample] = []
-    for rid in ids:
-        out += mined_samples(find_recording(collection, rid), collection, recording_id=rid,
-                             labeller=cluster_labeller(names=names, keep_known=keep_known))
+    for done, rid in enumerate(ids):
+        out += mined_samples(find_recording(collection, rid), collection, recording_id=rid, labeller=labeller)
+        if progress is not None:
+            progress("new classes: training frames (stereo depth, ground)", done + 1, len(ids))
     return out
 
 
-def _gt_frames(config: NewClassConfig, targets: Sequence[str], step: int) -> list[DetectionSample]:
-    """Ground truth of the training drives' rendered frames, the target classes as objects."""
-    from fleetmine.samples import generate
+def _perfect_labeller(targets: Sequence[str]):
+    """Track boxes labelled by their ground-truth class (the collection's label column): what a
+    perfect clustering of the same tracks would name."""
+    from fleetmine.adaptation.mined import MinedBox
 
-    out: list[DetectionSample] = []
-    for seed in config.train_seeds:
-        drive = generate(kind="kitti", frames=config.frames, seed=seed, size=config.size, domain=config.domain)
-        out += [replace(s, boxes=s.boxes[[c in targets for c in s.classes]],
-                        classes=tuple(c for c in s.classes if c in targets), occlusion=s.occlusion[:0],
-                        truncation=s.truncation[:0])
-                for s in synthetic_samples(drive, step=step, extra_classes=targets)]
-    return out
+    def label(box: MinedBox) -> str | None:
+        return box.track.label if box.observed and box.track.label in targets else None
+
+    return label
 
 
 def _eval_frames(config: NewClassConfig, targets: Sequence[str]) -> list[DetectionSample]:
@@ -194,14 +192,18 @@ def run_new_class_experiment(config: NewClassConfig, source: Path, work_dir: str
     names = name_clusters(discovery.labels, config.target_classes, config.min_share)
     makeup = _cluster_makeup(collection)
     targets = tuple(dict.fromkeys(names.values())) or config.target_classes
+    if progress is not None:
+        progress(f"new classes {names}: held-out frames", 0, 1)
     evaluation = _eval_frames(config, targets)
     results: list[SetupResult] = []
     final = None
     plans: dict[str, tuple[list[DetectionSample], SubselectionRules | None]] = {}
     if "clusters" in config.setups and names:
-        plans["clusters"] = (_training_frames(collection, names, config.keep_known, work), SubselectionRules())
-    if "gt_labels" in config.setups:
-        plans["gt_labels"] = (_gt_frames(config, targets, config.frame_stride), None)
+        plans["clusters"] = (_training_frames(collection, cluster_labeller(names=names, keep_known=config.keep_known),
+                                              progress), SubselectionRules())
+    if "perfect_clusters" in config.setups:
+        plans["perfect_clusters"] = (_training_frames(collection, _perfect_labeller(targets), progress),
+                                     SubselectionRules())
     for name, (data, rules) in plans.items():
         t0 = time.perf_counter()
         base = load_detector(source)
@@ -223,7 +225,7 @@ def run_new_class_experiment(config: NewClassConfig, source: Path, work_dir: str
                 positives[c] = positives.get(c, 0) + 1
         results.append(SetupResult(name=f"new_{name}", description=(
             "fresh head, trained on the named clusters' tracks with subselection" if name == "clusters" else
-            "fresh head, trained on the ground-truth boxes of the same frames (stock labels)"),
+            "fresh head, the same tracks and subselection, every track of a new class labelled by its true class"),
             curve=run.curve, seconds=time.perf_counter() - t0,
             extra={"frames": len(data), "positives": positives}))
         if name == "clusters":
