@@ -45,6 +45,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from fleetmine.adaptation.adapt import parse_class_map  # noqa: E402
 from fleetmine.adaptation.data import DetectionSample  # noqa: E402
 from fleetmine.adaptation.drawing import draw_detections, save_png  # noqa: E402
 from fleetmine.adaptation.engine import TrainConfig, detect, reestimate_batchnorm, train  # noqa: E402
@@ -67,6 +68,7 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--work", type=Path, default=Path("benchmark-adaptation/work"),
                    help="the synthetic benchmark's cache (source.pt) and this script's drives / mining")
     p.add_argument("--weights", type=Path, help="source detector (default WORK/source.pt)")
+    p.add_argument("--class-map", help="'coco' or NAME=CLASS,... for the outputs of a --weights checkpoint")
     p.add_argument("--out", type=Path, default=Path("benchmark-adaptation-real"))
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--lr", type=float, default=5e-5)
@@ -217,19 +219,21 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     mined, stats = _mine(drives, args.work, args.remine)
     evaluation = kitti_samples(args.real / EVAL_SET)
-    src = load_detector(source)
+    class_map = parse_class_map(args.class_map)
+    load = lambda path: load_detector(path, class_map=class_map)  # noqa: E731
+    src = load(source)
     results = [SetupResult(name="source", description="synthetic source detector (domain A labels), not adapted",
                            curve=(_point(src, evaluation, 0),))]
     adapted = None
     if mined:
-        bn = load_detector(source)
+        bn = load(source)
         reestimate_batchnorm(bn, [s.image for s in mined])
         bn_path = save_detector(bn, args.out / "work_bn.pt")
         results.append(SetupResult(name="bn_stats", description="BatchNorm statistics re-estimated on the mined real "
                                    "frames, weights unchanged", curve=(_point(bn, evaluation, 0),)))
         for name, start_from in (("tracks_subselection", source), ("bn_tracks_subselection", bn_path)):
             t0 = time.perf_counter()
-            det = load_detector(start_from)
+            det = load(start_from)
             run = train(det, [mined], TrainConfig(steps=args.steps, lr=args.lr, subselection=SubselectionRules(),
                                                   seed=args.seed, eval_every=args.eval_every, threads=args.threads,
                                                   freeze_bn=True),
