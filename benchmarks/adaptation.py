@@ -49,6 +49,7 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
                    help="fine-tune from the source with BatchNorm statistics re-estimated on B's mined frames")
     p.add_argument("--part", choices=("all", "fine-tuning", "new-category"), default="all")
     p.add_argument("--new-class-steps", type=int)
+    p.add_argument("--new-class-setups", help="comma-separated: clusters, clusters_known, clusters_stock, perfect_clusters")
     return p.parse_args(argv)
 
 
@@ -75,7 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.part in ("all", "new-category"):
         nconfig = quick_new_class_config() if args.quick else NewClassConfig()
         nconfig = dataclasses.replace(nconfig, threads=args.threads, **({"seed": args.seed} if args.seed is not None else {}),
-                                      **({"steps": args.new_class_steps} if args.new_class_steps else {}))
+                                      **({"steps": args.new_class_steps} if args.new_class_steps else {}),
+                                      **({"setups": tuple(args.new_class_setups.split(","))} if args.new_class_setups
+                                         else {}))
         _new_category(nconfig, source_checkpoint(config, work, progress=progress), work / "new_category",
                       args.out / "new_category", progress)
     print(f"\nwhole run {time.perf_counter() - start:.0f} s")

@@ -18,7 +18,10 @@ discovered clusters (the paper's sec. IV-D) on the synthetic world.
 5. AP of each new class (pycocotools, IoU 0.5) on held-out labelled drives whose ground truth
    keeps the target classes as objects (boxes shorter than ``eval_min_height_px`` dontcare).
 
-Setup ``perfect_clusters`` trains the same head on the same frames, tracks and subselection, but
+Setups (``SETUP_TEXT``): ``clusters`` is the method above; ``clusters_known`` keeps the known
+classes' outputs and their tracks as positives; ``clusters_stock`` drops subselection (every
+anchor that is not a positive is a negative, which in a complete ground-truth collection is
+nearly right and in a mined one is not). Setup ``perfect_clusters`` trains the same head on the same frames, tracks and subselection, but
 every track of a new class is labelled by its true class (the collection's label column): what a
 perfect clustering would give, so the gap between the two is the clustering's share.
 """
@@ -44,6 +47,13 @@ __all__ = ["NewClassConfig", "NewClassResult", "quick_new_class_config", "run_ne
 
 log = logging.getLogger(__name__)
 Progress = Callable[[str, int, int], None]
+SETUP_TEXT = {
+    "clusters": "fresh head, trained on the named clusters' tracks with subselection (other tracks ignored)",
+    "clusters_known": "the same, known car / pedestrian / cyclist tracks kept as positives of their classes",
+    "clusters_stock": "the named clusters' tracks with stock labels (every other anchor a negative, no subselection)",
+    "perfect_clusters": "fresh head, the same tracks and subselection, every track of a new class labelled by its "
+                        "true class",
+}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -198,18 +208,23 @@ def run_new_class_experiment(config: NewClassConfig, source: Path, work_dir: str
     results: list[SetupResult] = []
     final = None
     plans: dict[str, tuple[list[DetectionSample], SubselectionRules | None]] = {}
-    if "clusters" in config.setups and names:
-        plans["clusters"] = (_training_frames(collection, cluster_labeller(names=names, keep_known=config.keep_known),
-                                              progress), SubselectionRules())
+    if names and ({"clusters", "clusters_stock"} & set(config.setups)):
+        frames = _training_frames(collection, cluster_labeller(names=names, keep_known=config.keep_known), progress)
+        for name, rules in (("clusters", SubselectionRules()), ("clusters_stock", None)):
+            if name in config.setups:
+                plans[name] = (frames, rules)
+    if names and "clusters_known" in config.setups:
+        plans["clusters_known"] = (_training_frames(collection, cluster_labeller(names=names, keep_known=True), progress),
+                                   SubselectionRules())
     if "perfect_clusters" in config.setups:
         plans["perfect_clusters"] = (_training_frames(collection, _perfect_labeller(targets), progress),
                                      SubselectionRules())
     for name, (data, rules) in plans.items():
         t0 = time.perf_counter()
         base = load_detector(source)
-        if name == "clusters":
-            detector = with_new_categories(base, sorted(names), names=names, keep_known=config.keep_known,
-                                           seed=config.seed)
+        if name.startswith("clusters"):
+            detector = with_new_categories(base, sorted(names), names=names,
+                                           keep_known=config.keep_known or name == "clusters_known", seed=config.seed)
         else:
             detector = with_new_categories(base, list(range(len(targets))), names=dict(enumerate(targets)),
                                            seed=config.seed)
@@ -224,11 +239,10 @@ def run_new_class_experiment(config: NewClassConfig, source: Path, work_dir: str
             for c in s.classes:
                 positives[c] = positives.get(c, 0) + 1
         results.append(SetupResult(name=f"new_{name}", description=(
-            "fresh head, trained on the named clusters' tracks with subselection" if name == "clusters" else
-            "fresh head, the same tracks and subselection, every track of a new class labelled by its true class"),
+            SETUP_TEXT[name]),
             curve=run.curve, seconds=time.perf_counter() - t0,
             extra={"frames": len(data), "positives": positives}))
-        if name == "clusters":
+        if final is None or name == "clusters":
             final = detector
     detector_path = figure = None
     if final is not None:
