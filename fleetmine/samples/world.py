@@ -8,6 +8,7 @@ command line, the benchmarks and the tests hand in ``WORLD``, the synthetic worl
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +31,15 @@ class SyntheticWorld:
     def record(self, drive: Drive, mcap: str | Path, gt_dir: str | Path) -> None:
         """Render ``drive`` once into the MCAP ``mcap`` and the ground-truth folder ``gt_dir``."""
         feed(drive, [McapSink(drive, mcap), GroundTruthSink(drive, gt_dir)])
+
+    def gt_collection(self, out: str | Path, *, seeds: Sequence[int], frames: int, frame_stride: int = 1,
+                      size: str = "small", domain: str = "default") -> Path:
+        """Seeded drives rendered into ``out`` with their ground-truth objects as a track collection
+        (``fleetmine.samples.collection.make_gt_collection``); the collection folder."""
+        from fleetmine.samples.collection import SyntheticCollectionConfig, make_gt_collection
+
+        return make_gt_collection(out, SyntheticCollectionConfig(seeds=tuple(seeds), frames=frames,
+                                                                 frame_stride=frame_stride, size=size, domain=domain))
 
 
 WORLD = SyntheticWorld()
