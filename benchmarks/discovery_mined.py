@@ -4,7 +4,7 @@ benchmarks/discovery.py, on the tracks the mining stage finds in seeded syntheti
     .venv/bin/python benchmarks/discovery_mined.py                 # held-out seeds 5000-5011
 
 Each drive (KITTI-like street, small, 120 frames, every 3rd rendered, as in benchmarks/discovery.py)
-is rendered with its ground truth (``fleetmine.discovery.synthetic``), mined with
+is rendered with its ground truth (``fleetmine.samples.collection``), mined with
 ``fleetmine.mining.mine_recording`` (the default front end and back end, the recording id of the
 drive), and every mined track takes the ground-truth class of the GT track it overlaps (box IoU
 >= 0.5 in >= 50 % of its observed frames; ``fleetmine.discovery.mined_gt``); unmatched mined
@@ -39,7 +39,7 @@ from fleetmine.discovery.crops import CropConfig, load_track_crops  # noqa: E402
 from fleetmine.discovery.evaluation import plot_sweep  # noqa: E402
 from fleetmine.discovery.gallery import cluster_infos, write_galleries  # noqa: E402
 from fleetmine.discovery.mined_gt import label_mined_tracks  # noqa: E402
-from fleetmine.discovery.synthetic import SyntheticCollectionConfig, class_counts, make_gt_collection  # noqa: E402
+from fleetmine.samples.collection import SyntheticCollectionConfig, class_counts, make_gt_collection  # noqa: E402
 from fleetmine.samples import KNOWN_CLASSES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent
