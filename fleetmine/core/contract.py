@@ -25,6 +25,9 @@ __all__ = [
     "TRACKS_OBSERVATIONS",
     "TRACKS_SCENE",
     "TRACKS_SUMMARY",
+    "CLUSTERS_SUMMARY",
+    "SCHEMA_TRACK_CLUSTER",
+    "clusters_topic",
     "allowed_schemas",
     "calibration_topic",
     "camera_of",
@@ -43,10 +46,12 @@ LIDAR = "/lidar/points"
 TRACKS_SCENE = "/tracks/scene"
 TRACKS_OBSERVATIONS = "/tracks/observations"
 TRACKS_SUMMARY = "/tracks/summary"
+CLUSTERS_SUMMARY = "/clusters/summary"
 RECORDING_METADATA = "fleetmine.recording"
 
 SCHEMA_TRACK_OBSERVATION = "fleetmine.TrackObservation"
 SCHEMA_TRACK = "fleetmine.Track"
+SCHEMA_TRACK_CLUSTER = "fleetmine.TrackCluster"
 
 
 def image_topic(camera: str) -> str:
@@ -65,7 +70,12 @@ def tracks_topic(camera: str) -> str:
     return f"/{camera}/tracks"
 
 
-_CAMERA_TOPIC = re.compile(r"^/([A-Za-z0-9_]+)/(image|depth|calibration|tracks)$")
+def clusters_topic(camera: str) -> str:
+    """Discovery's per-camera annotations: each track's box labelled with its cluster."""
+    return f"/{camera}/clusters"
+
+
+_CAMERA_TOPIC = re.compile(r"^/([A-Za-z0-9_]+)/(image|depth|calibration|tracks|clusters)$")
 
 
 def camera_of(topic: str) -> str | None:
@@ -86,6 +96,8 @@ TOPIC_RULES: tuple[tuple[re.Pattern[str], frozenset[str]], ...] = (
     (re.compile(r"^/tracks/scene$"), frozenset({"foxglove.SceneUpdate"})),
     (re.compile(r"^/tracks/observations$"), frozenset({SCHEMA_TRACK_OBSERVATION})),
     (re.compile(r"^/tracks/summary$"), frozenset({SCHEMA_TRACK})),
+    (re.compile(r"^/[A-Za-z0-9_]+/clusters$"), frozenset({"foxglove.ImageAnnotations"})),
+    (re.compile(r"^/clusters/summary$"), frozenset({SCHEMA_TRACK_CLUSTER})),
 )
 
 
@@ -175,6 +187,19 @@ JSON_SCHEMAS: Mapping[str, dict] = {
             "score": _NUM, "cluster_id": {"type": ["integer", "null"]},
         },
         "required": ["track_id", "camera", "start_ns", "stop_ns", "length"],
+    },
+    SCHEMA_TRACK_CLUSTER: {
+        "title": SCHEMA_TRACK_CLUSTER,
+        "description": "The cluster discovery gave one mined track, written at the track's first frame.",
+        "type": "object",
+        "properties": {
+            "track_id": _INT, "camera": {"type": "string"}, "start_ns": _INT, "stop_ns": _INT,
+            "cluster_id": {"type": "integer", "description": "-1: noise"},
+            "cluster_probability": {"type": ["number", "null"]},
+            "outlier_score": {"type": ["number", "null"]},
+            "label": {"type": "string", "description": "the mining classifier's label"},
+        },
+        "required": ["track_id", "camera", "cluster_id"],
     },
 }
 

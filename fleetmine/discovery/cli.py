@@ -156,6 +156,10 @@ def discover_cmd(collection: Path | None = typer.Argument(None, help="Track coll
                                                 "tracks join the stored clusters while they are few)."),
                  recluster_share: float = typer.Option(0.2, "--recluster-share",
                                                        help="Re-cluster when this share of tracks is unassigned."),
+                 foxglove: bool = typer.Option(True, "--foxglove/--no-foxglove",
+                                               help="With -o: write OUT/foxglove/<recording>.clusters.mcap, each "
+                                               "track's box labelled with its cluster, to open in Foxglove "
+                                               "beside the recording."),
                  crop_size: int = CROP_SIZE, recordings: list[Path] | None = RECORDINGS) -> None:
     """Embed the tracks without an embedding, cluster all tracks and write the cluster columns back."""
     from fleetmine.discovery.pipeline import DiscoverConfig, EmbedConfig, discover
@@ -164,7 +168,8 @@ def discover_cmd(collection: Path | None = typer.Argument(None, help="Track coll
                                               crops=_crop_config(crop_size, recordings)),
                             min_cluster_size=min_size, min_samples=min_samples or min_size, method=method, out=out,
                             reduce=reduce, selection=selection,
-                            ground_truth=gt_labels, recluster=recluster, recluster_share=recluster_share)
+                            ground_truth=gt_labels, recluster=recluster, recluster_share=recluster_share,
+                            foxglove=foxglove)
     if (collection is None) == (store is None):
         raise typer.BadParameter("give a COLLECTION folder or --store URI (not both).")
     try:

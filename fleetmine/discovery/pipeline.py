@@ -102,6 +102,7 @@ class DiscoverConfig:
     out: Path | None = None
     ground_truth: bool = False
     galleries: bool = True
+    foxglove: bool = True  # OUT/foxglove/<recording>.clusters.mcap: the clusters beside each recording
     recluster: bool = False
     recluster_share: float = 0.2
 
@@ -225,6 +226,11 @@ def _write_outputs(root: Path, config: DiscoverConfig, result: Clustering, emb: 
     if galleries:
         data["galleries"] = {str(k): v for k, v in galleries.items()}
         data["gallery_page"] = "galleries/index.html"
+    if config.foxglove:
+        from fleetmine.discovery.foxglove import write_cluster_sidecars
+
+        sidecars = write_cluster_sidecars(root, out / "foxglove")
+        data["foxglove"] = {p.name.removesuffix(".clusters.mcap"): f"foxglove/{p.name}" for p in sidecars}
     path = out / "discovery.json"
     with replaced_when_done(path) as tmp:
         tmp.write_text(json.dumps(data, indent=1))

@@ -60,12 +60,15 @@ def layout(recording: Path = typer.Argument(..., help="Unified MCAP recording.")
            out: Path = typer.Option(Path("layout.json"), "-o", "--out", help="The layout JSON file."),
            sidecar: Path | None = typer.Option(None, "--sidecar", help="Tracks sidecar (default: <rec>.tracks.mcap "
                                                "beside it or in mined/)."),
+           clusters: Path | None = typer.Option(None, "--clusters", help="Discovery's <rec>.clusters.mcap "
+                                                "(discover -o OUT writes OUT/foxglove/): each track's cluster on "
+                                                "the Image panels."),
            ) -> None:
     """Write a Foxglove layout: an Image panel per camera with its tracks, a 3D scene, tracks per frame."""
     from fleetmine.report import write_layout
 
     try:
-        result = write_layout(recording, out, sidecar=sidecar)
+        result = write_layout(recording, out, sidecar=sidecar, clusters=clusters)
     except (FleetmineError, OSError) as err:
         raise _fail(err) from err
     console = Console()

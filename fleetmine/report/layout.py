@@ -86,8 +86,9 @@ def foxglove_layout(topics: Mapping[str, str], *, follow_frame: str | None = Non
         mode: dict[str, object] = {"imageTopic": c.image_topic(cam)}
         if c.calibration_topic(cam) in topics:
             mode["calibrationTopic"] = c.calibration_topic(cam)
-        if c.tracks_topic(cam) in topics:
-            mode["annotations"] = {c.tracks_topic(cam): {"visible": True}}
+        annotations = {t: {"visible": True} for t in (c.tracks_topic(cam), c.clusters_topic(cam)) if t in topics}
+        if annotations:
+            mode["annotations"] = annotations
         config[pid] = {"imageMode": mode}
         images.append(pid)
     bottom = []
@@ -156,13 +157,18 @@ def check_layout(layout: Mapping, topics: Iterable[str]) -> list[str]:
 
 
 def write_layout(recording: str | os.PathLike[str], out: str | os.PathLike[str], *,
-                 sidecar: str | os.PathLike[str] | None = None) -> LayoutResult:
-    """Write the Foxglove layout of ``recording`` (and its sidecar, found beside it when not given)."""
+                 sidecar: str | os.PathLike[str] | None = None,
+                 clusters: str | os.PathLike[str] | None = None) -> LayoutResult:
+    """Write the Foxglove layout of ``recording`` (and its sidecar, found beside it when not given;
+    ``clusters``: discovery's ``<recording>.clusters.mcap``, shown on the Image panels too)."""
     rec = Path(recording)
     if not rec.is_file():
         raise FileNotFoundError(f"recording {str(rec)!r} does not exist")
+    if clusters is not None and not Path(clusters).is_file():
+        raise FileNotFoundError(f"cluster sidecar {str(clusters)!r} does not exist")
     side = Path(sidecar) if sidecar is not None else find_sidecar(rec)
-    topics, frame = _topics([rec] + ([side] if side is not None else []))
+    extra = [Path(clusters)] if clusters is not None else []
+    topics, frame = _topics([rec] + ([side] if side is not None else []) + extra)
     layout = foxglove_layout(topics, follow_frame=frame)
     problems = check_layout(layout, topics)
     if problems:
