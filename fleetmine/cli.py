@@ -24,6 +24,7 @@ app = typer.Typer(
 # Modules that add commands, in the order of the pipeline.
 COMMAND_MODULES = (
     "fleetmine.core.cli",      # check, info
+    "fleetmine.core.recover_cli",  # recover
     "fleetmine.samples.cli",   # samples make
     "fleetmine.ingest.cli",    # ingest ...
     "fleetmine.mining.cli",    # mine, merge, eval

@@ -171,6 +171,8 @@ class RecordingWriter:
         self.message_counts[topic] += 1
         self.bytes_written_payload += len(data)
         if s.size >= s.flush_bytes:
+            if stream != "small":  # calibration and poses go ahead of the bulk: a cut file keeps them
+                self._flush_stream("small")
             self._flush_stream(stream)
 
     def _flush_stream(self, name: str) -> None:

@@ -25,7 +25,7 @@ from fleetmine.fleet.processors import Fenced, JobInput, PermanentJobError, Proc
 from fleetmine.fleet.store import BlobStore
 from fleetmine.fleet.transport import Transport
 
-__all__ = ["AttemptOutcome", "AttemptSettings", "attempt_key", "result_key", "run_attempt"]
+__all__ = ["AttemptOutcome", "AttemptSettings", "attempt_key", "describe", "result_key", "run_attempt"]
 
 log = logging.getLogger(__name__)
 
@@ -153,11 +153,11 @@ def _retry_ledger(call, deadline_s: float):  # type: ignore[no-untyped-def]
 
 
 def _commit(claim: Claim, processor: Processor, store: BlobStore, ledger: Ledger, out: Path,
-            s: AttemptSettings) -> bool:
+            s: AttemptSettings, note: str | None) -> bool:
     attempt = attempt_key(claim.job.log_id, processor, claim.epoch, s.worker)
     final = result_key(claim.job.log_id, processor)
     store.put_tree(attempt, out)
-    won = _retry_ledger(lambda: ledger.commit(claim, store.uri(final)), deadline_s=max(s.lease_s * 3, 10.0))
+    won = _retry_ledger(lambda: ledger.commit(claim, store.uri(final), note), deadline_s=max(s.lease_s * 3, 10.0))
     if not won:  # a retried commit whose first try went through reads as lost: look
         job = _retry_ledger(lambda: ledger.get(claim.job.log_id), deadline_s=s.lease_s)
         won = job is not None and job.state is JobState.DONE and job.epoch == claim.epoch and job.owner == s.worker
@@ -169,31 +169,40 @@ def _commit(claim: Claim, processor: Processor, store: BlobStore, ledger: Ledger
     return True
 
 
-def _release(claim: Claim, ledger: Ledger, s: AttemptSettings, err: BaseException, *, charge: bool) -> str:
+def _release(claim: Claim, ledger: Ledger, s: AttemptSettings, message: str, *, charge: bool) -> str:
     backoff = min(s.backoff_s * 2 ** claim.job.attempts, s.backoff_max_s) if charge else min(s.backoff_s, 1.0)
-    message = f"{type(err).__name__}: {err}"
     state = _retry_ledger(lambda: ledger.release(claim, error=message, charge=charge, backoff_s=backoff,
                                                  max_attempts=s.max_attempts), deadline_s=s.lease_s)
     return state.value if state is not None else "fenced"
 
 
+def describe(err: BaseException, work: Path, log_file: Path, uri: str) -> str:
+    """``Type: message`` of an attempt's error, naming the log by its store URI rather than by the
+    worker's temporary copy (which is gone once the attempt ends)."""
+    text = f"{type(err).__name__}: {err}"
+    for local in (log_file, log_file.resolve()):
+        text = text.replace(str(local), uri)
+    for local in (work, work.resolve()):
+        text = text.replace(str(local) + "/", f"<work of {uri}>/")
+    return text
+
+
 def _settle(claim: Claim, ledger: Ledger, transport: Transport | None, s: AttemptSettings,
-            err: BaseException) -> AttemptOutcome:
-    """Turn an attempt's exception into a ledger state and an event."""
+            err: BaseException, message: str) -> AttemptOutcome:
+    """Turn an attempt's exception (``message``: its description) into a ledger state and an event."""
     if isinstance(err, Fenced):
         log.warning("%s", err)
         return AttemptOutcome(committed=False, state="fenced")
     if is_permanent(err):
-        message = f"{type(err).__name__}: {err}"
         failed = _retry_ledger(lambda: ledger.fail(claim, message), deadline_s=s.lease_s)
         if failed:
             _event(transport, claim, s.worker, "failed", error=message, permanent=True)
         return AttemptOutcome(committed=False, state="failed" if failed else "fenced")
     infra = isinstance(err, OSError | LedgerUnavailable | _Stopping)
-    state = _release(claim, ledger, s, err, charge=not infra)
+    state = _release(claim, ledger, s, message, charge=not infra)
     if state != "fenced":
-        _event(transport, claim, s.worker, "failed", error=f"{type(err).__name__}: {err}", permanent=state == "failed")
-    log.warning("job %s epoch %d %s after: %s", claim.job.log_id[:12], claim.epoch, state, err)
+        _event(transport, claim, s.worker, "failed", error=message, permanent=state == "failed")
+    log.warning("job %s epoch %d %s after: %s", claim.job.log_id[:12], claim.epoch, state, message)
     return AttemptOutcome(committed=False, state=state,
                           infra_error=err if isinstance(err, OSError | LedgerUnavailable) else None)
 
@@ -210,17 +219,19 @@ def run_attempt(claim: Claim, *, processor: Processor, ledger: Ledger, store: Bl
         beats(0.0, "fetched")  # renews the lease if the fetch took a third of it
         out = tmp / "out"
         out.mkdir()
-        processor.process(job, out, beats)
+        note = processor.process(job, out, beats)
         beats(1.0, "commit")
-        if not _commit(claim, processor, store, ledger, out, settings):
+        if not _commit(claim, processor, store, ledger, out, settings, note if isinstance(note, str) else None):
             raise Fenced(f"Job {claim.job.log_id} epoch {claim.epoch} was taken over before its commit; "
                          "this attempt's output is discarded.")
         _event(transport, claim, settings.worker, "done", result_uri=store.uri(result_key(claim.job.log_id, processor)))
         log.info("job %s epoch %d done by %s", claim.job.log_id[:12], claim.epoch, settings.worker)
         return AttemptOutcome(committed=True, state="done")
     except Exception as err:  # noqa: BLE001 - every failure becomes a ledger state
+        message = describe(err, tmp, tmp / ("log.mcap" if claim.job.kind == LogKind.MCAP.value else "log.tar"),
+                           claim.job.uri)
         try:
-            return _settle(claim, ledger, transport, settings, err)
+            return _settle(claim, ledger, transport, settings, err, message)
         except LedgerUnavailable as ledger_err:
             log.warning("job %s left to its lease: %s", claim.job.log_id[:12], ledger_err)
             return AttemptOutcome(committed=False, state="abandoned", infra_error=ledger_err)

@@ -1,4 +1,4 @@
-"""``fleetmine upload | worker | status | pool``: thin commands over fleetmine.fleet."""
+"""``fleetmine upload | worker | status | pool | retry``: thin commands over fleetmine.fleet."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ from pathlib import Path
 
 import typer
 
-from fleetmine.core.errors import FleetmineError
+from fleetmine.core.errors import FleetError, FleetmineError
 from fleetmine.core.terminal import no_cut
 from fleetmine.fleet.ledger import Ledger, open_ledger
+from fleetmine.fleet.model import JobState
 from fleetmine.fleet.pool import run_pool, run_slots, slot_configs, stop_on_signals
 from fleetmine.fleet.status import PoolStatus, collect_status
 from fleetmine.fleet.store import open_store
@@ -172,6 +173,7 @@ def _render(status: PoolStatus) -> None:
     console.print(f"[bold]jobs[/bold]  {counts}")
     tokens = "n/a (no zenoh)" if status.live_tokens is None else str(len(status.live_tokens))
     console.print(f"[bold]workers[/bold]  {len(status.workers)} heartbeating, {tokens} with a live token")
+    console.print(f"[bold]restarts[/bold]  {status.restart_count} worker restarts")
     console.print(f"[bold]throughput[/bold]  {status.done_last_minute} done in the last minute, "
                   f"{status.done_last_10_minutes} in the last 10 minutes")
     if status.running:
@@ -180,9 +182,15 @@ def _render(status: PoolStatus) -> None:
             left = (job.lease_until or 0.0) - status.ledger_now
             table.add_row(job.log_id[:16], job.owner or "", str(job.epoch), f"{job.progress:.0%}", f"{left:.1f}")
         console.print(no_cut(table))
-    for title, jobs in (("failed", status.failures), ("retrying", status.retrying)):
+    if status.restarts:
+        table = Table("worker", "host", "ago (s)", "reason", title="restarts")
+        for r in status.restarts:
+            table.add_row(r.worker, r.host, f"{status.ledger_now - r.at:.0f}", r.reason)
+        console.print(no_cut(table))
+    for title, jobs, column in (("failed", status.failures, "error"), ("retrying", status.retrying, "error"),
+                                ("done with data lost", status.lossy, "lost")):
         if jobs:
-            table = Table("log", "vehicle", "attempts", "error", title=title)
+            table = Table("log", "vehicle", "attempts", column, title=title)
             for job in jobs:
                 table.add_row(job.log_id[:16], job.vehicle, str(job.attempts), job.error or "")
             console.print(no_cut(table))
@@ -204,12 +212,44 @@ def status_cmd(
         _render(status)
 
 
+def _find_job(led: Ledger, log_id: str) -> str:
+    """The full id of the failed job ``log_id`` names (the full SHA-256 or a unique prefix of it)."""
+    if len(log_id) == 64:
+        return log_id
+    if len(log_id) < 6:
+        raise typer.BadParameter(f"give at least 6 characters of the log id, not {log_id!r}")
+    found = [j.log_id for j in led.jobs(JobState.FAILED, limit=100_000) if j.log_id.startswith(log_id.lower())]
+    if len(found) > 1:
+        raise FleetError(f"The log id prefix {log_id!r} names {len(found)} failed jobs; give more characters.")
+    if not found:
+        raise FleetError(f"No failed job has a log id starting with {log_id!r} (see `fleetmine status`).")
+    return found[0]
+
+
+def retry_cmd(
+    log_ids: list[str] = typer.Argument(..., help="Failed jobs to re-queue: full log ids or unique prefixes "
+                                        "(as `fleetmine status` prints them)."),
+    ledger: str = LEDGER,
+) -> None:
+    """Re-queue failed jobs: pending again with a fresh attempt count; the workers' sweep takes them."""
+    with _connected(ledger, None, None, use_zenoh=False) as (led, _):
+        for given in log_ids:
+            full = _find_job(led, given)
+            job = led.get(full)
+            if job is None:
+                raise FleetError(f"There is no job {full!r} in the ledger {led.url!r}.")
+            if not led.requeue(full):
+                raise FleetError(f"The job {full[:16]} is {job.state.value}, not failed; only failed jobs are re-queued.")
+            typer.echo(f"{full}  re-queued (was failed after {job.attempts} attempts: {job.error})")
+
+
 def register(app: typer.Typer) -> None:
     """Add the fleet commands to the ``fleetmine`` app."""
     app.command("upload")(upload_cmd)
     app.command("worker")(worker_cmd)
     app.command("status")(status_cmd)
     app.command("pool")(pool_cmd)
+    app.command("retry")(retry_cmd)
 
 
 def standalone() -> typer.Typer:

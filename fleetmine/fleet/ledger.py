@@ -59,18 +59,31 @@ class Ledger(Protocol):
         """Extend the lease; the new ``lease_until``, or None when the claim was fenced."""
         ...
 
-    def commit(self, claim: Claim, result_uri: str) -> bool:
-        """Mark the job done with its result, only if the claim's epoch still holds."""
+    def commit(self, claim: Claim, result_uri: str, note: str | None = None) -> bool:
+        """Mark the job done with its result, only if the claim's epoch still holds; ``note`` (what
+        a recovered upload lost, say) stays in the job's ``error`` column as a warning."""
         ...
 
     def fail(self, claim: Claim, error: str) -> bool:
-        """Mark the job failed for good (bad input), only if the claim's epoch still holds."""
+        """Mark the job failed for good (bad input, one attempt charged), only if the claim's epoch still holds."""
         ...
 
     def release(self, claim: Claim, *, error: str | None, charge: bool, backoff_s: float,
                 max_attempts: int) -> JobState | None:
         """Give the job back as pending (charged errors count towards ``max_attempts``, after which
         it becomes failed as poison); the new state, or None when the claim was fenced."""
+        ...
+
+    def requeue(self, log_id: str) -> bool:
+        """Make a failed job pending again with a fresh attempt count; False if it is not failed."""
+        ...
+
+    def record_restart(self, worker: str, host: str, reason: str) -> None:
+        """Note that a supervisor restarted ``worker`` (shown by ``fleetmine status``)."""
+        ...
+
+    def restarts(self, limit: int = 100) -> list[tuple[str, str, float, str]]:
+        """The latest restarts, newest first: (worker, host, ledger time, reason)."""
         ...
 
     def heartbeat(self, worker: str, host: str, current: str | None, jobs_done: int) -> None: ...

@@ -38,6 +38,8 @@ _SCHEMA = (
     """CREATE TABLE IF NOT EXISTS fleet_workers (
         worker TEXT PRIMARY KEY, host TEXT NOT NULL, last_seen DOUBLE PRECISION NOT NULL,
         jobs_done INTEGER NOT NULL, current TEXT)""",
+    """CREATE TABLE IF NOT EXISTS fleet_restarts (
+        worker TEXT NOT NULL, host TEXT NOT NULL, at DOUBLE PRECISION NOT NULL, reason TEXT NOT NULL)""",
 )
 
 _GUARD = "log_id = ? AND owner = ? AND epoch = ? AND state = 'running'"
@@ -161,12 +163,12 @@ class _SqlLedger:
         rows = self._guarded("lease_until = {now} + ?, progress = ?", (lease_s, progress), claim)
         return float(rows[0][1]) if rows else None
 
-    def commit(self, claim: Claim, result_uri: str) -> bool:
-        sets = "state = 'done', result_uri = ?, error = NULL, progress = 1, lease_until = NULL, finished_at = {now}"
-        return bool(self._guarded(sets, (result_uri,), claim))
+    def commit(self, claim: Claim, result_uri: str, note: str | None = None) -> bool:
+        sets = "state = 'done', result_uri = ?, error = ?, progress = 1, lease_until = NULL, finished_at = {now}"
+        return bool(self._guarded(sets, (result_uri, note), claim))
 
     def fail(self, claim: Claim, error: str) -> bool:
-        sets = "state = 'failed', error = ?, lease_until = NULL, finished_at = {now}"
+        sets = "state = 'failed', error = ?, attempts = attempts + 1, lease_until = NULL, finished_at = {now}"
         return bool(self._guarded(sets, (error,), claim))
 
     def release(self, claim: Claim, *, error: str | None, charge: bool, backoff_s: float,
@@ -180,6 +182,19 @@ class _SqlLedger:
         params = (add, backoff_s, add, max_attempts, poison, error, add, max_attempts, add, max_attempts)
         rows = self._guarded(sets, params, claim)
         return JobState(rows[0][0]) if rows else None
+
+    def requeue(self, log_id: str) -> bool:
+        count, _ = self._execute("UPDATE fleet_jobs SET state = 'pending', attempts = 0, not_before = {now}, owner = NULL, "
+                                 "lease_until = NULL, finished_at = NULL, progress = 0, updated_at = {now} "
+                                 "WHERE log_id = ? AND state = 'failed'", (log_id,))
+        return count == 1
+
+    def record_restart(self, worker: str, host: str, reason: str) -> None:
+        self._execute("INSERT INTO fleet_restarts (worker, host, at, reason) VALUES (?, ?, {now}, ?)", (worker, host, reason))
+
+    def restarts(self, limit: int = 100) -> list[tuple[str, str, float, str]]:
+        rows = self._execute("SELECT worker, host, at, reason FROM fleet_restarts ORDER BY at DESC LIMIT ?", (limit,))[1]
+        return [(w, h, float(t), r) for w, h, t, r in rows]
 
     # -- workers and statistics ---------------------------------------------------------------
     def heartbeat(self, worker: str, host: str, current: str | None, jobs_done: int) -> None:

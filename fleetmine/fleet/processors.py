@@ -5,7 +5,8 @@ A processor reads the fetched log, writes its outputs into an empty local folder
 lease from that call, so a processor that hangs stops renewing and loses its job, and a fenced
 worker's processor is stopped by the ``Fenced`` exception ``beat`` raises.
 
-Built-ins: ``mine`` (ingest a raw upload, then mine tracks), and the cheap ``noop``,
+Built-ins: ``mine`` (ingest a raw upload, or recover a truncated MCAP upload, then mine tracks;
+what a recovery lost goes to ``recovery.json`` and the job's ledger row), and the cheap ``noop``,
 ``checksum``, ``sleep`` and ``spin`` used by tests and the dispatch benchmark. ``module:attr``
 names a factory of your own (called with the options mapping).
 """
@@ -23,11 +24,13 @@ from typing import Any, Protocol
 
 from fleetmine import __version__
 from fleetmine.core.errors import ContractError, FleetError, IngestError, MiningError
+from fleetmine.core.recover import RecoveryReport
 from fleetmine.fleet.model import LogKind
 from fleetmine.fleet.packing import MCAP_MAGIC, unpack_folder
 
 __all__ = ["PROCESSORS", "Beat", "Fenced", "JobInput", "PermanentJobError", "Processor",
-           "TransientJobError", "is_permanent", "make_processor"]
+           "TransientJobError", "Truncated", "is_permanent", "make_processor", "recoverable_mcap",
+           "write_recovery"]
 
 Beat = Callable[[float, str], None]
 
@@ -69,7 +72,10 @@ class Processor(Protocol):
     @property
     def version(self) -> str: ...
 
-    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None: ...
+    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> str | None:
+        """Write the result into ``out_dir``; a returned string is a warning kept in the job's
+        ledger row (what a recovered upload lost, say)."""
+        ...
 
 
 def _write_json(path: Path, data: Mapping[str, Any]) -> None:
@@ -100,14 +106,47 @@ def check_mcap(path: Path) -> None:
         if head != MCAP_MAGIC:
             raise PermanentJobError(f"The log {str(path)!r} is not an MCAP file (bad magic bytes).")
         if tail != MCAP_MAGIC:
-            raise PermanentJobError(f"The MCAP log {str(path)!r} is truncated (no closing magic in {size} bytes).")
+            raise Truncated(f"The MCAP log {str(path)!r} is truncated (no closing magic in {size} bytes).")
         fh.seek(0)
         try:
             summary = make_reader(fh).get_summary()
         except Exception as err:  # mcap raises many kinds for corrupt files
-            raise PermanentJobError(f"The MCAP log {str(path)!r} is corrupt: {err}.") from err
+            raise Truncated(f"The MCAP log {str(path)!r} is corrupt: {err}.") from err
     if summary is None:
-        raise PermanentJobError(f"The MCAP log {str(path)!r} has no summary section.")
+        raise Truncated(f"The MCAP log {str(path)!r} has no summary section.")
+
+
+class Truncated(PermanentJobError):
+    """The MCAP lacks its end (no closing magic or summary); ``recover_mcap`` may save its start."""
+
+
+def recoverable_mcap(job: JobInput, work: Path) -> tuple[Path, RecoveryReport | None]:
+    """The MCAP to process: the upload itself when complete, else what ``recover_mcap`` keeps of
+    it (written to ``work/recovered.mcap``) with the report of what was lost. PermanentJobError
+    when it is not an MCAP at all or holds nothing recoverable."""
+    from fleetmine.core.recover import recover_mcap
+
+    try:
+        check_mcap(job.path)
+        return job.path, None
+    except Truncated as err:
+        cut = err
+    try:
+        report = recover_mcap(job.path, work / "recovered.mcap")
+    except ContractError as err:
+        raise PermanentJobError(f"{cut} Nothing could be recovered: {err}") from err
+    return work / "recovered.mcap", report
+
+
+def write_recovery(report: RecoveryReport | None, out_dir: Path) -> str | None:
+    """Record what a recovered upload lost in ``out_dir/recovery.json``; the one-line warning kept in
+    the job's ledger row (None for a complete upload)."""
+    if report is None:
+        return None
+    data = report.to_metadata()
+    data["source"] = "the uploaded log"
+    _write_json(out_dir / "recovery.json", data)
+    return f"recovered a truncated upload: {report.summary()}"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -212,21 +251,22 @@ class MineProcessor:
             except ImportError as err:
                 raise FleetError(f"The 'mine' processor needs {module}, which cannot be imported: {err}.") from err
 
-    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None:
+    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> str | None:
         from fleetmine.ingest import ingest_path
         from fleetmine.mining import mine_recording
 
-        recording = job.path
+        recording, report = job.path, None
         if job.kind is LogKind.RAW:
             source = _find_source(unpack_folder(job.path, job.path.parent / "raw"))
             recording = out_dir / "recording.mcap"
             beat(0.0, "ingest")
             ingest_path(source, recording, vehicle=job.vehicle, progress=_stage_progress(beat, "ingest", 0.0, 0.3))
         else:
-            check_mcap(job.path)
+            recording, report = recoverable_mcap(job, job.path.parent)
         beat(0.3, "mine")
         mine_recording(recording, out_dir, progress=_stage_progress(beat, "mine", 0.3, 1.0))
         beat(1.0, "mined")
+        return write_recovery(report, out_dir)
 
 
 ProcessorFactory = Callable[[Mapping[str, str]], Processor]

@@ -98,6 +98,16 @@ class DirectoryStore:
     def exists(self, key: str) -> bool:
         return self._path(key).exists()
 
+    def _prune(self, path: Path) -> None:
+        """Remove the folders above ``path`` that became empty (up to the store's root)."""
+        for parent in path.parents:
+            if parent == self.root or self.root not in parent.parents:
+                return
+            try:
+                parent.rmdir()  # only if empty
+            except OSError:
+                return
+
     def put_file(self, key: str, src: Path) -> str:
         dst = self._path(key)
         if dst.exists():
@@ -126,12 +136,14 @@ class DirectoryStore:
         if dst.exists():
             return False
         dst.parent.mkdir(parents=True, exist_ok=True)
+        src = self._path(src_prefix)
         try:
-            os.rename(self._path(src_prefix), dst)  # atomic; refuses a non-empty target
+            os.rename(src, dst)  # atomic; refuses a non-empty target
         except OSError:
             if dst.exists():
                 return False
             raise
+        self._prune(src)
         return True
 
     def delete_tree(self, prefix: str) -> None:
@@ -140,6 +152,7 @@ class DirectoryStore:
             shutil.rmtree(path, ignore_errors=True)
         else:
             path.unlink(missing_ok=True)
+        self._prune(path)
 
     def list(self, prefix: str) -> list[str]:
         base = self._path(prefix)

@@ -54,10 +54,30 @@ def write_mcap(path: Path, seed: int, messages: int = 3) -> Path:
 
 
 def write_truncated(path: Path, seed: int) -> Path:
+    """A tiny MCAP cut in the middle of its only chunk: truncated, with nothing to recover."""
+    from mcap.reader import make_reader
+
     write_mcap(path, seed)
+    with open(path, "rb") as fh:
+        [chunk] = make_reader(fh).get_summary().chunk_indexes
     data = path.read_bytes()
-    path.write_bytes(data[: len(data) // 2])
+    path.write_bytes(data[: chunk.chunk_start_offset + chunk.chunk_length // 2])
     return path
+
+
+def slot_pids(parent: int) -> list[int]:
+    """The worker-slot processes of a ``worker -j N`` or ``pool`` process (multiprocessing's spawn
+    children, not its resource tracker); zombies (no command line) are left out."""
+    path = Path(f"/proc/{parent}/task/{parent}/children")
+    found = []
+    for child in (int(x) for x in (path.read_text().split() if path.exists() else [])):
+        try:
+            cmdline = Path(f"/proc/{child}/cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if "spawn_main" in cmdline:
+            found.append(child)
+    return found
 
 
 class PostgresCluster:
@@ -320,3 +340,38 @@ class Pool:
         self.monitor.close()
         self.ledger.close()
 
+
+
+def cut_mid_chunk(src: Path, dst: Path, *, chunk_size: int = 4096, keep_chunks: int | None = None) -> Path:
+    """``src`` rewritten in chunks of about ``chunk_size`` bytes (log-time order, metadata kept),
+    then cut in the middle of a chunk (the last one, or chunk ``keep_chunks``): what a vehicle that
+    lost power uploads. Everything before the cut chunk is recoverable."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    whole = dst.with_name(dst.name + ".whole")
+    with open(src, "rb") as fin, open(whole, "wb") as fout:
+        reader = make_reader(fin)
+        header = reader.get_header()
+        w = Writer(fout, chunk_size=chunk_size)
+        w.start(profile=header.profile, library=header.library)
+        for meta in reader.iter_metadata():
+            w.add_metadata(meta.name, dict(meta.metadata))
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, msg in reader.iter_messages(log_time_order=True):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                          schemas.get(channel.schema_id, 0), dict(channel.metadata))
+            w.add_message(channels[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        w.finish()
+    with open(whole, "rb") as fh:
+        chunks = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 2, f"{src} makes only {len(chunks)} chunk(s) of {chunk_size} bytes"
+    victim = chunks[-1 if keep_chunks is None else keep_chunks]
+    data = whole.read_bytes()
+    dst.write_bytes(data[: victim.chunk_start_offset + victim.chunk_length // 2])
+    whole.unlink()
+    return dst

@@ -6,15 +6,24 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from fleetmine.fleet.processors import Beat, ChecksumProcessor, JobInput, Processor, TransientJobError
+from fleetmine.fleet.processors import (
+    Beat,
+    ChecksumProcessor,
+    JobInput,
+    Processor,
+    TransientJobError,
+    recoverable_mcap,
+    write_recovery,
+)
 
 
 @dataclass(frozen=True, kw_only=True)
 class _Recorder:
-    """Checksum after ``seconds`` of beating work; appends one line per attempt to ``record``."""
+    """Checksum after ``seconds`` of beating work; appends one line per attempt to ``record``. A
+    truncated upload is recovered first (``recovery.json`` beside ``checksum.json``), as ``mine`` does."""
 
     record: str
     seconds: float
@@ -22,7 +31,7 @@ class _Recorder:
     name: str
     version: str = "1"
 
-    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> None:
+    def process(self, job: JobInput, out_dir: Path, beat: Beat) -> str | None:
         with open(self.record, "a") as fh:
             fh.write(f"{job.log_id} {job.epoch} {os.getpid()}\n")
         if job.vehicle == self.hang_vehicle and job.epoch == 1:
@@ -35,7 +44,9 @@ class _Recorder:
         for i in range(steps):
             time.sleep(self.seconds / steps)
             beat((i + 1) / (steps + 1), "work")
-        ChecksumProcessor().process(job, out_dir, beat)
+        path, report = recoverable_mcap(job, job.path.parent)
+        ChecksumProcessor().process(replace(job, path=path), out_dir, beat)
+        return write_recovery(report, out_dir)
 
 
 def recorder(options: Mapping[str, str]) -> Processor:

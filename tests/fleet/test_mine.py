@@ -50,4 +50,33 @@ def test_raw_kitti_and_mcap_uploads_are_mined(tmp_path: Path) -> None:
         assert any(n.endswith(".tracks.mcap") for n in names) and "part-0.parquet" in names
     assert "recording.mcap" in {k.rsplit("/", 1)[-1] for k in store.list(f"results/{raw_id}")}
     failed = ledger.get(bad_id)
-    assert failed.state is JobState.FAILED and failed.error.startswith("IngestError:") and failed.attempts == 0
+    assert failed.state is JobState.FAILED and failed.error.startswith("IngestError:") and failed.attempts == 1
+
+
+def test_a_truncated_mcap_upload_is_recovered_and_mined(tmp_path: Path) -> None:
+    import fleet_helpers as fh
+
+    from fleetmine.core.recover import recovery_of
+    from fleetmine.fleet.status import collect_status
+
+    drive = samples.generate(kind="kitti", frames=4, seed=5, size="small")
+    whole = samples.write_mcap(drive, tmp_path / "drive.mcap", vehicle="car2")
+    cut = fh.cut_mid_chunk(whole, tmp_path / "cut.mcap", chunk_size=150_000)
+    tiny = fh.write_truncated(tmp_path / "tiny.mcap", 1)  # cut inside its only chunk: nothing to recover
+    ledger, store = open_ledger(f"sqlite://{tmp_path / 'ledger.db'}"), open_store(str(tmp_path / "store"))
+    cut_id = upload(cut, vehicle="car2", store=store, ledger=ledger, transport=None).announcement.log_id
+    tiny_id = upload(tiny, vehicle="car2", store=store, ledger=ledger, transport=None).announcement.log_id
+    _run(tmp_path, 2)
+    job = ledger.get(cut_id)
+    assert job.state is JobState.DONE, job.error
+    assert job.error.startswith("recovered a truncated upload: lost ") and "last complete log time" in job.error
+    names = {k.rsplit("/", 1)[-1] for k in store.list(store.key_of(job.result_uri))}
+    assert "recovery.json" in names and "part-0.parquet" in names
+    report = __import__("json").loads((Path(job.result_uri) / "recovery.json").read_text())
+    assert int(report["lost_bytes"]) > 0 and int(report["messages"]) > 0 and report["complete"] == "False"
+    failed = ledger.get(tiny_id)
+    assert failed.state is JobState.FAILED and "truncated" in failed.error and "Nothing could be recovered" in failed.error
+    assert failed.uri in failed.error
+    status = collect_status(ledger)
+    assert [j.log_id for j in status.lossy] == [cut_id]
+    assert recovery_of(whole) is None

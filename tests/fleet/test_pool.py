@@ -35,7 +35,8 @@ def test_upload_mine_commit_progress_and_events(pool: fh.Pool, tmp_path: Path) -
         checksum = json.loads((Path(job.result_uri) / "checksum.json").read_text())
         assert checksum["sha256"] == log_id
     failed = pool.ledger.get(bad)
-    assert failed.state is JobState.FAILED and "truncated" in failed.error and failed.attempts == 0
+    assert failed.state is JobState.FAILED and "truncated" in failed.error and failed.attempts == 1
+    assert failed.uri in failed.error and "fleetmine-" not in failed.error  # the store URI, not a temp copy
     fh.wait_until(lambda: len(pool.monitor.of("done")) >= 6 and pool.monitor.of("failed"), 5, "events")
     done = [JobEvent.decode(p) for _, p in pool.monitor.of("done")]
     assert sorted(e.log_id for e in done) == sorted(ids)
