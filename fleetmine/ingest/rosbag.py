@@ -87,11 +87,88 @@ class _TopicState:
     next_calibration_ns: int = 0
 
 
-def _open(paths: Sequence[Path]) -> Any:
+def _types_of(connection: Any) -> dict[str, Any]:
+    """The type definitions one connection carries (rosbags' AnyReader._open, per connection)."""
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+    from rosbags.interfaces import MessageDefinitionFormat
+
+    msgdef = connection.msgdef
+    if msgdef.format == MessageDefinitionFormat.MSG:
+        return dict(get_types_from_msg(msgdef.data, connection.msgtype))
+    sep = "=" * 80 + "\n"
+    parts = [d.split("\n", 1)[1] for d in msgdef.data.split(sep)[1:]] if msgdef.data.startswith(f"{sep}IDL: ") \
+        else [msgdef.data]
+    typs: dict[str, Any] = {}
+    for idl in parts:
+        typs.update(get_types_from_idl(idl))
+    return typs
+
+
+def _tolerant_reader(paths: Sequence[Path], default: Any) -> Any:
+    """An ``AnyReader`` that leaves out the connections whose message definition does not parse
+    (ROS 2 service events, say) instead of refusing the whole bag; they are in ``unparsable``."""
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import Stores, get_typestore
+    from rosbags.interfaces import MessageDefinitionFormat
 
-    reader = AnyReader(list(paths), default_typestore=get_typestore(Stores.LATEST))
+    class TolerantReader(AnyReader):  # type: ignore[misc]
+        unparsable: list[tuple[Any, str]]
+
+        def _open(self) -> None:
+            self.unparsable = []
+            for reader in self.readers:
+                self.stack.enter_context(reader)
+            connections = [c for r in self.readers for c in r.connections]
+            if not any(c.msgdef.format != MessageDefinitionFormat.NONE for c in connections):
+                self._fallback(connections)
+                return
+            typs: dict[str, Any] = {}
+            good = []
+            for conn in connections:
+                if conn.msgdef.format == MessageDefinitionFormat.NONE:
+                    good.append(conn)
+                    continue
+                try:
+                    found = _types_of(conn)
+                    probe = get_typestore(Stores.EMPTY)
+                    probe.register({**typs, **found})
+                except Exception as err:  # rosbags raises its own and plain errors on a bad definition
+                    self.unparsable.append((conn, f"{type(err).__name__}: {err}".strip()))
+                    continue
+                typs.update(found)
+                good.append(conn)
+            typestore = get_typestore(Stores.EMPTY)
+            typestore.register(typs)
+            hashed = typestore.hash_rihs01 if self.is2 else (lambda t: typestore.generate_msgdef(t)[1])
+            kept = []
+            for conn in good:
+                if conn.digest and conn.msgdef.format != MessageDefinitionFormat.NONE:
+                    try:
+                        have = hashed(conn.msgtype)
+                    except Exception as err:  # a type the definitions do not complete
+                        self.unparsable.append((conn, f"{type(err).__name__}: {err}"))
+                        continue
+                    if have != conn.digest:
+                        self.unparsable.append((conn, f"type hash mismatch {have} != {conn.digest}"))
+                        continue
+                kept.append(conn)
+            self.connections, self.typestore = kept, typestore
+
+        def _fallback(self, connections: list[Any]) -> None:
+            if self.default_typestore is None:
+                raise AnyReaderError("Bag contains no type definitions.")
+            typestore = get_typestore(Stores.EMPTY)
+            typestore.register(self.default_typestore.fielddefs)
+            self.connections, self.typestore, self.unparsable = connections, typestore, []
+
+    return TolerantReader(list(paths), default_typestore=default)
+
+
+def _open(paths: Sequence[Path]) -> Any:
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.typesys import Stores, get_typestore
+
+    reader = _tolerant_reader(paths, get_typestore(Stores.LATEST))
     try:
         reader.open()
     except (AnyReaderError, OSError, ValueError, KeyError, EOFError) as err:
@@ -111,6 +188,11 @@ class _RosRun:
     def _plan(self, reader: Any) -> dict[tuple[str, str], _TopicState]:
         """State per (topic, type); connection ids repeat across the bags of a split recording."""
         states: dict[tuple[str, str], _TopicState] = {}
+        for conn, err in getattr(reader, "unparsable", []):
+            reason = f"{conn.topic}: message definition does not parse"
+            for _ in range(max(int(conn.msgcount), 1)):
+                self.sink.skip(reason, f"topic {conn.topic!r} ({conn.msgtype}) of {str(self.path)!r} is skipped with its "
+                               f"{conn.msgcount} messages: its message definition does not parse ({err})")
         for conn in reader.connections:
             key = (conn.topic, conn.msgtype)
             rule = rule_for(self.topic_map, conn.topic, conn.msgtype)
@@ -123,6 +205,8 @@ class _RosRun:
             log.warning("topic map %r names %r, which the bag does not have", self.topic_map.path, topic)
         if not states:
             found = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections) or "none"
+            unparsable = ", ".join(f"{c.topic} ({c.msgtype})" for c, _ in getattr(reader, "unparsable", []))
+            found += f"; skipped, their definitions do not parse: {unparsable}" if unparsable else ""
             raise IngestError(f"no topic of {str(self.path)!r} has a type fleetmine converts; topics found: {found}. "
                               "Images, depth, camera_info, tf and NavSatFix are converted; map others with --topic-map.")
         return states

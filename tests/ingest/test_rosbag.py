@@ -158,8 +158,8 @@ def test_real_rosbag2_files_are_read_and_unconvertible_types_named(real_data: Pa
 @pytest.mark.realdata
 def test_real_rosbag2_with_service_events_and_truncation(real_data: Path, tmp_path: Path) -> None:
     events = real_data / ROSBAG2 / "rosbag2_tests/resources/mcap/bag_with_topics_and_service_events"
-    with pytest.raises(IngestError, match="cannot open the bag"):
-        ingest_path(events, tmp_path / "e.mcap", format="rosbag")
+    with pytest.raises(IngestError, match="skipped, their definitions do not parse: /test_service"):
+        ingest_path(events, tmp_path / "e.mcap", format="rosbag")  # opens; no convertible topic is left
     src = real_data / ROSBAG2 / "rosbag2_cpp/test/rosbag2_cpp/bags/only_topics.mcap"
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(src.read_bytes()[:-200])
