@@ -28,6 +28,8 @@ HELPER_MODULES = {
     "fleet_plugins": "fleet/fleet_plugins.py",
     "mining_synth": "mining/synth.py",
     "front_scene": "mining/front_scene.py",
+    "fuzz_harness": "fuzz/fuzz_harness.py",
+    "fuzz_targets": "fuzz/fuzz_targets.py",
 }
 
 

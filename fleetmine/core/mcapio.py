@@ -362,23 +362,41 @@ class RecordingReader:
         """Cameras with an ``/<camera>/image`` topic, sorted."""
         return sorted({cam for t in self.topics() if t.endswith("/image") and (cam := c.camera_of(t))})
 
+    def _damaged(self, err: Exception, what: str) -> ContractError:
+        """The ContractError for any exception mcap raised on bad bytes while reading ``what``."""
+        return ContractError(f"{str(self.path)!r} is damaged: reading its {what} failed with "
+                             f"{type(err).__name__}: {err}")
+
     def metadata(self) -> dict[str, dict[str, str]]:
-        return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        try:
+            return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        except Exception as err:  # mcap raises many kinds (struct, zstd, overflow...) on bad bytes
+            raise self._damaged(err, "metadata") from err
 
     def recording_info(self) -> RecordingInfo | None:
         meta = self.metadata().get(c.RECORDING_METADATA)
         return None if meta is None else RecordingInfo.from_metadata(meta)
 
     def attachments(self) -> dict[str, bytes]:
-        return {a.name: bytes(a.data) for a in self._reader.iter_attachments()}
+        try:
+            return {a.name: bytes(a.data) for a in self._reader.iter_attachments()}
+        except Exception as err:  # as in metadata()
+            raise self._damaged(err, "attachments") from err
 
     # -- messages -----------------------------------------------------------------------------
     def messages(self, topics: Iterable[str] | None = None, window: TimeWindow | None = None) -> Iterator[McapMessage]:
         """Messages in log-time order, restricted to ``topics`` and the half-open ``window``."""
         window = window or TimeWindow()
         topic_list = None if topics is None else list(topics)
-        for schema, channel, message in self._reader.iter_messages(
-                topics=topic_list, starting_at=window.start_ns, ending_before=window.stop_ns, log_time_order=True):
+        found = self._reader.iter_messages(topics=topic_list, starting_at=window.start_ns,
+                                           ending_before=window.stop_ns, log_time_order=True)
+        while True:
+            try:  # only the reading is guarded: the consumer's exceptions never pass through here
+                schema, channel, message = next(found)
+            except StopIteration:
+                return
+            except Exception as err:  # as in metadata()
+                raise self._damaged(err, "messages") from err
             yield McapMessage(topic=channel.topic, schema_name=schema.name if schema else "",
                               log_time_ns=message.log_time, publish_time_ns=message.publish_time, data=message.data)
 

@@ -11,6 +11,8 @@ import mmap
 import struct
 from dataclasses import dataclass
 
+from fleetmine.core.errors import IngestError
+
 __all__ = ["HEAD_BYTES", "IEND", "PngError", "PngInfo", "png_ends", "png_info"]
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -20,8 +22,9 @@ _IHDR = struct.Struct(">IIBBBBB")
 _CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
 
 
-class PngError(ValueError):
-    """The bytes are not a complete PNG file (the reason is the message)."""
+class PngError(IngestError, ValueError):
+    """The bytes are not a complete PNG file (the reason is the message); an IngestError, and a
+    ValueError for the callers that catch it as one."""
 
 
 @dataclass(frozen=True, kw_only=True)

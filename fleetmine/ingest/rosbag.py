@@ -87,6 +87,19 @@ class _TopicState:
     next_calibration_ns: int = 0
 
 
+# What rosbags lets through from damaged bytes besides its own errors: its parsers' asserts and
+# struct errors, and MemoryError when a damaged length field asks for more than the process may hold.
+_BAD_BYTES = (ValueError, KeyError, EOFError, IndexError, OverflowError, AssertionError, struct.error, MemoryError)
+
+
+def _reader_errors() -> tuple[type[Exception], ...]:
+    """The errors of rosbags' bag readers (AnyReader passes them through from ``open``)."""
+    from rosbags.rosbag1 import ReaderError as Ros1Error
+    from rosbags.rosbag2 import ReaderError as Ros2Error
+
+    return (Ros1Error, Ros2Error)
+
+
 def _types_of(connection: Any) -> dict[str, Any]:
     """The type definitions one connection carries (rosbags' AnyReader._open, per connection)."""
     from rosbags.typesys import get_types_from_idl, get_types_from_msg
@@ -166,12 +179,14 @@ def _tolerant_reader(paths: Sequence[Path], default: Any) -> Any:
 
 def _open(paths: Sequence[Path]) -> Any:
     from rosbags.highlevel import AnyReaderError
+
+    reader_errors = _reader_errors()
     from rosbags.typesys import Stores, get_typestore
 
     reader = _tolerant_reader(paths, get_typestore(Stores.LATEST))
     try:
         reader.open()
-    except (AnyReaderError, OSError, ValueError, KeyError, EOFError) as err:
+    except (AnyReaderError, *reader_errors, *_BAD_BYTES, OSError, TypeError) as err:
         names = ", ".join(repr(str(p)) for p in paths)
         raise IngestError(f"cannot open the bag {names}: {err} (truncated, unindexed or not a bag?)") from err
     return reader
@@ -214,6 +229,7 @@ class _RosRun:
     def run(self) -> None:
         from rosbags.highlevel import AnyReaderError
 
+        reader_errors = _reader_errors()
         reader = _open(self.paths)
         try:
             states = self._plan(reader)
@@ -222,7 +238,7 @@ class _RosRun:
             for conn, bag_ns, raw in reader.messages(connections=conns):
                 self._message(reader, conn, states[conn.topic, conn.msgtype], bag_ns, raw)
                 self.sink.advance(bytes_read=len(raw))
-        except (AnyReaderError, EOFError, ValueError, KeyError) as err:
+        except (AnyReaderError, *reader_errors, *_BAD_BYTES) as err:
             raise IngestError(f"reading {str(self.path)!r} failed: {type(err).__name__}: {err} "
                               "(a truncated or corrupt bag?)") from err
         finally:
