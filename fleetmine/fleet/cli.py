@@ -1,4 +1,4 @@
-"""``fleetmine upload | worker | status | pool | retry``: thin commands over fleetmine.fleet."""
+"""``fleetmine upload | worker | status | pool | retry | zenohd-config``: thin commands over fleetmine.fleet."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ import typer
 
 from fleetmine.core.errors import FleetError, FleetmineError
 from fleetmine.core.terminal import no_cut
+from fleetmine.core.atomic import replaced_when_done
+from fleetmine.fleet.acl import load_access, zenohd_config
 from fleetmine.fleet.ledger import Ledger, open_ledger
 from fleetmine.fleet.model import JobState
 from fleetmine.fleet.pool import run_pool, run_slots, slot_configs, stop_on_signals
@@ -150,16 +152,22 @@ def pool_cmd(
     lease: float = typer.Option(30.0, "--lease", help="Job lease in seconds."),
     poll: float = typer.Option(5.0, "--poll", help="Seconds between ledger sweeps."),
 ) -> None:
-    """A one-machine deployment: a zenoh router (this process) plus N workers connected to it."""
-    router = load_settings(zenoh_file)
-    router = router.with_endpoints(listen=tuple(listen) if listen else (router.listen or ("tcp/127.0.0.1:7447",)))
-    config = _worker_config(ledger, store, None, processor=processor, options=_options(option), lease_s=lease,
-                            poll_s=poll)
+    """A one-machine deployment: a zenoh router (this process) plus N workers connected to it.
+
+    Dead worker processes are restarted with backoff. An [access] table in the settings file
+    (vehicles, workers, monitors) turns on the router's access control (README, Fleet security).
+    """
     stop = threading.Event()
     try:
+        router = load_settings(zenoh_file)
+        router = router.with_endpoints(listen=tuple(listen) if listen else (router.listen or ("tcp/127.0.0.1:7447",)))
+        access = load_access(zenoh_file, router.prefix)
+        config = _worker_config(ledger, store, None, processor=processor, options=_options(option), lease_s=lease,
+                                poll_s=poll)
         with stop_on_signals(stop):
-            run_pool(router, config, workers=workers, stop=stop,
-                     on_ready=lambda locs: typer.echo(f"router on {', '.join(locs)}; {workers} workers", err=True))
+            run_pool(router, config, workers=workers, stop=stop, access=access,
+                     on_ready=lambda locs: typer.echo(f"router on {', '.join(locs)}; {workers} workers"
+                                                      f"{'; access control on' if access else ''}", err=True))
     except (FleetmineError, OSError) as err:
         raise _fail(err) from err
 
@@ -212,6 +220,24 @@ def status_cmd(
         _render(status)
 
 
+def zenohd_config_cmd(
+    zenoh_file: Path = typer.Option(..., "--zenoh", exists=True, dir_okay=False,
+                                    help="The router's settings TOML with its [zenoh] and [access] tables."),
+    out: Path = typer.Option(..., "--output", "-o", dir_okay=False, help="The zenohd configuration (JSON5)."),
+) -> None:
+    """Write a zenohd configuration with the same listen endpoints, authentication, TLS and
+    access-control rules as the pool's Python router (one fleet config for both)."""
+    try:
+        settings = load_settings(zenoh_file)
+        access = load_access(zenoh_file, settings.prefix)
+        text = zenohd_config(settings, access)
+        with replaced_when_done(out) as tmp:
+            tmp.write_text(text)
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    typer.echo(f"{out}: zenohd configuration{' with access control' if access else ' (no [access] table)'}")
+
+
 def _find_job(led: Ledger, log_id: str) -> str:
     """The full id of the failed job ``log_id`` names (the full SHA-256 or a unique prefix of it)."""
     if len(log_id) == 64:
@@ -250,6 +276,7 @@ def register(app: typer.Typer) -> None:
     app.command("status")(status_cmd)
     app.command("pool")(pool_cmd)
     app.command("retry")(retry_cmd)
+    app.command("zenohd-config")(zenohd_config_cmd)
 
 
 def standalone() -> typer.Typer:

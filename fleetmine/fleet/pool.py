@@ -23,6 +23,7 @@ from types import FrameType
 from typing import Any
 
 from fleetmine.core.errors import FleetError, FleetmineError
+from fleetmine.fleet.acl import AccessPlan, access_control
 from fleetmine.fleet.ledger import Ledger, LedgerUnavailable, open_ledger
 from fleetmine.fleet.transport import ZenohSettings, open_router, router_locators
 from fleetmine.fleet.worker import Worker, WorkerConfig, default_worker_id
@@ -203,12 +204,17 @@ def run_slots(configs: Sequence[WorkerConfig], stop: threading.Event,
 
 
 def run_pool(router: ZenohSettings, config: WorkerConfig, *, workers: int, stop: threading.Event,
-             on_ready: Any = None) -> None:
-    """Start a Python zenoh router on ``router.listen`` and ``workers`` slots connected to it."""
+             on_ready: Any = None, access: AccessPlan | None = None) -> None:
+    """Start a Python zenoh router on ``router.listen`` (enforcing ``access``, the fleet's roles,
+    when given) and ``workers`` slots connected to it."""
     if router.dictionary_file is not None and router.user is None and config.zenoh is None:
         raise FleetError("The pool's router requires authentication (dictionary_file), so its settings file "
                          "must also give the user and password its own workers connect with.")
-    session = open_router(router)
+    worker_user = (config.zenoh or router).user
+    if access is not None and worker_user not in access.workers:
+        raise FleetError(f"The pool's workers connect as {worker_user!r}, which the [access] table does not list "
+                         f"among the workers {list(access.workers)}.")
+    session = open_router(router, access_control(access) if access is not None else None)
     try:
         locators = router_locators(session) or list(router.listen)
         client = (config.zenoh or router).with_endpoints(connect=tuple(locators), listen=(), mode="client")

@@ -108,11 +108,10 @@ def load_settings(path: Path | None, **overrides: Any) -> ZenohSettings:
         raise FleetError(f"The zenoh settings {str(path)!r} have an unknown or mistyped key: {err}.") from err
 
 
-def zenoh_config(settings: ZenohSettings) -> Any:
-    """The ``zenoh.Config`` for ``settings``: no scouting, explicit endpoints, auth and TLS."""
-    import zenoh
-
-    conf = zenoh.Config()
+def config_values(settings: ZenohSettings, access: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The zenoh configuration of ``settings`` as ``path -> value`` (for ``zenoh.Config`` or a
+    zenohd file): no scouting, explicit endpoints, auth, TLS, and ``access`` as the router's
+    ``access_control`` (see ``fleet.acl``)."""
     values: dict[str, Any] = {
         "mode": settings.mode,
         "scouting/multicast/enabled": False,
@@ -134,7 +133,17 @@ def zenoh_config(settings: ZenohSettings) -> Any:
     for key, value in tls.items():
         if value is not None:
             values[f"transport/link/tls/{key}"] = value
-    for key, value in values.items():
+    if access is not None:
+        values["access_control"] = access
+    return values
+
+
+def zenoh_config(settings: ZenohSettings, access: dict[str, Any] | None = None) -> Any:
+    """The ``zenoh.Config`` for ``settings`` (and the router's ``access`` rules)."""
+    import zenoh
+
+    conf = zenoh.Config()
+    for key, value in config_values(settings, access).items():
         conf.insert_json5(key, json.dumps(value))
     return conf
 
@@ -167,14 +176,18 @@ class Keys:
         return f"{self.prefix}/jobs/**"
 
 
-def open_router(settings: ZenohSettings) -> Any:
-    """Open a Python zenoh session in router mode (the one-machine pool's hub)."""
+def open_router(settings: ZenohSettings, access: dict[str, Any] | None = None) -> Any:
+    """Open a Python zenoh session in router mode (the one-machine pool's hub), enforcing the
+    ``access`` rules (``fleet.acl.access_control``) when given."""
     import zenoh
 
     if not settings.listen:
         raise FleetError("A zenoh router needs at least one listen endpoint, e.g. tcp/127.0.0.1:7447.")
+    if access is not None and settings.dictionary_file is None:
+        raise FleetError("Access-control rules name zenoh users, so the router needs authentication "
+                         "(dictionary_file) too.")
     try:
-        return zenoh.open(zenoh_config(settings.with_endpoints(mode="router")))
+        return zenoh.open(zenoh_config(settings.with_endpoints(mode="router"), access))
     except zenoh.ZError as err:
         raise FleetError(f"The zenoh router could not listen on {list(settings.listen)}: {err}") from err
 
