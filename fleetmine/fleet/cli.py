@@ -238,6 +238,39 @@ def zenohd_config_cmd(
     typer.echo(f"{out}: zenohd configuration{' with access control' if access else ' (no [access] table)'}")
 
 
+def ledger_roles_cmd(
+    ledger: str | None = typer.Option(None, "--ledger", envvar="FLEETMINE_LEDGER",
+                                      help="With --apply: the PostgreSQL ledger, connected as its owner."),
+    apply: bool = typer.Option(False, "--apply", help="Run the statements on the ledger instead of printing them."),
+    uploader: list[str] | None = typer.Option(None, "--uploader", help="Also create this vehicle's login role "
+                                              "(repeatable; set its password with \\password afterwards)."),
+    worker: list[str] | None = typer.Option(None, "--worker", help="Also create this worker host's login role."),
+) -> None:
+    """The PostgreSQL grants of the uploader and worker roles (README, Fleet security): printed, or
+    run with --apply by the ledger's owner once the tables exist."""
+    from fleetmine.fleet.roles import UPLOADER, WORKER, grant_statements, login_statement
+
+    try:
+        statements = grant_statements() + [login_statement(n, UPLOADER) for n in uploader or []] + \
+            [login_statement(n, WORKER) for n in worker or []]
+        if not apply:
+            typer.echo("".join(f"{s};\n" for s in statements), nl=False)
+            return
+        if ledger is None or not ledger.startswith(("postgresql://", "postgres://")):
+            raise FleetError("--apply needs --ledger postgresql://owner@host/db (SQLite has no roles).")
+        import psycopg
+
+        open_ledger(ledger).close()  # the owner creates the tables first
+        with psycopg.connect(ledger, autocommit=True) as conn, conn.transaction():
+            for statement in statements:
+                conn.execute(statement)
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    except Exception as err:  # psycopg's errors: a one-line message, not a traceback
+        raise _fail(FleetError(f"Applying the ledger roles failed: {err}")) from err
+    typer.echo(f"applied {len(statements)} statements: roles {UPLOADER} and {WORKER}")
+
+
 def _find_job(led: Ledger, log_id: str) -> str:
     """The full id of the failed job ``log_id`` names (the full SHA-256 or a unique prefix of it)."""
     if len(log_id) == 64:
@@ -277,6 +310,7 @@ def register(app: typer.Typer) -> None:
     app.command("pool")(pool_cmd)
     app.command("retry")(retry_cmd)
     app.command("zenohd-config")(zenohd_config_cmd)
+    app.command("ledger-roles")(ledger_roles_cmd)
 
 
 def standalone() -> typer.Typer:

@@ -277,9 +277,11 @@ class PostgresLedger(_SqlLedger):
             try:
                 self._conn = self._conn or self._connect()
                 with self._conn.transaction():
-                    self._conn.execute("SELECT pg_advisory_xact_lock(727411)")
-                    for statement in _SCHEMA:
-                        self._conn.execute(statement)
+                    # schema in place: skip the CREATEs, which a role without CREATE (an uploader) may not run
+                    if self._conn.execute("SELECT to_regclass('fleet_restarts')").fetchone()[0] is None:
+                        self._conn.execute("SELECT pg_advisory_xact_lock(727411)")
+                        for statement in _SCHEMA:
+                            self._conn.execute(statement)
             except Exception as err:
                 if not self._transient(err):
                     raise
