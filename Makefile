@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install bench mutation
+.PHONY: demo test install bench mutation fuzz
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -30,3 +30,7 @@ mutation: $(STAMP)
 	$(BIN)/pip install --quiet 'mutmut==3.8.1'
 	$(BIN)/python tools/listed_mutations.py
 	$(BIN)/python tools/mutation.py
+
+# The full fuzz campaign: 10,000 damaged inputs per reader (tests/fuzz; about an hour on two cores).
+fuzz: $(STAMP)
+	$(BIN)/python -m pytest -q -m fuzz -s tests/fuzz

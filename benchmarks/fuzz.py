@@ -1,6 +1,6 @@
 """Byte-level fuzzing of every reader: counts and outcomes per reader (tests/fuzz/fuzz_harness.py).
 
-    PYTHONPATH=$PWD python benchmarks/fuzz.py --count 10000 [--seed 0] [--only mcap,png]
+    PYTHONPATH=$PWD python benchmarks/fuzz.py [--count 10000] [--seed 0] [--only mcap,png]
 
 Prints one line per reader (inputs, seconds, outcome counts) and the first case of each failure
 kind; exits 1 if any input crashed, hung, ran out of memory or left a partial output.
@@ -18,7 +18,8 @@ TESTS = Path(__file__).resolve().parents[1] / "tests"
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--count", type=int, default=10_000, help="inputs per reader")
+    parser.add_argument("--count", type=int, default=1000,
+                        help="inputs per reader (1,000 by default, for `make bench`; the campaign is 10,000)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--only", default="", help="comma-separated reader names")
     parser.add_argument("--time-limit", type=float, default=10.0, help="seconds per input")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, fields
@@ -319,7 +320,8 @@ class RecordingReader:
         try:
             self._reader = make_reader(self._fh)
             self._summary = self._reader.get_summary()
-        except (McapError, ValueError, EOFError, OSError, KeyError) as err:
+        except (McapError, ValueError, EOFError, OSError, KeyError, IndexError, OverflowError, struct.error,
+                MemoryError) as err:  # MemoryError: a damaged length field asks for more than the process may hold
             self._fh.close()
             raise ContractError(f"{str(self.path)!r} is not a readable MCAP file: {err}") from err
 
