@@ -152,7 +152,15 @@ class _Rewriter:
 
 def _parse(op: int, content: bytes) -> Any:
     from mcap.data_stream import ReadDataStream
-    from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
+    from mcap.records import (
+        Attachment,
+        Channel,
+        Chunk,
+        Header,
+        Message,
+        Metadata,
+        Schema,
+    )
 
     kinds = {_OP_HEADER: Header, _OP_SCHEMA: Schema, _OP_CHANNEL: Channel, _OP_MESSAGE: Message,
              _OP_CHUNK: Chunk, _OP_ATTACHMENT: Attachment, _OP_METADATA: Metadata}

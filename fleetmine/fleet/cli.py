@@ -12,9 +12,9 @@ from pathlib import Path
 
 import typer
 
+from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.errors import FleetError, FleetmineError
 from fleetmine.core.terminal import no_cut
-from fleetmine.core.atomic import replaced_when_done
 from fleetmine.fleet.acl import load_access, zenohd_config
 from fleetmine.fleet.ledger import Ledger, open_ledger
 from fleetmine.fleet.model import JobState
@@ -248,7 +248,12 @@ def ledger_roles_cmd(
 ) -> None:
     """The PostgreSQL grants of the uploader and worker roles (README, Fleet security): printed, or
     run with --apply by the ledger's owner once the tables exist."""
-    from fleetmine.fleet.roles import UPLOADER, WORKER, grant_statements, login_statement
+    from fleetmine.fleet.roles import (
+        UPLOADER,
+        WORKER,
+        grant_statements,
+        login_statement,
+    )
 
     try:
         statements = grant_statements() + [login_statement(n, UPLOADER) for n in uploader or []] + \

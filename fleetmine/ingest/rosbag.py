@@ -102,8 +102,8 @@ def _reader_errors() -> tuple[type[Exception], ...]:
 
 def _types_of(connection: Any) -> dict[str, Any]:
     """The type definitions one connection carries (rosbags' AnyReader._open, per connection)."""
-    from rosbags.typesys import get_types_from_idl, get_types_from_msg
     from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
 
     msgdef = connection.msgdef
     if msgdef.format == MessageDefinitionFormat.MSG:
@@ -121,8 +121,8 @@ def _tolerant_reader(paths: Sequence[Path], default: Any) -> Any:
     """An ``AnyReader`` that leaves out the connections whose message definition does not parse
     (ROS 2 service events, say) instead of refusing the whole bag; they are in ``unparsable``."""
     from rosbags.highlevel import AnyReader, AnyReaderError
-    from rosbags.typesys import Stores, get_typestore
     from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.typesys import Stores, get_typestore
 
     class TolerantReader(AnyReader):  # type: ignore[misc]
         unparsable: list[tuple[Any, str]]

@@ -17,7 +17,12 @@ import pytest
 
 from fleetmine.core.errors import FleetError
 from fleetmine.fleet.acl import AccessPlan, access_control, load_access, zenohd_config
-from fleetmine.fleet.transport import Transport, ZenohSettings, load_settings, open_router
+from fleetmine.fleet.transport import (
+    Transport,
+    ZenohSettings,
+    load_settings,
+    open_router,
+)
 
 pytestmark = pytest.mark.timeout(120)
 VEHICLES = ("car7", "car8")

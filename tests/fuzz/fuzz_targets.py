@@ -16,7 +16,7 @@ def _ingest(src: Path, out: Path) -> None:
 
 
 def _mcap_build(folder: Path) -> Path:
-    import fleetmine.samples as samples
+    from fleetmine import samples
 
     drive = samples.generate(kind="kitti", frames=2, seed=11, size="small")
     return samples.write_mcap(drive, folder / "drive.mcap", vehicle="fuzz")
