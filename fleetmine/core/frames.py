@@ -85,7 +85,13 @@ class Image:
         if self.compressed:
             import cv2
 
-            decoded = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_UNCHANGED)
+            if not self.data:
+                raise ContractError(f"{self.encoding} image of {self.camera!r} at {self.log_time_ns} holds no bytes")
+            try:
+                decoded = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_UNCHANGED)
+            except cv2.error as err:  # empty bytes fail an assertion instead of returning None
+                raise ContractError(f"{self.encoding} image of {self.camera!r} at {self.log_time_ns} does not "
+                                    f"decode: {str(err).strip().splitlines()[-1]}") from err
             if decoded is None:
                 raise ContractError(f"{self.encoding} image of {self.camera!r} at {self.log_time_ns} does not decode")
             if decoded.ndim == 3:

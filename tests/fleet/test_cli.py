@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 from pathlib import Path
@@ -51,6 +52,12 @@ def test_pool_upload_status_and_graceful_stop(tmp_path: Path) -> None:
             return json.loads(out.stdout)
         fh.wait_until(lambda: status()["counts"]["done"] == 1 and status()["counts"]["failed"] == 1, 60, "results")
         assert "truncated" in status()["failures"][0]["error"]
+        victim = fh.slot_pids(pool.pid)[0]  # the pool heals itself: a SIGKILLed worker comes back
+        os.kill(victim, signal.SIGKILL)
+        fh.wait_until(lambda: status()["restart_count"] == 1, 30, "the restart in the ledger")
+        fh.wait_until(lambda: len(monitor.get_live("fleet/workers/*", 0.5)) == 2
+                      and victim not in fh.slot_pids(pool.pid), 60, "the restarted worker's token")
+        assert "killed by SIGKILL" in status()["restarts"][0]["reason"]
         monitor.close()
     finally:
         pool.send_signal(signal.SIGTERM)
