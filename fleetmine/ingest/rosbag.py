@@ -10,6 +10,7 @@ through, compressedDepth is decoded to ``RawImage`` 16UC1/32FC1, ``camera_info``
 
 from __future__ import annotations
 
+import errno
 import logging
 import struct
 from collections.abc import Sequence
@@ -241,6 +242,11 @@ class _RosRun:
         except (AnyReaderError, *reader_errors, *_BAD_BYTES) as err:
             raise IngestError(f"reading {str(self.path)!r} failed: {type(err).__name__}: {err} "
                               "(a truncated or corrupt bag?)") from err
+        except OSError as err:
+            if err.errno != errno.EINVAL:  # a real I/O error stays an OSError
+                raise
+            raise IngestError(f"reading {str(self.path)!r} failed: a damaged offset sends the reader outside "
+                              f"the file ({err}); a truncated or corrupt bag?") from err
         finally:
             reader.close()
 

@@ -88,10 +88,11 @@ def test_the_harness_sees_every_kind_of_failure(tmp_path: Path) -> None:
     assert "left behind: ['partial.mcap']" in result.examples["partial"]
 
 
-@pytest.mark.parametrize(("name", "index"), [("mcap", 2311), ("mcap", 3450), ("jpeg", 3160)])
+@pytest.mark.parametrize(("name", "index"), [("mcap", 2311), ("mcap", 3450), ("jpeg", 3160), ("rosbag2", 5240)])
 def test_crashes_found_by_the_campaign_stay_fixed(name: str, index: int, seeds: dict[str, Path], tmp_path: Path) -> None:
     """Cases of the seed-0 campaign that crashed a reader before its fix (a MemoryError and a
-    struct.error from a damaged MCAP summary, cv2's assertion on an empty JPEG)."""
+    struct.error from a damaged MCAP summary, cv2's assertion on an empty JPEG, rosbags seeking
+    to a damaged chunk offset)."""
     from fuzz_harness import run_case
 
     outcome, detail = run_case(TARGETS[name], seeds[name], tmp_path, 0, index)
