@@ -13,6 +13,7 @@ import numpy.typing as npt
 
 from fleetmine.core.camera import CameraCalibration, StereoRig
 from fleetmine.core.errors import ContractError
+from fleetmine.core.imagesize import MAX_PIXELS, claimed_size
 
 __all__ = ["COMPRESSED_FORMATS", "RAW_ENCODINGS", "Image", "RGBDFrame", "StereoFrame"]
 
@@ -87,6 +88,10 @@ class Image:
 
             if not self.data:
                 raise ContractError(f"{self.encoding} image of {self.camera!r} at {self.log_time_ns} holds no bytes")
+            size = claimed_size(bytes(self.data[:65536]))
+            if size is not None and size[0] * size[1] > MAX_PIXELS:
+                raise ContractError(f"{self.encoding} image of {self.camera!r} at {self.log_time_ns} claims "
+                                    f"{size[0]}x{size[1]} pixels, more than {MAX_PIXELS}: a damaged header?")
             try:
                 decoded = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_UNCHANGED)
             except cv2.error as err:  # empty bytes fail an assertion instead of returning None

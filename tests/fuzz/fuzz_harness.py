@@ -50,6 +50,7 @@ class Campaign:
     examples: dict[str, str] = field(default_factory=dict)  # first case and message per failure outcome
     seconds: float = 0.0
     slowest_s: float = 0.0
+    slowest_case: int = -1
 
     @property
     def failures(self) -> dict[str, int]:
@@ -58,7 +59,7 @@ class Campaign:
     def line(self) -> str:
         parts = ", ".join(f"{k} {v}" for k, v in sorted(self.outcomes.items()))
         return (f"{self.target}: {self.count} inputs (seed {self.seed}) in {self.seconds:.1f} s, slowest "
-                f"{self.slowest_s:.2f} s: {parts}")
+                f"{self.slowest_s:.2f} s (case {self.slowest_case}): {parts}")
 
 
 def mutate(data: bytes, rng: random.Random) -> bytes:
@@ -149,9 +150,19 @@ def _quiet() -> None:
     os.close(devnull)
 
 
+def _single_threaded() -> None:
+    """OpenCV's thread pool does not survive a fork (a decode may wait forever on the parent's
+    workers): the forked child decodes on its own thread."""
+    import sys
+
+    if "cv2" in sys.modules:
+        sys.modules["cv2"].setNumThreads(0)
+
+
 def _child(conn: Any, target: Target, seed_input: Path, work: Path, seed: int, start: int, count: int,
            memory_mb: int) -> None:
     _quiet()
+    _single_threaded()
     _limit_memory(memory_mb)
     for index in range(start, count):
         conn.send(("start", index))
@@ -210,7 +221,8 @@ def _watch(conn: Any, proc: Any, result: Campaign, index: int, time_limit_s: flo
             current = msg[1]
         elif msg[0] == "done":
             _, i, outcome, detail, seconds = msg
-            result.slowest_s = max(result.slowest_s, seconds)
+            if seconds > result.slowest_s:
+                result.slowest_s, result.slowest_case = seconds, i
             _record(result, i, outcome, detail)
             current = None
             index = i + 1

@@ -88,12 +88,30 @@ def test_the_harness_sees_every_kind_of_failure(tmp_path: Path) -> None:
     assert "left behind: ['partial.mcap']" in result.examples["partial"]
 
 
-@pytest.mark.parametrize(("name", "index"), [("mcap", 2311), ("mcap", 3450), ("jpeg", 3160), ("rosbag2", 5240)])
+@pytest.mark.parametrize(("name", "index"), [("mcap", 2311), ("mcap", 3450), ("jpeg", 3160), ("rosbag2", 5240),
+                                             ("jpeg", 3526)])
 def test_crashes_found_by_the_campaign_stay_fixed(name: str, index: int, seeds: dict[str, Path], tmp_path: Path) -> None:
     """Cases of the seed-0 campaign that crashed a reader before its fix (a MemoryError and a
     struct.error from a damaged MCAP summary, cv2's assertion on an empty JPEG, rosbags seeking
-    to a damaged chunk offset)."""
+    to a damaged chunk offset; a JPEG whose damaged header claims 8224x32536 pixels took 8 s and
+    800 MB to decode)."""
     from fuzz_harness import run_case
 
+    t0 = time.perf_counter()
     outcome, detail = run_case(TARGETS[name], seeds[name], tmp_path, 0, index)
     assert outcome.startswith("error:"), detail
+    assert time.perf_counter() - t0 < 5.0
+
+
+def test_claimed_size_of_png_and_jpeg() -> None:
+    import cv2
+    import numpy as np
+
+    from fleetmine.core.imagesize import claimed_size
+
+    img = np.zeros((24, 32, 3), np.uint8)
+    for ext in (".png", ".jpg"):
+        data = cv2.imencode(ext, img)[1].tobytes()
+        assert claimed_size(data) == (32, 24)
+        assert claimed_size(data[:10]) is None
+    assert claimed_size(b"GIF89a") is None
