@@ -55,12 +55,19 @@ def open_png(path: str | Path, sink: Sink, reason: str) -> PngFile | None:
     except FileNotFoundError:
         sink.skip(f"{reason}: missing file", f"image {str(path)!r} is listed but does not exist")
         return None
+    except (ValueError, NotADirectoryError) as err:  # a damaged listing: a NUL byte, a file as a folder
+        sink.skip(f"{reason}: not a file", f"image {str(path)!r} is listed but is not a file name ({err})")
+        return None
     try:
         size = os.fstat(fd).st_size
         info = _check_open_png(fd, size)
     except PngError as err:
         os.close(fd)
         sink.skip(f"{reason}: corrupt PNG", f"image {str(path)!r} is not a valid PNG: {err}")
+        return None
+    except IsADirectoryError:  # a damaged listing names the image folder itself
+        os.close(fd)
+        sink.skip(f"{reason}: not a file", f"image {str(path)!r} is listed but is a directory")
         return None
     except BaseException:
         os.close(fd)

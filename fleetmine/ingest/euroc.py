@@ -129,8 +129,12 @@ def calibrations(sensors: Mapping[str, SensorYaml]) -> dict[str, CameraCalibrati
     if {"cam0", "cam1"} <= set(sensors) and all(s.distortion_model == "plumb_bob" for s in sensors.values()):
         s0, s1 = sensors["cam0"], sensors["cam1"]
         t_c1_c0 = np.linalg.inv(s1.t_bs) @ s0.t_bs
-        r1, r2, p1, p2, *_ = cv2.stereoRectify(_k(s0), _d(s0), _k(s1), _d(s1), (s0.width, s0.height),
-                                               t_c1_c0[:3, :3].copy(), t_c1_c0[:3, 3].reshape(3, 1).copy(), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+        try:
+            r1, r2, p1, p2, *_ = cv2.stereoRectify(_k(s0), _d(s0), _k(s1), _d(s1), (s0.width, s0.height),
+                                                   t_c1_c0[:3, :3].copy(), t_c1_c0[:3, 3].reshape(3, 1).copy(), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+        except cv2.error as err:  # e.g. a distortion vector of a length OpenCV does not take
+            raise IngestError(f"{s0.path!r} and {s1.path!r} give no stereo rectification: "
+                              f"{str(err).strip().splitlines()[-1]}.") from err
         rect = {"cam0": (r1, p1), "cam1": (r2, p2)}
     for folder, s in sensors.items():
         k = _k(s)

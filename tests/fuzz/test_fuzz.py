@@ -89,17 +89,18 @@ def test_the_harness_sees_every_kind_of_failure(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("name", "index"), [("mcap", 2311), ("mcap", 3450), ("jpeg", 3160), ("rosbag2", 5240),
-                                             ("jpeg", 3526)])
+                                             ("jpeg", 3526), ("euroc", 165), ("euroc", 1654), ("euroc", 4393)])
 def test_crashes_found_by_the_campaign_stay_fixed(name: str, index: int, seeds: dict[str, Path], tmp_path: Path) -> None:
     """Cases of the seed-0 campaign that crashed a reader before its fix (a MemoryError and a
     struct.error from a damaged MCAP summary, cv2's assertion on an empty JPEG, rosbags seeking
     to a damaged chunk offset; a JPEG whose damaged header claims 8224x32536 pixels took 8 s and
-    800 MB to decode)."""
+    800 MB to decode; EuRoC listings naming a file with a NUL byte or the image folder itself, and
+    a sensor.yaml distortion vector OpenCV's stereoRectify refuses)."""
     from fuzz_harness import run_case
 
     t0 = time.perf_counter()
     outcome, detail = run_case(TARGETS[name], seeds[name], tmp_path, 0, index)
-    assert outcome.startswith("error:"), detail
+    assert outcome == "ok" or outcome.startswith("error:"), detail  # converted with skips, or refused cleanly
     assert time.perf_counter() - t0 < 5.0
 
 
