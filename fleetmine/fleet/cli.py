@@ -1,4 +1,4 @@
-"""``fleetmine upload | worker | status | pool``: thin commands over fleetmine.fleet."""
+"""``fleetmine upload | worker | status | pool | retry | zenohd-config``: thin commands over fleetmine.fleet."""
 
 from __future__ import annotations
 
@@ -12,9 +12,12 @@ from pathlib import Path
 
 import typer
 
-from fleetmine.core.errors import FleetmineError
+from fleetmine.core.atomic import replaced_when_done
+from fleetmine.core.errors import FleetError, FleetmineError
 from fleetmine.core.terminal import no_cut
+from fleetmine.fleet.acl import load_access, zenohd_config
 from fleetmine.fleet.ledger import Ledger, open_ledger
+from fleetmine.fleet.model import JobState
 from fleetmine.fleet.pool import run_pool, run_slots, slot_configs, stop_on_signals
 from fleetmine.fleet.status import PoolStatus, collect_status
 from fleetmine.fleet.store import open_store
@@ -149,16 +152,22 @@ def pool_cmd(
     lease: float = typer.Option(30.0, "--lease", help="Job lease in seconds."),
     poll: float = typer.Option(5.0, "--poll", help="Seconds between ledger sweeps."),
 ) -> None:
-    """A one-machine deployment: a zenoh router (this process) plus N workers connected to it."""
-    router = load_settings(zenoh_file)
-    router = router.with_endpoints(listen=tuple(listen) if listen else (router.listen or ("tcp/127.0.0.1:7447",)))
-    config = _worker_config(ledger, store, None, processor=processor, options=_options(option), lease_s=lease,
-                            poll_s=poll)
+    """A one-machine deployment: a zenoh router (this process) plus N workers connected to it.
+
+    Dead worker processes are restarted with backoff. An [access] table in the settings file
+    (vehicles, workers, monitors) turns on the router's access control (README, Fleet security).
+    """
     stop = threading.Event()
     try:
+        router = load_settings(zenoh_file)
+        router = router.with_endpoints(listen=tuple(listen) if listen else (router.listen or ("tcp/127.0.0.1:7447",)))
+        access = load_access(zenoh_file, router.prefix)
+        config = _worker_config(ledger, store, None, processor=processor, options=_options(option), lease_s=lease,
+                                poll_s=poll)
         with stop_on_signals(stop):
-            run_pool(router, config, workers=workers, stop=stop,
-                     on_ready=lambda locs: typer.echo(f"router on {', '.join(locs)}; {workers} workers", err=True))
+            run_pool(router, config, workers=workers, stop=stop, access=access,
+                     on_ready=lambda locs: typer.echo(f"router on {', '.join(locs)}; {workers} workers"
+                                                      f"{'; access control on' if access else ''}", err=True))
     except (FleetmineError, OSError) as err:
         raise _fail(err) from err
 
@@ -172,6 +181,7 @@ def _render(status: PoolStatus) -> None:
     console.print(f"[bold]jobs[/bold]  {counts}")
     tokens = "n/a (no zenoh)" if status.live_tokens is None else str(len(status.live_tokens))
     console.print(f"[bold]workers[/bold]  {len(status.workers)} heartbeating, {tokens} with a live token")
+    console.print(f"[bold]restarts[/bold]  {status.restart_count} worker restarts")
     console.print(f"[bold]throughput[/bold]  {status.done_last_minute} done in the last minute, "
                   f"{status.done_last_10_minutes} in the last 10 minutes")
     if status.running:
@@ -180,9 +190,15 @@ def _render(status: PoolStatus) -> None:
             left = (job.lease_until or 0.0) - status.ledger_now
             table.add_row(job.log_id[:16], job.owner or "", str(job.epoch), f"{job.progress:.0%}", f"{left:.1f}")
         console.print(no_cut(table))
-    for title, jobs in (("failed", status.failures), ("retrying", status.retrying)):
+    if status.restarts:
+        table = Table("worker", "host", "ago (s)", "reason", title="restarts")
+        for r in status.restarts:
+            table.add_row(r.worker, r.host, f"{status.ledger_now - r.at:.0f}", r.reason)
+        console.print(no_cut(table))
+    for title, jobs, column in (("failed", status.failures, "error"), ("retrying", status.retrying, "error"),
+                                ("done with data lost", status.lossy, "lost")):
         if jobs:
-            table = Table("log", "vehicle", "attempts", "error", title=title)
+            table = Table("log", "vehicle", "attempts", column, title=title)
             for job in jobs:
                 table.add_row(job.log_id[:16], job.vehicle, str(job.attempts), job.error or "")
             console.print(no_cut(table))
@@ -204,12 +220,102 @@ def status_cmd(
         _render(status)
 
 
+def zenohd_config_cmd(
+    zenoh_file: Path = typer.Option(..., "--zenoh", exists=True, dir_okay=False,
+                                    help="The router's settings TOML with its [zenoh] and [access] tables."),
+    out: Path = typer.Option(..., "--output", "-o", dir_okay=False, help="The zenohd configuration (JSON5)."),
+) -> None:
+    """Write a zenohd configuration with the same listen endpoints, authentication, TLS and
+    access-control rules as the pool's Python router (one fleet config for both)."""
+    try:
+        settings = load_settings(zenoh_file)
+        access = load_access(zenoh_file, settings.prefix)
+        text = zenohd_config(settings, access)
+        with replaced_when_done(out) as tmp:
+            tmp.write_text(text)
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    typer.echo(f"{out}: zenohd configuration{' with access control' if access else ' (no [access] table)'}")
+
+
+def ledger_roles_cmd(
+    ledger: str | None = typer.Option(None, "--ledger", envvar="FLEETMINE_LEDGER",
+                                      help="With --apply: the PostgreSQL ledger, connected as its owner."),
+    apply: bool = typer.Option(False, "--apply", help="Run the statements on the ledger instead of printing them."),
+    uploader: list[str] | None = typer.Option(None, "--uploader", help="Also create this vehicle's login role "
+                                              "(repeatable; set its password with \\password afterwards)."),
+    worker: list[str] | None = typer.Option(None, "--worker", help="Also create this worker host's login role."),
+) -> None:
+    """The PostgreSQL grants of the uploader and worker roles (README, Fleet security): printed, or
+    run with --apply by the ledger's owner once the tables exist."""
+    from fleetmine.fleet.roles import (
+        UPLOADER,
+        WORKER,
+        grant_statements,
+        login_statement,
+    )
+
+    try:
+        statements = grant_statements() + [login_statement(n, UPLOADER) for n in uploader or []] + \
+            [login_statement(n, WORKER) for n in worker or []]
+        if not apply:
+            typer.echo("".join(f"{s};\n" for s in statements), nl=False)
+            return
+        if ledger is None or not ledger.startswith(("postgresql://", "postgres://")):
+            raise FleetError("--apply needs --ledger postgresql://owner@host/db (SQLite has no roles).")
+        import psycopg
+
+        open_ledger(ledger).close()  # the owner creates the tables first
+        with psycopg.connect(ledger, autocommit=True) as conn, conn.transaction():
+            for statement in statements:
+                conn.execute(statement)
+    except (FleetmineError, OSError) as err:
+        raise _fail(err) from err
+    except Exception as err:  # psycopg's errors: a one-line message, not a traceback
+        raise _fail(FleetError(f"Applying the ledger roles failed: {err}")) from err
+    typer.echo(f"applied {len(statements)} statements: roles {UPLOADER} and {WORKER}")
+
+
+def _find_job(led: Ledger, log_id: str) -> str:
+    """The full id of the failed job ``log_id`` names (the full SHA-256 or a unique prefix of it)."""
+    if len(log_id) == 64:
+        return log_id
+    if len(log_id) < 6:
+        raise typer.BadParameter(f"give at least 6 characters of the log id, not {log_id!r}")
+    found = [j.log_id for j in led.jobs(JobState.FAILED, limit=100_000) if j.log_id.startswith(log_id.lower())]
+    if len(found) > 1:
+        raise FleetError(f"The log id prefix {log_id!r} names {len(found)} failed jobs; give more characters.")
+    if not found:
+        raise FleetError(f"No failed job has a log id starting with {log_id!r} (see `fleetmine status`).")
+    return found[0]
+
+
+def retry_cmd(
+    log_ids: list[str] = typer.Argument(..., help="Failed jobs to re-queue: full log ids or unique prefixes "
+                                        "(as `fleetmine status` prints them)."),
+    ledger: str = LEDGER,
+) -> None:
+    """Re-queue failed jobs: pending again with a fresh attempt count; the workers' sweep takes them."""
+    with _connected(ledger, None, None, use_zenoh=False) as (led, _):
+        for given in log_ids:
+            full = _find_job(led, given)
+            job = led.get(full)
+            if job is None:
+                raise FleetError(f"There is no job {full!r} in the ledger {led.url!r}.")
+            if not led.requeue(full):
+                raise FleetError(f"The job {full[:16]} is {job.state.value}, not failed; only failed jobs are re-queued.")
+            typer.echo(f"{full}  re-queued (was failed after {job.attempts} attempts: {job.error})")
+
+
 def register(app: typer.Typer) -> None:
     """Add the fleet commands to the ``fleetmine`` app."""
     app.command("upload")(upload_cmd)
     app.command("worker")(worker_cmd)
     app.command("status")(status_cmd)
     app.command("pool")(pool_cmd)
+    app.command("retry")(retry_cmd)
+    app.command("zenohd-config")(zenohd_config_cmd)
+    app.command("ledger-roles")(ledger_roles_cmd)
 
 
 def standalone() -> typer.Typer:
