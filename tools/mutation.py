@@ -66,10 +66,10 @@ def _case_only(name: str) -> bool:
     return bool(removed) and [ln.lower() for ln in removed] == [ln.lower() for ln in added]
 
 
-def _run(only: list[str]) -> int:
+def _run(only: list[str], max_children: int | None = None) -> int:
     mutmut = Path(sys.executable).parent / "mutmut"
     patterns = [f"fleetmine.*{stem}*" for stem in only]
-    cmd = [str(mutmut), "run", *patterns]
+    cmd = [str(mutmut), "run", *([f"--max-children={max_children}"] if max_children else []), *patterns]
     print("running:", " ".join(cmd), flush=True)
     return subprocess.run(cmd, cwd=REPO, stdout=subprocess.DEVNULL).returncode
 
@@ -133,10 +133,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", action="append", default=[], help="module name stem to mutate (repeatable)")
     parser.add_argument("--report", action="store_true", help="print the last run's table, run nothing")
     parser.add_argument("--survivors", action="store_true", help="show the diff of every survivor")
+    parser.add_argument("--max-children", type=int, default=None, help="parallel mutant runs (mutmut's default: all cores)")
     args = parser.parse_args(argv)
     if not args.report:
         stems = args.only or [Path(m).stem for m in _modules()]
-        _run(stems)
+        _run(stems, args.max_children)
     return report(args.survivors)
 
 

@@ -178,3 +178,143 @@ def test_error_messages_hide_the_ledger_password() -> None:
     # a password holding "@": everything up to the last "@" is credentials
     assert _SqlLedger("postgresql://fleet:s3cr@t@127.0.0.1:5432/fleet")._safe_url() == "postgresql://…@127.0.0.1:5432/fleet"
     assert _SqlLedger("postgresql:///fleet")._safe_url() == "postgresql:///fleet"
+
+
+def test_every_field_of_a_job_round_trips(ledger) -> None:  # type: ignore[no-untyped-def]
+    ann = _ann(1)
+    ledger.add_job(ann)
+    job = ledger.get(ann.log_id)
+    assert (job.log_id, job.uri, job.vehicle, job.kind, job.size, job.processor) == (
+        ann.log_id, ann.uri, "veh1", ann.kind, 10, "noop")
+    assert job.owner is None and job.lease_until is None and job.finished_at is None and job.not_before == 0.0
+    now = ledger.now()
+    assert abs(job.created_at - now) < 5 and abs(job.updated_at - now) < 5
+    claim = ledger.claim(ann.log_id, "w1", 30.0)
+    assert abs(claim.lease_until - (ledger.now() + 30.0)) < 5 and claim.job.lease_until == claim.lease_until
+    assert ledger.release(claim, error="x", charge=False, backoff_s=100.0, max_attempts=3) is JobState.PENDING
+    job = ledger.get(ann.log_id)
+    assert abs(job.not_before - (ledger.now() + 100.0)) < 5 and job.error == "x"
+    ledger.add_job(_ann(2))
+    done = ledger.claim(_ann(2).log_id, "w1", 30.0)
+    assert ledger.commit(done, "/store/results/2")
+    job = ledger.get(_ann(2).log_id)
+    assert abs(job.finished_at - ledger.now()) < 5 and job.lease_until is None
+
+
+def test_an_unknown_job_is_none(ledger) -> None:  # type: ignore[no-untyped-def]
+    assert ledger.get(_ann(7).log_id) is None
+
+
+def test_a_live_lease_is_never_taken_without_steal_from(ledger) -> None:  # type: ignore[no-untyped-def]
+    # whatever the owner is called: the default steal_from matches no owner
+    for n, owner in enumerate(["XXXX", "w1"], start=1):
+        ledger.add_job(_ann(n))
+        assert ledger.claim(_ann(n).log_id, owner, 30.0) is not None
+        assert ledger.claim(_ann(n).log_id, "w2", 30.0) is None
+
+
+def test_close_closes_the_connection(ledger) -> None:  # type: ignore[no-untyped-def]
+    import sqlite3
+
+    import psycopg
+
+    ledger.now()
+    conn = ledger._conn
+    ledger.close()
+    assert ledger._conn is None
+    with pytest.raises((sqlite3.ProgrammingError, psycopg.OperationalError)):
+        conn.execute("SELECT 1")
+
+
+def test_two_ledgers_on_one_database_see_each_others_writes(pg_env) -> None:  # type: ignore[no-untyped-def]
+    a, b = open_ledger(pg_env.url), open_ledger(pg_env.url)
+    try:
+        a.add_job(_ann(1))
+        assert b.get(_ann(1).log_id) is not None
+        assert b.claim(_ann(1).log_id, "w2", 30.0) is not None
+        assert a.get(_ann(1).log_id).owner == "w2"
+    finally:
+        a.close()
+        b.close()
+
+
+def test_sqlite_ledger_is_usable_from_another_thread(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import threading
+
+    from fleetmine.fleet.ledger_sql import SqliteLedger
+
+    led = SqliteLedger(f"sqlite://{tmp_path / 'ledger.db'}")
+    led.add_job(_ann(1))
+    seen: list[object] = []
+    thread = threading.Thread(target=lambda: seen.append(_try(lambda: led.get(_ann(1).log_id))))
+    thread.start()
+    thread.join(30)
+    led.close()
+    assert len(seen) == 1 and getattr(seen[0], "log_id", None) == _ann(1).log_id
+
+
+def _try(fn):  # type: ignore[no-untyped-def]
+    try:
+        return fn()
+    except Exception as err:  # reported to the main thread
+        return err
+
+
+def test_sqlite_waits_only_its_busy_timeout_then_is_unavailable(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import sqlite3
+
+    from fleetmine.fleet.ledger_sql import SqliteLedger
+
+    path = tmp_path / "ledger.db"
+    led = SqliteLedger(f"sqlite://{path}", busy_timeout_s=0.2)
+    other = sqlite3.connect(path, isolation_level=None)
+    other.execute("BEGIN EXCLUSIVE")
+    try:
+        start = time.monotonic()
+        with pytest.raises(LedgerUnavailable, match="is unavailable"):
+            led.add_job(_ann(1))
+        assert time.monotonic() - start < 3.0  # sqlite3's own default would wait 5 s
+    finally:
+        other.rollback()
+        other.close()
+        led.close()
+
+
+def test_sqlite_url_forms(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from fleetmine.fleet.ledger_sql import SqliteLedger
+
+    plain = SqliteLedger(str(tmp_path / "plain.db"))
+    assert plain.path == tmp_path / "plain.db" and plain.url == str(tmp_path / "plain.db")
+    # only the first "://" separates the scheme: a folder called "a:" stays in the path
+    (tmp_path / "a:").mkdir()
+    odd = SqliteLedger(f"sqlite://{tmp_path}/a://b.db")
+    assert odd.path == tmp_path / "a:" / "b.db" and odd.url == f"sqlite://{tmp_path}/a://b.db"
+    for led in (plain, odd):
+        led.close()
+
+
+def test_postgres_connect_gives_up_after_its_timeout() -> None:
+    import socket
+
+    from fleetmine.fleet.ledger_sql import PostgresLedger
+
+    # a loopback port that accepts the TCP connection but never answers the startup packet
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(8)
+        start = time.monotonic()
+        with pytest.raises(LedgerUnavailable, match="is unavailable"):
+            PostgresLedger(f"postgresql://fleet@127.0.0.1:{server.getsockname()[1]}/fleet", connect_timeout_s=2)
+        assert time.monotonic() - start < 15.0
+
+
+def test_postgres_sessions_name_their_process(pg_cluster, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import os
+
+    for key, value in pg_cluster.env().items():
+        monkeypatch.setenv(key, value)
+    led = open_ledger(pg_cluster.create_db())
+    try:
+        assert led._execute("SELECT current_setting('application_name')")[1] == [(f"fleetmine-{os.getpid()}",)]
+    finally:
+        led.close()

@@ -67,9 +67,9 @@ def test_motion_likelihood_below_the_minimum_score_fails() -> None:
     assert gate(ctx, foot_xz=(math.sqrt(6 * 0.5), 10.0)).index.tolist() == []  # d2 = 6 < 25: the score fails
 
 
-@pytest.mark.parametrize(("shift", "passes"), [(21, True), (22, False)])
+@pytest.mark.parametrize(("shift", "passes"), [(21, True), (22, False), (-21, True), (-22, False)])
 def test_box_iou_gate(shift: int, passes: bool) -> None:
-    # a 40 x 40 box moved sideways by s: IoU = 40 (40 - s) / (3200 - 40 (40 - s)); s = 21: 0.311, s = 22: 0.290
+    # a 40 x 40 box moved sideways by s: IoU = 40 (40 - |s|) / (3200 - 40 (40 - |s|)); |s| = 21: 0.311, 22: 0.290
     ctx = context([observation(var=1e-3)])
     moved = (BOX[0] + shift, BOX[1], BOX[2] + shift, BOX[3])
     assert (gate(ctx, box=moved, prev=moved).index.tolist() == [0]) is passes
@@ -88,9 +88,10 @@ def candidates(likelihoods: list[float]) -> Candidates:
                       likelihood=np.array(likelihoods, float))
 
 
-@pytest.mark.parametrize(("shift", "iou"), [(23, 17 / 63), (25, 15 / 65)])
+@pytest.mark.parametrize(("shift", "iou"), [(23, 17 / 63), (24, 16 / 64), (25, 15 / 65)])
 def test_mask_iou_gate(shift: int, iou: float) -> None:
-    # equal areas (the area-ratio shortcut cannot decide): IoU of 40 x 40 squares moved by s = (40 - s) / (40 + s)
+    # equal areas (the area-ratio shortcut cannot decide): IoU of 40 x 40 squares moved by s = (40 - s) / (40 + s);
+    # s = 24 gives exactly 0.25, which is not above the gate
     ctx = context([observation()])
     predicted = rect_mask(100 + shift, 40, 140 + shift, 80)
     assoc = associate(predicted, candidates([1.0]), ctx, CONFIG)
@@ -198,6 +199,9 @@ def _grid_projection(step_u: int, step_v: int, z: float):
     ((1, 6), 1.0, 6.0, 10.0, 10.0, True),    # the same along columns
     ((1, 6), 1.0, 4.0, 10.0, 10.0, False),
     ((6, 6), 6.0, 6.0, 0.0, 10.0, False),    # no depth: only the fixed kernel (half-width 1)
+    ((6, 1), 6.0, 1.0, 1.0, 1.0, True),      # 1 m deep, seen at 1 m: scale 1, half-width 3
+    ((1, 6), 1.0, 6.0, 20.0, 10.0, True),    # columns twice as near: half-height 6
+    ((1, 6), 1.0, 6.0, 10.0, 20.0, False),   # columns twice as far: half-height 2 closes no 5 px gap
 ])
 def test_rasterise_closes_gaps_as_wide_as_the_point_spacing(step, run, rows, depth, z, filled: bool) -> None:
     from fleetmine.mining.association import PointSpacing, rasterise
@@ -261,3 +265,263 @@ def test_prediction_points_are_an_even_subsample_and_their_spacing() -> None:
 
     blind = dataclasses.replace(obs, points=np.full((3, 3), np.nan, np.float32))
     assert FrameContext(frame=empty_frame(), observations=[blind], cov_prior=0.2).spacing(0).depth == 10.0
+
+
+# -- cases derived from the mutants that survived tools/mutation.py ----------------------------
+def _with_cov(obs, cov):
+    import dataclasses
+
+    return dataclasses.replace(obs, covariance=np.asarray(cov, float))
+
+
+def test_motion_gate_uses_the_full_xz_covariance() -> None:
+    # observation (x, z) covariance [[1.8, 1], [1, 1.8]] + prior 0.2 I = [[2, 1], [1, 2]] (det 3, inverse
+    # [[2, -1], [-1, 2]] / 3); offset (dx, dz) = (1, 2): d^2 = (2 - 4 + 8) / 3 = 2
+    ctx = context([_with_cov(observation(), [[1.8, 0.0, 1.0], [0.0, 0.05, 0.0], [1.0, 0.0, 1.8]])])
+    out = gate(ctx, foot_xz=(-1.0, 8.0))
+    assert out.index.tolist() == [0] and out.mahalanobis_sq[0] == pytest.approx(2.0)
+    assert out.likelihood[0] == pytest.approx(math.exp(-1.0) / (2 * math.pi * math.sqrt(3.0)))
+    # the same sum [[2, 1], [1, 2]] split between the observation and the prediction covariance
+    ctx = context([_with_cov(observation(), [[0.8, 0.0, 0.5], [0.0, 0.05, 0.0], [0.5, 0.0, 0.8]])])
+    out = gate(ctx, foot_xz=(-1.0, 8.0), prediction_cov=np.array([[[1.0, 0.5], [0.5, 1.0]]]))
+    assert out.index.tolist() == [0] and out.mahalanobis_sq[0] == pytest.approx(2.0)
+    assert out.likelihood[0] == pytest.approx(math.exp(-1.0) / (2 * math.pi * math.sqrt(3.0)))
+
+
+def test_motion_gate_rejects_a_distance_of_exactly_5() -> None:
+    # tracking.md 2.4: sqrt(d^2) < 5. Variance 2^-16 (no prior) and an x offset of 5 * 2^-8 give d^2 = 25
+    # exactly in floating point; the likelihood exp(-12.5) * 2^16 / (2 pi) = 0.039 is above the minimum score
+    ctx = context([observation(var=2.0 ** -16)], cov_prior=0.0)
+    assert gate(ctx, foot_xz=(-5 * 2.0 ** -8, 10.0)).index.tolist() == []
+    import dataclasses
+
+    wider = dataclasses.replace(CONFIG, gate_mahalanobis=5.0 + 1e-9)
+    (out,) = gate_many(np.array([BOX], float), np.array([[-5 * 2.0 ** -8, 10.0]]), np.array([BOX], float), ctx, wider)
+    assert out.index.tolist() == [0] and out.mahalanobis_sq[0] == 25.0
+    assert out.likelihood[0] == pytest.approx(math.exp(-12.5) * 2.0 ** 16 / (2 * math.pi))
+
+
+def test_gating_ignores_the_caller_floating_point_error_settings() -> None:
+    # d^2 ~ 2000: exp(-1000) underflows to 0, which the gate expects (the candidate fails on distance)
+    ctx = context([observation(var=1e-3)])
+    with np.errstate(under="raise"):
+        assert gate(ctx, foot_xz=(20.0, 10.0)).index.tolist() == []
+
+
+@pytest.mark.parametrize(("box", "passes"), [
+    ((100.0, 40.0, 101.0, 80.0), True),   # 1 px wide, on itself: IoU 1
+    ((100.0, 40.0, 140.0, 41.0), True),   # 1 px tall, on itself: IoU 1
+])
+def test_box_iou_gate_on_one_pixel_boxes(box, passes: bool) -> None:
+    ctx = context([observation(box)])
+    assert (gate(ctx, box=box, prev=box).index.tolist() == [0]) is passes
+
+
+def test_box_iou_gate_counts_no_overlap_between_touching_pixels() -> None:
+    # 1 x 1 px observation at x = 100 and prediction at x = 101: they share no pixel, so IoU 0
+    ctx = context([observation((100.0, 40.0, 101.0, 41.0))])
+    box = (101.0, 40.0, 102.0, 41.0)
+    assert gate(ctx, box=box, prev=box).index.tolist() == []
+
+
+def test_box_iou_gate_rejects_an_iou_of_exactly_0_3() -> None:
+    # tracking.md 2.4: IoU > 0.3. A 6 x 1 px observation and a 7 x 1 px prediction sharing 3 px: 3 / 10 = 0.3;
+    # the 6 x 1 px prediction sharing 3 px gives 3 / 9 and passes
+    ctx = context([observation((100.0, 40.0, 106.0, 41.0))])
+    prev = (100.0, 40.0, 106.0, 41.0)
+    assert gate(ctx, box=(103.0, 40.0, 110.0, 41.0), prev=prev).index.tolist() == []
+    assert gate(ctx, box=(103.0, 40.0, 109.0, 41.0), prev=prev).index.tolist() == [0]
+
+
+@pytest.mark.parametrize(("prev_height", "passes"), [(5.0, True), (4.0, False), (4.44, False)])
+def test_size_similarity_gate_on_heights(prev_height: float, passes: bool) -> None:
+    # h = w = w0 = 40: 1 - |40 - h0| / (2 (40 + h0)); h0 = 5: 0.611, 4: 0.591, 4.44: 0.59991 (just under 0.6)
+    ctx = context([observation(var=1e-3)])
+    prev = (BOX[0], BOX[1], BOX[2], BOX[1] + prev_height)
+    assert (gate(ctx, prev=prev).index.tolist() == [0]) is passes
+
+
+def test_size_similarity_gate_just_under_the_threshold_on_widths() -> None:
+    # w0 = 4.44: 1 - 35.56 / 88.88 = 0.59991, not above 0.6
+    ctx = context([observation(var=1e-3)])
+    assert gate(ctx, prev=(BOX[0], BOX[1], BOX[0] + 4.44, BOX[3])).index.tolist() == []
+
+
+def test_gating_without_observations_gives_empty_candidates_of_the_declared_types() -> None:
+    ctx = context([])
+    out = gate_many(np.array([BOX, BOX], float), np.zeros((2, 2)), np.array([BOX, BOX], float), ctx, CONFIG)
+    assert len(out) == 2
+    for c in out:
+        assert c.index.dtype == np.int64 and c.index.shape == c.mahalanobis_sq.shape == c.likelihood.shape == (0,)
+        assert associate(rect_mask(100, 40, 140, 80), c, ctx, CONFIG) is None
+
+
+def test_association_score_must_exceed_the_minimum() -> None:
+    # identical masks (IoU 1) x likelihood 0.02 = 0.02: not above min_association_score 0.02
+    ctx = context([observation()])
+    assert associate(rect_mask(100, 40, 140, 80), candidates([0.02]), ctx, CONFIG) is None
+    assert associate(rect_mask(100, 40, 140, 80), candidates([0.03]), ctx, CONFIG) is not None
+
+
+def test_association_ties_keep_the_first_candidate() -> None:
+    ctx = context([observation(), observation()])
+    assoc = associate(rect_mask(100, 40, 140, 80), candidates([0.5, 0.5]), ctx, CONFIG)
+    assert assoc is not None and assoc.obs == 0 and assoc.score == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("first", [
+    (100, 40, 140, 45),   # 40 x 5: area ratio 200 / 1600 under the gate (the shortcut rejects it)
+    (130, 40, 170, 80),   # 40 x 40 moved by 30: equal areas, IoU 10 / 70 under the gate
+])
+def test_a_rejected_candidate_does_not_end_the_search(first) -> None:
+    ctx = context([observation(first), observation()])
+    assoc = associate(rect_mask(100, 40, 140, 80), candidates([1.0, 0.5]), ctx, CONFIG)
+    assert assoc is not None and assoc.obs == 1 and assoc.mask_iou == 1.0
+
+
+def test_association_refuses_candidates_of_unequal_lengths() -> None:
+    ctx = context([observation(), observation()])
+    bad = Candidates(index=np.array([0, 1]), mahalanobis_sq=np.array([0.0]), likelihood=np.array([1.0, 1.0]))
+    with pytest.raises(ValueError):
+        associate(rect_mask(100, 40, 140, 80), bad, ctx, CONFIG)
+
+
+def test_association_of_empty_masks_is_none() -> None:
+    ctx = context([observation((100, 40, 100, 40))])
+    assert ctx.areas.tolist() == [0.0]
+    assert associate(rect_mask(100, 40, 100, 40), candidates([1.0]), ctx, CONFIG) is None
+
+
+def test_one_pixel_masks_pass_a_high_mask_iou_gate() -> None:
+    # two identical 1 px masks: IoU 1 passes gate_mask_iou 0.6
+    import dataclasses
+
+    strict = dataclasses.replace(CONFIG, gate_mask_iou=0.6)
+    ctx = context([observation((100, 40, 101, 41))])
+    assoc = associate(rect_mask(100, 40, 101, 41), candidates([1.0]), ctx, strict)
+    assert assoc is not None and assoc.mask_iou == 1.0
+
+
+def test_pair_mask_iou_is_computed_once_per_unordered_pair(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from fleetmine.mining.types import Mask
+
+    calls: list[int] = []
+    original = Mask.iou
+
+    def counting(self, other):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        return original(self, other)
+
+    monkeypatch.setattr(Mask, "iou", counting)
+    ctx = context([observation((100, 40, 140, 80)), observation((104, 40, 144, 80))])
+    for i, j in [(0, 1), (1, 0), (0, 1)]:
+        assert ctx.mask_iou(i, j) == pytest.approx(36 / 44)
+    np.testing.assert_allclose(ctx.iou_submatrix(np.array([1, 0])), [[1, 36 / 44], [36 / 44, 1]])
+    assert len(calls) == 1
+
+
+def test_point_spacing_is_cached_and_its_depth_is_a_float64_mean() -> None:
+    # z = 2^24, 1, 1, 1: a float32 sum loses the ones (2^24 + 1 rounds to 2^24); the float64 mean is exact
+    pts = [[0.0, 1.0, 2.0 ** 24], [0.0, 1.0, 1.0], [0.0, 1.0, 1.0], [0.0, 1.0, 1.0]]
+    ctx = FrameContext(frame=empty_frame(), observations=[_points_observation(pts, [[1.0, 0.0], [0.0, 1.0]])],
+                       cov_prior=0.2)
+    first = ctx.spacing(0)
+    assert first.depth == (2.0 ** 24 + 3.0) / 4.0
+    assert ctx.spacing(0) is first
+
+
+def test_point_spacing_of_one_pixel_and_one_column_masks() -> None:
+    from fleetmine.mining.association import PointSpacing
+
+    # 1 px covered by 1 point: neighbours 1 px apart in both directions
+    assert PointSpacing.of(rect_mask(100, 40, 101, 41), 1, 5.0) == PointSpacing(run=1.0, rows=1.0, depth=5.0)
+    # a 1 x 10 px column covered by 5 points: one point every 2 px, i.e. every second row
+    assert PointSpacing.of(rect_mask(100, 40, 101, 50), 5, 5.0) == PointSpacing(run=1.0, rows=2.0, depth=5.0)
+
+
+def test_rasterise_without_a_camera_depth_uses_the_fixed_kernel() -> None:
+    import dataclasses
+
+    from fleetmine.mining.association import PointSpacing, rasterise
+
+    proj, _ = _grid_projection(6, 1, 10.0)
+    flat = dataclasses.replace(proj, mean_camera=np.zeros(3))
+    mask = rasterise(flat, context([]), kernel=1, spacing=PointSpacing(run=6.0, rows=1.0, depth=10.0))
+    assert mask.area == 16  # half-width 1 closes none of the 5 px gaps
+
+
+def test_a_single_projected_point_is_a_one_pixel_projection() -> None:
+    from fleetmine.mining.association import project_many
+
+    # camera point (0, 0, 10) -> u = 160, v = 60 on the synthetic camera (identity pose)
+    (proj,) = project_many([np.array([[0.0, 0.0, 10.0]])], context([]))
+    assert proj is not None and proj.u.tolist() == [160] and proj.v.tolist() == [60]
+    assert proj.box.tolist() == [160.0, 60.0, 161.0, 61.0]
+
+
+def test_projection_ignores_the_caller_floating_point_error_settings() -> None:
+    from fleetmine.mining.association import project_many
+
+    # points in the camera plane (z = 0): (0, 0, 0) projects to 0 / 0, (1, 1, 0) to x / 0; both are dropped
+    pts = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 10.0]])
+    with np.errstate(divide="raise", invalid="raise"):
+        (proj,) = project_many([pts], context([]))
+    assert proj is not None and proj.u.tolist() == [160] and proj.v.tolist() == [60]
+
+
+def _outlier_case(offsets, cov_xz, *, position=(0.0, 1.0, 10.0), outlier_distance: float = 10.0):
+    import dataclasses
+
+    pts = np.array([[position[0] + dx, position[1], position[2] + dz] for dx, dz in offsets])
+    obs = dataclasses.replace(_points_observation(pts, cov_xz), position=np.array(position))
+    ctx = FrameContext(frame=empty_frame(), observations=[obs], cov_prior=0.2, outlier_distance=outlier_distance)
+    kept = ctx.points_world(0)
+    return [(round(float(p[0] - position[0]), 3), round(float(p[2] - position[2]), 3)) for p in kept]
+
+
+CORE = [(0.0, 0.0), (0.1, 0.1), (-0.1, -0.1), (0.05, 0.0)]
+
+
+def test_prediction_point_outliers_by_the_correlated_xz_distance() -> None:
+    # sxx = szz = 0.02, sxz = 0.015, det = 0.000175; d^2 = (szz dx^2 - 2 sxz dx dz + sxx dz^2) / det:
+    # (0.48, -0.48): 0.2304 * 0.07 / det = 92.2 (kept); (0.6, -0.6): 144 (dropped); (0, 1): 0.02 / det = 114
+    # (dropped). The observation stands at x = 2 m, so the offsets are taken from its position.
+    kept = _outlier_case([*CORE, (0.48, -0.48), (0.6, -0.6), (0.0, 1.0)], [[0.02, 0.015], [0.015, 0.02]],
+                         position=(2.0, 1.0, 10.0))
+    assert kept == [*CORE, (0.48, -0.48)]
+
+
+def test_prediction_point_at_exactly_the_outlier_distance_is_dropped() -> None:
+    # tracking.md 2.5: Mahalanobis distance < 10. sxx = szz = 0.25: dx = 5 gives 0.25 * 25 / 0.0625 = 100 exactly
+    assert _outlier_case([*CORE, (5.0, 0.0)], [[0.25, 0.0], [0.0, 0.25]]) == CORE
+    assert _outlier_case([*CORE, (4.99, 0.0)], [[0.25, 0.0], [0.0, 0.25]]) == [*CORE, (4.99, 0.0)]
+
+
+def test_prediction_point_filter_needs_more_than_three_inliers() -> None:
+    unit = [[1.0, 0.0], [0.0, 1.0]]
+    three, far = [(0.0, 0.0), (0.1, 0.0), (0.0, 0.1)], (20.0, 0.0)  # d^2 = 400 for the far point
+    assert _outlier_case([*three, far], unit) == [*three, far]                    # 3 inliers: nothing filtered
+    assert _outlier_case([*three, (0.1, 0.1), far], unit) == [*three, (0.1, 0.1)]  # 4 inliers: filtered
+
+
+def test_prediction_point_filter_distance_1_and_off_when_not_positive() -> None:
+    unit = [[1.0, 0.0], [0.0, 1.0]]
+    four = [(0.0, 0.0), (0.1, 0.0), (0.0, 0.1), (0.1, 0.1)]
+    assert _outlier_case([*four, (2.0, 0.0)], unit, outlier_distance=1.0) == four  # d^2 = 4 >= 1
+    assert _outlier_case([*four, (20.0, 0.0)], unit, outlier_distance=-10.0) == [*four, (20.0, 0.0)]
+
+
+def test_prediction_points_of_several_observations_when_the_last_has_no_inlier_or_no_point() -> None:
+    import dataclasses
+
+    unit = [[1.0, 0.0], [0.0, 1.0]]
+    near = _points_observation([[0.0, 1.0, 10.0], [0.1, 1.0, 10.0], [0.0, 1.0, 10.1], [0.1, 1.0, 10.1]], unit)
+    # every point 50 m from the observation's position: no inlier, so the filter leaves them all
+    far = dataclasses.replace(near, position=np.array([50.0, 1.0, 10.0]))
+    blind = dataclasses.replace(near, points=np.full((4, 3), np.nan, np.float32))
+    ctx = FrameContext(frame=empty_frame(), observations=[near, near, far], cov_prior=0.2)
+    ctx.prepare_points([0, 1, 2])
+    assert [len(ctx.points_world(i)) for i in range(3)] == [4, 4, 4]
+    ctx = FrameContext(frame=empty_frame(), observations=[near, near, blind], cov_prior=0.2)
+    ctx.prepare_points([0, 1, 2])
+    assert [len(ctx.points_world(i)) for i in range(3)] == [4, 4, 0]
