@@ -163,3 +163,147 @@ def test_batched_steps_decide_as_one_step_at_a_time(monkeypatch: pytest.MonkeyPa
     reference = run(frames, config)
     assert len(reference.tracks) >= 4 and digest(batched) == digest(reference)
     assert batched.tracklets == reference.tracklets
+
+
+# -- the tracker's inner steps, on hand-built scenes (cases derived from mutants that survived) --
+def track(frames, config: TrackletConfig | None = None):
+    """Run a bare TrackletTracker (no selection or merging); returns it and every tracklet that ended."""
+    tracker = TrackletTracker(config or TrackletConfig(), SelectionConfig())
+    ended = []
+    for frame, obs in frames:
+        ended += tracker.update(frame, obs)
+    ended += tracker.finish()
+    return tracker, ended
+
+
+def test_folded_posteriors_are_float64() -> None:
+    from fleetmine.mining.tracklets import _fold_posterior
+
+    assert _fold_posterior(None, np.array([0.5, 0.5], np.float32)).dtype == np.float64
+
+
+def test_update_builds_the_frame_context_from_the_config() -> None:
+    from mining_synth import empty_frame
+
+    tracker = TrackletTracker(TrackletConfig(max_prediction_points=7, mask_outlier_mahalanobis=3.0), SelectionConfig())
+    tracker.update(empty_frame(0), [])
+    assert tracker.contexts[0].max_points == 7 and tracker.contexts[0].outlier_distance == 3.0
+
+
+@pytest.mark.parametrize("box", [Box(x=-4, z=12, vx=4.0), Box(x=0, z=20, vz=-3.0)])
+def test_predicted_masks_follow_the_velocity_through_a_hole(box: Box) -> None:
+    """Two unobserved frames: the mask predicted from the moved points must meet the object again."""
+    frames = scene([box], 20, drop={(10, 0), (11, 0)})
+    _, ended = track(frames)
+    (first,) = [t for t in ended if t.start == 0]
+    assert [first.frames[k].obs for k in (10, 11)] == [-1, -1] and first.frames[12].obs >= 0
+    assert first.end == 19
+    # the predicted frames carry their own frame, time, camera position and the filter's extent
+    for k in (10, 11):
+        tf = first.frames[k]
+        assert tf.frame == k and tf.timestamp_ns == frames[k][0].timestamp_ns and tf.objectness == 0.0
+        t = 0.1 * k
+        assert tf.position.shape == (3,)
+        assert abs(tf.position[0] - (box.x + box.vx * t)) < 0.5 and abs(tf.position[2] - (box.z + box.vz * t)) < 1.0
+        np.testing.assert_allclose(tf.extent, [box.w, box.h, 0.5], atol=0.15)
+
+
+def test_an_object_that_leaves_the_image_below_ends_its_tracklet() -> None:
+    # a 0.5 m high object approaching the camera: below z ~ 3 m it is under the image (no point projects
+    # into it) while still in front of the rear exit zone (1.3 m)
+    _, ended = track(scene([Box(x=0, z=8, h=0.5, vz=-4.0)], 20))
+    assert len(ended) >= 1 and all(t.end < 14 for t in ended)
+
+
+def test_an_object_near_the_left_image_edge_is_tracked() -> None:
+    # box right edge at u ~ 55 px, top at v ~ 62 px: the area test must use width x height
+    _, ended = track(scene([Box(x=-7.5, z=10)], 15))
+    assert [(t.start, t.end) for t in ended] == [(0, 14)]
+
+
+def test_an_exiting_hypothesis_does_not_stop_the_others() -> None:
+    import dataclasses
+
+    from fleetmine.mining.association import FrameContext
+
+    frames = scene([Box(x=-3, z=10), Box(x=3, z=14)], 8)
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    for frame, obs in frames[:7]:
+        tracker.update(frame, obs)
+    assert len(tracker.active) == 2
+    gone = tracker.active[0]
+    mean = gone.kf.mean.copy()
+    mean[2] = 0.5  # in the rear exit zone
+    gone.kf = dataclasses.replace(gone.kf, mean=mean)
+    frame, obs = frames[7]
+    ctx = FrameContext(frame=frame, observations=obs, cov_prior=tracker.config.association_cov_prior)
+    results = tracker._steps([(t, t.last.box) for t in tracker.active], tracker.history[-1], ctx)
+    assert results[0] is None and results[1] is not None and results[1][2] >= 0
+
+
+@pytest.mark.parametrize("adaptive", [True, False])
+def test_adaptive_closing_fills_masks_of_sparse_points(adaptive: bool) -> None:
+    # without a fixed closing kernel the 120 points of a ~29 x 24 px object stay ~2.6 px apart: only the
+    # closing by the point spacing (adaptive_closing) makes a mask that passes the mask IoU gate
+    config = TrackletConfig(closing_kernel=0, adaptive_closing=adaptive)
+    _, ended = track(scene([Box(x=-2, z=10)], 12), config)
+    if adaptive:
+        assert [(t.start, t.end) for t in ended] == [(0, 11)]
+    else:
+        assert ended == []
+
+
+def test_inliers_carry_their_objectness_and_association_scores() -> None:
+    # moving sideways: the backward links (from a seed at rest) score differently
+    _, ended = track(scene([Box(x=-2, z=10, vx=1.0, score=0.7)], 12))
+    (t,) = ended
+    assert t.created == 2 and t.n_inliers == 12
+    for f in t.inliers():
+        assert f.objectness == pytest.approx(0.7) and f.association > TrackletConfig().min_association_score
+    # the seed's own association score is that of its first backward link (frame created - 1)
+    assert t.frames[t.created].association == t.frames[t.created - 1].association
+    assert t.frames[t.created].association != t.frames[t.created - 2].association
+
+
+def test_seeding_depth_range_is_inclusive_and_seeds_need_three_inliers() -> None:
+    frames = scene([Box(x=0, z=10)], 8, drop={(3, 0)})
+    assert float(frames[0][1][0].footpoint[2]) == 10.0
+    tracker, ended = track(frames, TrackletConfig(init_depth_range=(10.0, 10.0)))
+    (t,) = ended
+    # seeded in frame 2 (frames 0, 1, 2: three inliers), bridged the miss in frame 3 right after seeding
+    assert t.created == 2 and (t.start, t.end) == (0, 7) and t.frames[3].obs == -1
+    assert tracker._next_id == 2  # observations used by an extension seed nothing new
+    assert track(frames, TrackletConfig(init_depth_range=(10.01, 20.0)))[1] == []
+    assert track(frames, TrackletConfig(init_depth_range=(1.0, 9.99)))[1] == []
+
+
+def test_early_reject_and_the_posterior_of_a_seed_with_a_predicted_frame() -> None:
+    """Frame 1 unobserved. A seed must associate in each of its first 2 previous frames, so the seeds
+    of frames 2 and 3 are rejected; frame 4's seed reaches frame 0 through a predicted frame 1. The
+    posterior is refiltered from frame 0 with (p + q) / 2 per inlier and (p + uniform) / 2 on the miss."""
+    import dataclasses
+
+    frames = scene([Box(x=-2, z=10, posterior=(0.5, 0.5))], 8, drop={(1, 0)})
+    qs = {k: np.array([0.1 * (k + 1), 1.0 - 0.1 * (k + 1)]) for k in range(8)}
+    frames = [(frame, [dataclasses.replace(o, class_posterior=qs[frame.index]) for o in obs]) for frame, obs in frames]
+    _, ended = track(frames)
+    (t,) = ended
+    assert t.created == 4 and t.start == 0 and t.frames[1].obs == -1
+    expected = qs[0].copy()
+    for k in range(1, 8):
+        expected = (expected + (0.5 if k == 1 else qs[k])) / 2.0
+    np.testing.assert_allclose(t.posterior, expected)
+
+
+def test_an_observation_inside_the_rear_exit_zone_seeds_nothing() -> None:
+    # 1.1 m in front of the camera: inside the seeding depth range (from 1 m) but behind exit_rear (1.3 m)
+    tracker, ended = track(scene([Box(x=0, z=1.1, w=0.5, h=0.5)], 5))
+    assert ended == [] and tracker._next_id == 1
+
+
+def test_a_seed_without_a_backward_link_has_no_association_score() -> None:
+    # min_inliers_init 1: the first frame's observation seeds at once; nothing links it, so its score is 0
+    tracker = TrackletTracker(TrackletConfig(min_inliers_init=1), SelectionConfig())
+    tracker.update(*scene([Box(x=-2, z=10)], 1)[0])
+    (t,) = tracker.active
+    assert t.n_inliers == 1 and t.frames[0].association == 0.0 and t.frames[0].objectness == pytest.approx(0.9)
