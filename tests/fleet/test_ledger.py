@@ -318,3 +318,4 @@ def test_postgres_sessions_name_their_process(pg_cluster, monkeypatch) -> None: 
         assert led._execute("SELECT current_setting('application_name')")[1] == [(f"fleetmine-{os.getpid()}",)]
     finally:
         led.close()
+
