@@ -307,3 +307,132 @@ def test_a_seed_without_a_backward_link_has_no_association_score() -> None:
     tracker.update(*scene([Box(x=-2, z=10)], 1)[0])
     (t,) = tracker.active
     assert t.n_inliers == 1 and t.frames[0].association == 0.0 and t.frames[0].objectness == pytest.approx(0.9)
+
+
+def test_the_refiltered_posterior_starts_at_the_oldest_inlier() -> None:
+    """As above with q0 = (0.9, 0.1): then no later fold can hide where the posterior started."""
+    import dataclasses
+
+    frames = scene([Box(x=-2, z=10, posterior=(0.5, 0.5))], 8, drop={(1, 0)})
+    qs = {k: np.array([0.1 * (k + 1), 1.0 - 0.1 * (k + 1)]) for k in range(8)}
+    qs[0] = np.array([0.9, 0.1])
+    frames = [(frame, [dataclasses.replace(o, class_posterior=qs[frame.index]) for o in obs]) for frame, obs in frames]
+    (t,) = track(frames)[1]
+    expected = qs[0].copy()
+    for k in range(1, 8):
+        expected = (expected + (0.5 if k == 1 else qs[k])) / 2.0
+    np.testing.assert_allclose(t.posterior, expected)
+
+
+def test_a_seed_is_refiltered_through_its_inliers() -> None:
+    # moving at 3 m/s sideways from x = -2: seeded in frame 2, the filter has seen x = -2, -1.7, -1.4
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    for frame, obs in scene([Box(x=-2, z=10, vx=3.0)], 3):
+        tracker.update(frame, obs)
+    (t,) = tracker.active
+    assert t.created == 2 and abs(t.kf.mean[0] - (-1.4)) < 0.3 and t.kf.mean[3] > 0.0
+
+
+def test_predicted_positions_follow_the_depth_velocity() -> None:
+    # approaching at 3 m/s: in the two unobserved frames the predicted points' mean depth stays within
+    # 0.25 m of the object's (they move by the filter's z velocity, not by any other state entry)
+    box = Box(x=0, z=20, vz=-3.0)
+    (first,) = [t for t in track(scene([box], 20, drop={(10, 0), (11, 0)}))[1] if t.start == 0]
+    for k in (10, 11):
+        assert first.frames[k].obs == -1 and abs(first.frames[k].position[2] - (box.z + box.vz * 0.1 * k)) < 0.25
+
+
+@pytest.mark.parametrize("on", [True, False])
+def test_the_gate_gets_the_prediction_covariance_only_when_configured(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
+    import fleetmine.mining.tracklets as tracklets_module
+
+    seen: list[object] = []
+    real = tracklets_module.gate_many
+
+    def spy(boxes, ground_xz, prev_boxes, context, config, prediction_cov=None):  # type: ignore[no-untyped-def]
+        seen.append(prediction_cov)
+        return real(boxes, ground_xz, prev_boxes, context, config, prediction_cov)
+
+    monkeypatch.setattr(tracklets_module, "gate_many", spy)
+    track(scene([Box(x=-2, z=10)], 6), TrackletConfig(gate_prediction_covariance=on))
+    assert seen
+    if on:
+        assert all(isinstance(c, np.ndarray) and c.shape[1:] == (2, 2) for c in seen)
+    else:
+        assert all(c is None for c in seen)
+
+
+def _camera_ctx(observations=()):  # type: ignore[no-untyped-def]
+    from fleetmine.mining.association import FrameContext
+    from mining_synth import empty_frame
+
+    return FrameContext(frame=empty_frame(0), observations=list(observations), cov_prior=0.2)
+
+
+def _at(x: float, z: float):  # type: ignore[no-untyped-def]
+    from fleetmine.mining.kalman import KalmanState
+
+    return KalmanState(mean=np.array([x, 1.65, z, 0.0, 0.0, 1.0, 1.5, 1.0]), cov=np.eye(8))
+
+
+@pytest.mark.parametrize(("x", "z", "outside"), [
+    (0.0, 1.3, False),                         # exactly exit_rear: still inside (outside is z < 1.3)
+    (-10.3, 10.0, False), (10.3, 10.0, False),  # exactly on the lateral limits x = -+z -+ 0.3 (cx = 160 = fx)
+    (-10.27, 10.0, False),                      # inside the left limit by 0.03 m (less than one pixel, 0.0625 m)
+])
+def test_exit_zone_limits_with_the_camera_at_the_origin(x: float, z: float, outside: bool) -> None:
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    assert tracker._outside(_at(x, z), _camera_ctx()) is outside
+
+
+def test_a_hypothesis_with_a_too_small_mask_does_not_stop_the_others() -> None:
+    from fleetmine.mining.association import FrameContext, PointSpacing
+
+    frames = scene([Box(x=-3, z=10), Box(x=3, z=14)], 8)
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    for frame, obs in frames[:7]:
+        tracker.update(frame, obs)
+    small = tracker.active[0]
+    # two points 32 px apart (box 33 x 17 px, above min_pixels 8.2) close to a 2 px mask (below it)
+    small.points = np.array([[-3.0, 0.5, 10.0], [-1.0, 1.5, 10.0]])
+    small.spacing = PointSpacing()
+    frame, obs = frames[7]
+    ctx = FrameContext(frame=frame, observations=obs, cov_prior=tracker.config.association_cov_prior)
+    results = tracker._steps([(t, t.last.box) for t in tracker.active], tracker.history[-1], ctx)
+    assert results[0] is None and results[1] is not None and results[1][2] >= 0
+
+
+def test_observed_frames_hold_float64_positions() -> None:
+    import dataclasses
+
+    from mining_synth import rect_observation
+
+    obs = rect_observation()
+    ctx = _camera_ctx([dataclasses.replace(obs, position=obs.position.astype(np.float32))])
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    assert tracker._observed_frame(ctx, 0, 0.5).position.dtype == np.float64
+
+
+def _boxed(tid: int, boxes: dict[int, tuple[int, int, int, int]]):  # type: ignore[no-untyped-def]
+    from fleetmine.mining.tracklets import Tracklet, TrackletFrame
+    from mining_synth import rect_mask
+
+    frames = {f: TrackletFrame(frame=f, timestamp_ns=f, mask=rect_mask(*b), obs=0, position=np.zeros(3),
+                               extent=np.ones(3)) for f, b in boxes.items()}
+    return Tracklet(id=tid, created=max(boxes), frames=frames, kf=None, points=np.zeros((0, 3)),  # type: ignore[arg-type]
+                    spacing=None, posterior=None, last_inlier=max(boxes), n_inliers=len(boxes))  # type: ignore[arg-type]
+
+
+def test_duplicate_seeds_repeat_an_active_hypothesis_frame_by_frame() -> None:
+    """tracking.md 2.6 step 3: same inlier frames and box IoU >= 0.9 in every one of them."""
+    tracker = TrackletTracker(TrackletConfig(), SelectionConfig())
+    ten, nine, eight = (100, 40, 110, 50), (100, 40, 110, 49), (100, 40, 110, 48)  # IoU with ten: 0.9, 0.8
+    active = _boxed(1, {2: ten, 3: ten, 4: ten})
+    assert tracker._same(_boxed(2, {3: ten, 4: nine}), active)          # IoU exactly 0.9 counts
+    assert not tracker._same(_boxed(2, {3: ten, 4: eight}), active)
+    assert not tracker._same(_boxed(2, {2: ten, 4: ten}), _boxed(1, {2: ten, 3: ten, 4: ten}))  # other inliers
+    tracker.active = [active]
+    tracker._drop_duplicates([_boxed(2, {3: ten, 4: nine})], _camera_ctx())
+    assert tracker.active == [active]
+    tracker._drop_duplicates([_boxed(3, {3: ten, 4: eight})], _camera_ctx())
+    assert [t.id for t in tracker.active] == [1, 3]
