@@ -436,3 +436,17 @@ def test_duplicate_seeds_repeat_an_active_hypothesis_frame_by_frame() -> None:
     assert tracker.active == [active]
     tracker._drop_duplicates([_boxed(3, {3: ten, 4: eight})], _camera_ctx())
     assert [t.id for t in tracker.active] == [1, 3]
+
+
+def test_a_visible_object_inside_the_rear_exit_zone_seeds_nothing() -> None:
+    # 1.1 m in front of the camera and 1.5 m high: observed (its top is in the image) and inside the
+    # seeding depth range, but every backward prediction lies behind exit_rear (1.3 m)
+    frames = scene([Box(x=0, z=1.1, w=0.5, h=1.5)], 5)
+    assert all(len(obs) == 1 for _, obs in frames)
+    tracker, ended = track(frames)
+    assert ended == [] and tracker._next_id == 1
+
+
+def test_the_constructor_error_names_what_it_needs() -> None:
+    with pytest.raises(MiningError, match="needs a TrackletConfig and a SelectionConfig"):
+        TrackletTracker(TrackletConfig(), None)  # type: ignore[arg-type]
