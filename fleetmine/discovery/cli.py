@@ -65,6 +65,24 @@ def _crop_config(size: int, recordings: list[Path] | None, max_per_track: int = 
 
 
 RECORDINGS = typer.Option(None, "--recordings", help="Folder(s) holding the collection's <recording>.mcap files.")
+STORE = typer.Option(None, "--store", help="A fleet store (folder or fsspec URL) instead of a collection: its "
+                     "local fleet collection (--work), brought up to date first (as discover --store does).")
+WORK = typer.Option(Path("out/fleet-collection"), "--work",
+                    help="With --store: the local fleet collection kept between runs.")
+
+
+def _collection_or_store(collection: Path | None, store: str | None, work: Path, *,
+                         recordings: bool) -> tuple[Path, tuple[Path, ...]]:
+    """The collection folder to read and extra recording folders: ``collection``, or the gathered
+    local fleet collection of ``store`` (with its recordings linked or fetched when ``recordings``)."""
+    if (collection is None) == (store is None):
+        raise typer.BadParameter("give a COLLECTION folder or --store URI (not both).")
+    if store is None:
+        return collection, ()  # type: ignore[return-value]
+    from fleetmine.discovery.fleet_store import gather_store
+
+    gathered = gather_store(store, work, recordings=recordings)
+    return gathered.collection, (gathered.recordings_dir,)
 CROP_SIZE = typer.Option(128, "--crop-size", help="Square crop size in px (128 default, 64 option).")
 
 
@@ -221,11 +239,12 @@ def _print_points(points) -> None:
             console.print(table)
 
 
-def gallery_cmd(collection: Path = typer.Argument(..., help="A clustered track collection."),
+def gallery_cmd(collection: Path | None = typer.Argument(None, help="A clustered track collection (or --store)."),
                 out: Path = typer.Option(..., "-o", "--out", help="Folder for galleries/."),
                 embedder: str = typer.Option("triplet-small", "--embedder"),
                 weights: Path | None = typer.Option(None, "--weights"),
-                crop_size: int = CROP_SIZE, recordings: list[Path] | None = RECORDINGS) -> None:
+                crop_size: int = CROP_SIZE, recordings: list[Path] | None = RECORDINGS,
+                store: str | None = STORE, work: Path = WORK) -> None:
     """Write a PNG row per cluster (members by membership) and an HTML page from the stored clusters."""
     from fleetmine.core.collection import read_table
     from fleetmine.discovery.crops import load_track_crops
@@ -233,6 +252,8 @@ def gallery_cmd(collection: Path = typer.Argument(..., help="A clustered track c
     from fleetmine.discovery.pipeline import EmbedConfig, embed_crops
 
     try:
+        collection, extra = _collection_or_store(collection, store, work, recordings=True)
+        recordings = [*(recordings or ()), *extra]
         tracks = read_table(collection, "tracks")
         labels = np.asarray([-1 if v is None else v for v in tracks["cluster_id"].to_pylist()], np.int64)
         if (labels < 0).all():
@@ -275,13 +296,16 @@ def eval_discovery(collection: Path = typer.Argument(..., help="Collection whose
 
 
 def similar_cmd(track_id: int = typer.Argument(..., help="Track id (per recording)."),
-                collection: Path = typer.Option(..., "-c", "--collection", help="Embedded track collection."),
+                collection: Path | None = typer.Option(None, "-c", "--collection",
+                                                       help="Embedded track collection (or --store)."),
                 recording: str | None = typer.Option(None, "--recording", help="Recording of the track."),
-                k: int = typer.Option(10, "-k", help="How many neighbours.")) -> None:
+                k: int = typer.Option(10, "-k", help="How many neighbours."),
+                store: str | None = STORE, work: Path = WORK) -> None:
     """The tracks most similar to TRACK_ID across the collection, with their recordings and times."""
     from fleetmine.discovery.similar import nearest_tracks
 
     try:
+        collection, _ = _collection_or_store(collection, store, work, recordings=False)
         hits = nearest_tracks(collection, track_id, recording=recording, k=k)
     except FleetmineError as err:
         raise _fail(err) from err

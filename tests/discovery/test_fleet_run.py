@@ -47,12 +47,17 @@ def _drive(tmp: Path, seed: int, vehicle: str, raw: bool = False) -> Path:
     return samples.write_mcap(drive, tmp / f"drive{seed}.mcap", vehicle=vehicle)
 
 
-def _discover(pool: fh.Pool, tmp: Path, *extra: str) -> str:
-    cmd = [sys.executable, "-m", "fleetmine.cli", "discover", "--store", str(pool.store_dir), "--work",
-           str(tmp / "work"), "--min-size", "3", "--reduce", "none", "--method", "hdbscan", *extra]
-    out = subprocess.run(cmd, capture_output=True, env=pool.procs.env, cwd=fh.REPO, timeout=240, check=False)
+def _cli(pool: fh.Pool, tmp: Path, command: str, *extra: str) -> str:
+    cmd = [sys.executable, "-m", "fleetmine.cli", command, "--store", str(pool.store_dir), "--work",
+           str(tmp / "work"), *extra]
+    out = subprocess.run(cmd, capture_output=True, env={**pool.procs.env, "COLUMNS": "200"}, cwd=fh.REPO,
+                         timeout=240, check=False)
     assert out.returncode == 0, out.stdout.decode()[-3000:] + out.stderr.decode()[-3000:]
     return out.stdout.decode()
+
+
+def _discover(pool: fh.Pool, tmp: Path, *extra: str) -> str:
+    return _cli(pool, tmp, "discover", "--min-size", "3", "--reduce", "none", "--method", "hdbscan", *extra)
 
 
 def _published(store: Path) -> dict[str, list[dict]]:
@@ -95,6 +100,12 @@ def test_pool_mines_and_embeds_then_one_discover_clusters_every_log(pool: fh.Poo
     local = read_table(tmp_path / "work" / "collection", "tracks")
     assert local["cluster_id"].null_count == 0 and len(local) == len(rows)
     assert (tmp_path / "disc" / "galleries" / "index.html").is_file()  # crops read from the store's recordings
+    # the other discovery commands take the store too
+    probe = rows[0]
+    text = _cli(pool, tmp_path, "similar", str(probe["track_id"]), "--recording", probe["recording"], "-k", "5")
+    assert sum(rec in text for rec in expected) >= 2, text  # neighbours from more than one log
+    _cli(pool, tmp_path, "gallery", "-o", str(tmp_path / "gal"))
+    assert (tmp_path / "gal" / "galleries" / "index.html").is_file()
 
     late = pool.upload(_drive(tmp_path, 14, "car3"), vehicle="car3")
     fh.wait_until(lambda: pool.settled(4), 200, "the late log", interval_s=0.5)
