@@ -4,7 +4,7 @@ the proposals and the mined tracks. Writes one PNG per drawn frame and, with ``-
 README's picture (a frame with its mined tracks).
 
     .venv/bin/python benchmarks/mining_real_kitti.py --out /tmp/real_kitti --frames 0,10,19
-    .venv/bin/python benchmarks/mining_real_kitti.py --picture docs/mining/real_kitti_tracks.png
+    .venv/bin/python benchmarks/mining_real_kitti.py --picture out/real_kitti_tracks.png  (not committed: KITTI CC BY-NC-SA)
 """
 
 from __future__ import annotations
