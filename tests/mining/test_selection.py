@@ -79,3 +79,97 @@ def test_rejects_bad_input() -> None:
 def test_camot_branching_table(n: int, branching: tuple[int, ...]) -> None:
     # CAMOT's size-dependent branching factors (tracking.md 2.7)
     assert camot_branching(n) == branching
+
+
+def _sym(diag: list[float], pairs: dict[tuple[int, int], float]) -> np.ndarray:
+    q = np.diag(np.asarray(diag, dtype=np.float64))
+    for (i, j), v in pairs.items():
+        q[i, j] = q[j, i] = v
+    return q
+
+
+def test_selections_are_boolean_masks_even_when_nothing_is_selected() -> None:
+    for m, _ in (multi_branch_search(-np.eye(3), (3,)), brute_force(-np.eye(3))):
+        assert m.dtype == np.bool_ and m.shape == (3,) and not m.any()
+
+
+def test_an_integer_matrix_is_searched_like_its_float_copy() -> None:
+    # integer potentials are legal input: the search works in float (an int array cannot hold -inf)
+    q = np.array([[3, -5, -5], [-5, 2, 0], [-5, 0, 2]])
+    m, e = multi_branch_search(q, (3, 3))
+    assert m.tolist() == [False, True, True] and e == 4.0
+
+
+def test_the_error_names_the_bad_shape() -> None:
+    with pytest.raises(MiningError, match=r"square.*\(2, 3\)"):
+        multi_branch_search(np.zeros((2, 3)), (1,))
+
+
+def test_beyond_the_branching_list_the_search_is_greedy() -> None:
+    # diag 3, 2, 2; 0 excludes 1 and 2 (-2 each): {0} = 3, {1, 2} = 4. With no branching listed every
+    # depth takes its single best gain: 0 first, then 1 and 2 have gain 2 - 4 < 0: {0}.
+    q = _sym([3.0, 2.0, 2.0], {(0, 1): -2.0, (0, 2): -2.0})
+    m, e = multi_branch_search(q, ())
+    assert m.tolist() == [True, False, False] and e == 3.0
+    # two branches at the first depth (and none listed after it) reach {1, 2}
+    m, e = multi_branch_search(q, (2,))
+    assert m.tolist() == [False, True, True] and e == 4.0
+
+
+def test_the_second_entry_branches_the_second_depth() -> None:
+    # diag 5, 3, 2, 2; 1 excludes 2 and 3 (-3 each); 0 is neutral. Greedy: 0, then 1 (gain 3), then 2 and 3
+    # have gain 2 - 6 < 0: {0, 1} = 8. Two branches at depth 1 also try 2 after 0, then 3 (gain 2): {0, 2, 3} = 9.
+    q = _sym([5.0, 3.0, 2.0, 2.0], {(1, 2): -3.0, (1, 3): -3.0})
+    assert multi_branch_search(q, (1,))[1] == 8.0
+    m, e = multi_branch_search(q, (1, 2))
+    assert m.tolist() == [True, False, True, True] and e == 9.0
+
+
+def test_a_path_already_explored_does_not_end_the_siblings_after_it() -> None:
+    # diag 3, 2.9, 1, 0.5; q01 = 0.05, q02 = -5, q03 = -5, q12 = 1, q23 = 3 (q13 = 0). Branching (2, 2, 1):
+    # the top tries 0 and 1. Below 0: 1 (gain 3.0) -> {0, 1} = 6.0, nothing more is positive.
+    # Below 1 the gains are 0: 3.1, 2: 3.0 -> {0, 1} is seen already and skipped, then 2 -> {1, 2} = 5.9,
+    # then 3 (gain 0.5 + 2 * 3 = 6.5) -> {1, 2, 3} = 12.4, the result.
+    q = _sym([3.0, 2.9, 1.0, 0.5], {(0, 1): 0.05, (0, 2): -5.0, (0, 3): -5.0, (1, 2): 1.0, (2, 3): 3.0})
+    m, e = multi_branch_search(q, (2, 2, 1))
+    assert m.tolist() == [False, True, True, True] and e == pytest.approx(12.4)
+    assert energy(q, m) == pytest.approx(e)
+
+
+def test_only_strictly_positive_gains_are_taken() -> None:
+    # diag 0, -1 and q01 = 1: {0, 1} = 0 - 1 + 2 = 1, but the search never adds a candidate whose gain is 0
+    q = _sym([0.0, -1.0], {(0, 1): 1.0})
+    m, e = multi_branch_search(q, (2, 2))
+    assert not m.any() and e == 0.0
+
+
+def test_ties_keep_the_first_selection_found() -> None:
+    # 0 and 1 exclude each other and are worth 1 each: the stable order tries 0 first and a later
+    # selection must be strictly better to replace it
+    q = _sym([1.0, 1.0], {(0, 1): -1.0})
+    assert multi_branch_search(q, (2,))[0].tolist() == [True, False]
+    assert brute_force(q)[0].tolist() == [False, True]  # enumeration order: (F, T) comes before (T, F)
+    # 40 mutually exclusive candidates of equal worth: the first one wins
+    many = np.full((40, 40), -1.0)
+    np.fill_diagonal(many, 1.0)
+    assert np.flatnonzero(multi_branch_search(many, (1,))[0]).tolist() == [0]
+
+
+def test_improvements_within_the_tolerance_are_not_taken() -> None:
+    # an energy of 1e-12 is not better than the empty selection's 0 (the 1e-12 tolerance)
+    q = np.array([[1e-12]])
+    assert not multi_branch_search(q, (1,))[0].any()
+    assert not brute_force(q)[0].any()
+    assert multi_branch_search(np.array([[1e-11]]), (1,))[0].tolist() == [True]
+
+
+def test_among_equal_best_gains_the_lowest_index_is_taken() -> None:
+    # mutually exclusive candidates (pairwise -10) worth 1, 2 or 3: the greedy search takes one of the
+    # best, and among equal gains the one listed first (a stable order, whatever the array size)
+    rng = np.random.default_rng(3)
+    for n in (40, 300, 1000):
+        worth = rng.integers(1, 4, n).astype(np.float64)
+        q = np.full((n, n), -10.0)
+        np.fill_diagonal(q, worth)
+        m, e = multi_branch_search(q, (1,))
+        assert np.flatnonzero(m).tolist() == [int(np.flatnonzero(worth == worth.max())[0])] and e == worth.max()
