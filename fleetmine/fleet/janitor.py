@@ -36,7 +36,7 @@ def repair_results(ledger: Ledger, store: BlobStore, *, processor: Processor, na
                 repairs += 1
                 log.info("promoted the committed attempt %s to %s", winner, final)
             parent = winner.rsplit("/", 1)[0]
-            if store.list(parent):
+            if store.exists(parent):  # also a tree of only a killed worker's hidden temp files
                 store.delete_tree(parent)
                 repairs += 1
         except OSError as err:
