@@ -153,3 +153,32 @@ def test_announcement_round_trip_and_bad_payload() -> None:
     assert Announcement.decode(ann.encode()) == ann
     with pytest.raises(FleetError, match="could not be decoded"):
         Announcement.decode(b'{"x": 1}')
+
+
+def test_the_janitor_removes_a_done_jobs_stale_attempts_even_of_hidden_temp_files(tmp_path: Path) -> None:
+    from fleetmine.fleet.attempt import attempt_key, result_key
+    from fleetmine.fleet.janitor import repair_results
+    from fleetmine.fleet.ledger import open_ledger
+    from fleetmine.fleet.model import Announcement
+    from fleetmine.fleet.processors import NoopProcessor
+    from fleetmine.fleet.store import DirectoryStore
+
+    store, proc = DirectoryStore(str(tmp_path / "store")), NoopProcessor()
+    ledger = open_ledger(f"sqlite://{tmp_path / 'ledger.db'}")
+    sha = "ab" * 32
+    ledger.add_job(Announcement(log_id=sha, uri=f"/logs/{sha}.mcap", sha256=sha, vehicle="veh1", size=1,
+                                processor=proc.name))
+    claim = ledger.claim(sha, "w2", 30.0)
+    winner = attempt_key(sha, proc, claim.epoch, "w2")
+    (tmp_path / "store" / winner).mkdir(parents=True)
+    (tmp_path / "store" / winner / "out.json").write_text("{}")
+    assert ledger.commit(claim, store.uri(result_key(sha, proc)))
+    # a worker SIGKILLed inside put_file left only its hidden temp file, which store.list does not show
+    killed = tmp_path / "store" / attempt_key(sha, proc, 1, "w1")
+    killed.mkdir(parents=True)
+    (killed / ".out.json.tmp-123-abcd").write_text("partial")
+    assert store.list(attempt_key(sha, proc, 1, "w1")) == []
+    assert repair_results(ledger, store, processor=proc) >= 2  # the promotion and the clean-up
+    assert store.list(f"results/{sha}") == [f"{result_key(sha, proc)}/out.json"]
+    assert not (tmp_path / "store" / "attempts").exists() or not any((tmp_path / "store" / "attempts").iterdir())
+    ledger.close()
