@@ -41,6 +41,7 @@ __all__ = [
     "LabelRow",
     "frame_period_note",
     "image_size",
+    "stereo_files",
     "parse_bench_calib",
     "parse_label_rows",
     "write_frames",
@@ -247,6 +248,19 @@ class BenchFrame:
     pose: Matrix | None = None
     gps: tuple[float, float, float, float] | None = None
     lidar: Path | None = None
+
+
+def stereo_files(index: int, left: Mapping[int, Path], right: Mapping[int, Path] | None, sink: Sink,
+                 right_dir: Path) -> dict[str, Path]:
+    """Frame ``index``'s ``image_02`` file and, where the layout has right images, its ``image_03``
+    partner; a missing partner is a counted skip naming ``right_dir``."""
+    images = {"image_02": left[index]}
+    if right is not None:
+        if index in right:
+            images["image_03"] = right[index]
+        else:
+            sink.skip("/cam_right/image: missing file", f"frame {index} has no right image in {str(right_dir)!r}")
+    return images
 
 
 def frame_period_note(sink: Sink, layout: str, period_ns: int) -> None:

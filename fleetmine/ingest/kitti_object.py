@@ -28,6 +28,7 @@ from fleetmine.ingest.kitti_bench import (
     parse_bench_calib,
     parse_label_rows,
     relabel,
+    stereo_files,
     write_frames,
 )
 
@@ -117,13 +118,7 @@ class _ObjectRun:
         rows: list[LabelRow] = []
         next_id = 0
         for index in sorted(self.left):
-            images = {"image_02": self.left[index]}
-            if self.right is not None:
-                if index in self.right:
-                    images["image_03"] = self.right[index]
-                else:
-                    self.sink.skip("/cam_right/image: missing file",
-                                   f"frame {index} has no right image in {str(self.split / 'image_3')!r}")
+            images = stereo_files(index, self.left, self.right, self.sink, self.split / "image_3")
             if self.labelled:
                 new = self._labels(index, first_id=next_id)
                 next_id += sum(r.track_id >= 0 for r in new)

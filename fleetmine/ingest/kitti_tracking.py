@@ -30,6 +30,7 @@ from fleetmine.ingest.kitti_bench import (
     parse_bench_calib,
     parse_label_rows,
     relabel,
+    stereo_files,
     write_frames,
 )
 from fleetmine.ingest.kitti_calib import pose_from_oxts
@@ -141,13 +142,7 @@ class _TrackingRun:
         packets, scale, origin = self._oxts()
         frames: list[BenchFrame] = []
         for index in sorted(self.left):
-            images = {"image_02": self.left[index]}
-            if self.right is not None:
-                if index in self.right:
-                    images["image_03"] = self.right[index]
-                else:
-                    self.sink.skip("/cam_right/image: missing file",
-                                   f"frame {index} has no right image in {str(self.split / 'image_03' / self.seq)!r}")
+            images = stereo_files(index, self.left, self.right, self.sink, self.split / "image_03" / self.seq)
             pose = gps = None
             if packets:
                 packet = packets.get(index)
