@@ -19,7 +19,7 @@ for unknown classes, proposals / tracks >= 10.
 
     .venv/bin/python benchmarks/mining.py --per-kind            # quality per source kind, tuning + held-out seeds
 
-reports KITTI-like, RobotCar and RGB-D drives on named tuning seeds and five held-out seeds (mean
+reports KITTI-like, RobotCar and RGB-D drives on named tuning seeds and ten held-out seeds (mean
 and worst): see benchmarks/mining_kinds.py.
 """
 
@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="quality per source kind on the tuning seeds and held-out seeds (benchmarks/mining_kinds.py); "
                              "--kinds defaults to kitti,robotcar,rgbd and --frames to 20 / 12 / 30 there")
     parser.add_argument("--held-out", default=None,
-                        help="--per-kind: comma-separated held-out seeds (default 11-15; RGB-D also 16-25; none: tuning only)")
+                        help="--per-kind: held-out seeds, comma-separated, ranges allowed: 11-20,25 (default 11-20; RGB-D also 21-35; none: tuning only)")
     parser.add_argument("--held-out-only", action="store_true", help="--per-kind: skip the tuning seeds")
     parser.add_argument("--depth-sensor", default="xtion-pro-live",
                         help="RGB-D drives' depth sensor model: xtion-pro-live (default) or ideal (exact, 10 m)")

@@ -14,10 +14,11 @@ configuration and evaluated against its ground truth:
 * RGB-D: track recall within the sensor's range (< ``DEPTH_MAX_M``) as well;
 * HOTA (class-agnostic, box IoU).
 
-Tuning seeds (parameters were chosen on them): KITTI-like 1, 2 (``README`` mining section);
-RGB-D 1-4; RobotCar 5 (the drive of issue 12's report). Held-out seeds 11-15 were not used to choose
-any parameter of mining, the classifier (trained on 100-107) or the synthetic world; RGB-D adds
-16-25 (few objects stay >= 5 frames within its 10 m range).
+Tuning seeds (parameters were chosen on them): 1-10 of every kind (until issue 12's last session:
+KITTI-like 1, 2, RobotCar 5, RGB-D 1-4; that session chose on 1-10). Held-out seeds 11-20 (RGB-D
+also 21-35, as few objects stay >= 5 frames within its 10 m range) were not used to choose any
+parameter of mining, the classifier (trained on 100-107) or the synthetic world; ``--held-out``
+names others (e.g. 21-30 for the stereo kinds, a set first run after that session's choices).
 
 RGB-D drives carry the Asus Xtion Pro Live sensor model (``fleetmine.samples.depth_sensor``);
 ``--depth-sensor ideal`` renders them with the exact 10 m depth of the drives before issue 12.
@@ -33,9 +34,9 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-TUNING = {"kitti": (1, 2), "robotcar": (5,), "rgbd": (1, 2, 3, 4)}
-HELD_OUT = (11, 12, 13, 14, 15)
-HELD_OUT_EXTRA = {"rgbd": tuple(range(16, 26))}
+TUNING = {kind: tuple(range(1, 11)) for kind in ("kitti", "robotcar", "rgbd")}
+HELD_OUT = tuple(range(11, 21))
+HELD_OUT_EXTRA = {"rgbd": tuple(range(21, 36))}
 FRAMES = {"kitti": 20, "robotcar": 12, "rgbd": 30}
 FAR_BAND = (30.0, 60.0)
 
@@ -202,13 +203,22 @@ def table(results: list[SeedResult], title: str) -> Table:
     return t
 
 
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``"11-20,25"`` -> (11, ..., 20, 25)."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.strip().partition("-")
+        seeds.extend(range(int(lo), int(hi or lo) + 1))
+    return tuple(seeds)
+
+
 def run_per_kind(args, console: Console) -> list[SeedResult]:
     results = []
     for kind in args.kinds.split(","):
         if args.held_out == "none":  # tuning seeds only
             held: tuple[int, ...] = ()
         elif args.held_out:
-            held = tuple(int(s) for s in args.held_out.split(","))
+            held = parse_seeds(args.held_out)
         else:
             held = HELD_OUT + HELD_OUT_EXTRA.get(kind, ())
         tuning = () if getattr(args, "held_out_only", False) else TUNING[kind]

@@ -5,7 +5,8 @@
 Reads ``<work>/rgbd_full_30f_s<seed><suffix>/{mined/drive.tracks.mcap,gt}`` as ``benchmarks/mining.py
 --per-kind --kinds rgbd`` leaves them and prints, per seed, track recall within 10 m, within 10 m and
 the depth field of view, < 30 m and HOTA (``mining_kinds.evaluate``), then the mean / pooled / worst
-of the tuning seeds 1-4, the held-out seeds 11-15, 16-25 and 11-25.
+of the tuning seeds (1-4 before issue 12's last session, 1-10 since), the held-out seeds 11-25 (and
+their parts 11-15, 16-25) and 11-35.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ from rich.table import Table
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mining_kinds import COLUMNS, _fmt, _summary, evaluate
 
-GROUPS = {"tuning 1-4": range(1, 5), "held-out 11-15": range(11, 16), "held-out 16-25": range(16, 26),
-          "held-out 11-25": range(11, 26)}
+GROUPS = {"tuning 1-4": range(1, 5), "tuning 1-10": range(1, 11), "held-out 11-15": range(11, 16),
+          "held-out 16-25": range(16, 26), "held-out 11-25": range(11, 26), "held-out 11-35": range(11, 36)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         root = args.work / f"rgbd_full_{args.frames}f_s{seed}{args.suffix}"
         sidecar = root / "mined" / "drive.tracks.mcap"
         if sidecar.is_file():
-            results[seed] = evaluate("rgbd", seed, seed < 5, sidecar, root / "gt", 0.0)
+            results[seed] = evaluate("rgbd", seed, seed <= 10, sidecar, root / "gt", 0.0)
     cols = [c for c in COLUMNS if "30-60" not in c[0]]
     t = Table("seeds", *(c for c, _ in cols), "HOTA", title=f"RGB-D drives under {args.work} ({args.suffix or 'xtion'})")
     for seed, r in results.items():
