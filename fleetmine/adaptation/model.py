@@ -22,6 +22,7 @@ from typing import Any
 
 from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.errors import AdaptationError
+from fleetmine.mining.frontend.checkpoints import read_checkpoint
 from fleetmine.mining.frontend.torchvision_models import DETECTION_ARCHS
 
 __all__ = ["ARCHS", "COCO_TO_CLASSES", "DEFAULT_CLASSES", "Detector", "build_detector", "load_detector",
@@ -134,17 +135,7 @@ def save_detector(detector: Detector, path: str | os.PathLike[str], **extra: Any
 
 
 def _read(path: Path) -> Mapping[str, Any]:
-    import torch
-
-    if not path.is_file():
-        raise FileNotFoundError(f"detector checkpoint {str(path)!r} does not exist")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for a file that is not a checkpoint
-        raise AdaptationError(f"{str(path)!r} does not load as a torch checkpoint: {err}") from err
-    if not isinstance(data, Mapping):
-        raise AdaptationError(f"{str(path)!r} holds a {type(data).__name__}, not a checkpoint dict.")
-    return data
+    return read_checkpoint(path, error=AdaptationError, what="detector checkpoint", missing=FileNotFoundError)
 
 
 def _state_and_categories(data: Mapping[str, Any], path: Path) -> tuple[Mapping[str, Any], tuple[str, ...]]:

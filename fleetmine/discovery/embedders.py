@@ -21,6 +21,7 @@ import numpy.typing as npt
 
 from fleetmine.core.atomic import replaced_when_done
 from fleetmine.core.errors import DiscoveryError
+from fleetmine.mining.frontend.checkpoints import read_checkpoint
 
 __all__ = ["DEFAULT_EMBEDDER", "DEFAULT_WEIGHTS", "EMBEDDERS", "ColourHistogramEmbedder", "Embedder",
            "RCNNFeatureEmbedder", "TripletEmbedder", "load_checkpoint", "make_embedder", "representative",
@@ -57,18 +58,11 @@ def save_checkpoint(path: str | os.PathLike[str], net: Any, *, backbone: str, di
 
 def load_checkpoint(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
     """(eval-mode network, checkpoint dict); DiscoveryError when missing, unreadable or of the wrong shape."""
-    import torch
-
     from fleetmine.discovery.network import build_network
 
     p = Path(path)
-    if not p.is_file():
-        raise DiscoveryError(f"the embedder checkpoint {str(p)!r} does not exist.")
-    try:
-        data = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for corrupt files
-        raise DiscoveryError(f"the embedder checkpoint {str(p)!r} cannot be read: {err}") from err
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT or "state_dict" not in data:
+    data = read_checkpoint(p, error=DiscoveryError, what="embedder checkpoint")
+    if data.get("format") != CHECKPOINT_FORMAT or "state_dict" not in data:
         raise DiscoveryError(f"{str(p)!r} is not a fleetmine embedder checkpoint (no format/state_dict).")
     try:
         net = build_network(str(data["backbone"]), int(data["dim"]))

@@ -101,16 +101,27 @@ def _street_parked(b: _Builder, z_lo: float, z_hi: float) -> None:
         z += rng.uniform(5, 11)
 
 
-def _street_furniture(b: _Builder, z_lo: float, z_hi: float) -> None:
+STREET_FURNITURE = ("traffic_cone", "pole", "road_sign", "rubbish_bin", "bench", "potted_tree", "fire_hydrant", "bollard")
+
+
+def furniture_rows(b, z_lo: float, z_hi: float, *, sides: tuple[tuple[int, float], ...], jitter_m: float,
+                   spacing_m: tuple[float, float]) -> None:
+    """Rows of street furniture from ``z_lo`` to ``z_hi``: one per (side, x) of ``sides``, each item pushed
+    up to ``jitter_m`` outwards, ``spacing_m`` (uniform lo, hi) apart. ``b`` is a layout builder (``rng``, ``add``)."""
     rng = b.rng
-    unknown = ["traffic_cone", "pole", "road_sign", "rubbish_bin", "bench", "potted_tree", "fire_hydrant", "bollard"]
-    for side, x in ((+1, 4.1), (-1, -8.0)):
+    unknown = list(STREET_FURNITURE)
+    for side, x in sides:
         z = z_lo + rng.uniform(0, 5)
         while z < z_hi:
             cls = str(rng.choice(unknown))
             yaw = HEADING[+1] + (rng.choice([0, np.pi]) if cls != "road_sign" else np.pi / 2 * (1 - side))
-            b.add(cls, Mover(x=x + side * rng.uniform(0, 0.4), z=z, yaw=float(yaw)), strip=f"furniture{side}")
-            z += rng.uniform(4, 12)
+            b.add(cls, Mover(x=x + side * rng.uniform(0, jitter_m), z=z, yaw=float(yaw)), strip=f"furniture{side}")
+            z += rng.uniform(*spacing_m)
+
+
+def _street_furniture(b: _Builder, z_lo: float, z_hi: float) -> None:
+    rng = b.rng
+    furniture_rows(b, z_lo, z_hi, sides=((+1, 4.1), (-1, -8.0)), jitter_m=0.4, spacing_m=(4, 12))
     for z in rng.uniform(z_lo, z_hi, int(rng.integers(2, 6))):  # cones on the bike-lane line
         b.add("traffic_cone", Mover(x=1.95 + rng.uniform(0, 0.3), z=float(z)), strip="cones")
 

@@ -31,7 +31,7 @@ from dataclasses import replace
 import numpy as np
 
 from fleetmine.samples.ego import EgoMotion
-from fleetmine.samples.layout import HEADING, street_facades
+from fleetmine.samples.layout import HEADING, furniture_rows, street_facades
 from fleetmine.samples.objects import (
     _model,
     _pick,
@@ -208,15 +208,7 @@ def _parked(b: _Builder, z_lo: float, z_hi: float) -> None:
 
 
 def _furniture(b: _Builder, z_lo: float, z_hi: float) -> None:
-    rng = b.rng
-    unknown = ["traffic_cone", "pole", "road_sign", "rubbish_bin", "bench", "potted_tree", "fire_hydrant", "bollard"]
-    for side, x in ((+1, 7.0), (-1, -8.0)):
-        z = z_lo + rng.uniform(0, 5)
-        while z < z_hi:
-            cls = str(rng.choice(unknown))
-            yaw = HEADING[+1] + (rng.choice([0, np.pi]) if cls != "road_sign" else np.pi / 2 * (1 - side))
-            b.add(cls, Mover(x=x + side * rng.uniform(0, 0.3), z=z, yaw=float(yaw)), strip=f"furniture{side}")
-            z += rng.uniform(6, 16)
+    furniture_rows(b, z_lo, z_hi, sides=((+1, 7.0), (-1, -8.0)), jitter_m=0.3, spacing_m=(6, 16))
 
 
 def _pedestrians(b: _Builder, z_lo: float, z_hi: float) -> None:
