@@ -124,6 +124,8 @@ class FrameData:
         baseline: stereo baseline in metres (0 for sensor depth).
         ground_map: the terrain's height over ``ground`` on a bird's-eye grid (non-planar streets),
             or None (heights above ground are then measured from the plane).
+        depth_border: (top, bottom, left, right) image rows / columns at the edges without any sensor
+            depth (an RGB-D sensor's registered border band; ``frontend.border``), all 0 for stereo.
     """
 
     index: int
@@ -138,6 +140,7 @@ class FrameData:
     disparity_sigma_px: float = 0.5
     baseline: float = 0.0
     ground_map: GroundMap | None = None
+    depth_border: tuple[int, int, int, int] = (0, 0, 0, 0)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -38,7 +38,9 @@ class DepthConfig:
     nearest valid pixel up to that many pixels away, while the colour stays within
     ``sensor_fill_colour`` (mean absolute RGB difference, 0-255) of that pixel's (``fill_holes``);
     before that ``sensor_median`` (0 = off, 3 or 5) median-filters the valid sensor depth
-    (``median_depth``) against its random error and quantisation steps.
+    (``median_depth``) against its random error and quantisation steps. ``sensor_border_px`` (RGB-D
+    only; 0 = off) measures the band without any depth along each image edge, up to that many pixels
+    (``border.sensor_border``), and extends the proposals that reach it into it (``border.extend_into_border``).
     """
 
     num_disparities: int | None = None
@@ -59,6 +61,7 @@ class DepthConfig:
     sensor_fill_px: int = 0
     sensor_fill_colour: float = 12.0
     sensor_median: int = 0
+    sensor_border_px: int = 0
 
     def __post_init__(self) -> None:
         if self.num_disparities is not None and (self.num_disparities <= 0 or self.num_disparities % 16):
@@ -76,6 +79,8 @@ class DepthConfig:
             raise MiningError(f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty.")
         if self.sensor_median not in (0, 3, 5):
             raise MiningError(f"sensor_median must be 0 (off), 3 or 5, got {self.sensor_median}.")
+        if self.sensor_border_px < 0:
+            raise MiningError(f"sensor_border_px must be >= 0 (0 = off), got {self.sensor_border_px}.")
         if self.sensor_fill_px < 0 or self.sensor_fill_colour < 0:
             raise MiningError(f"sensor_fill_px and sensor_fill_colour must be >= 0, got {self.sensor_fill_px} "
                               f"and {self.sensor_fill_colour}.")

@@ -23,6 +23,7 @@ import numpy as np
 from fleetmine.core.camera import CameraCalibration, StereoRig
 from fleetmine.core.errors import ContractError, MiningError
 from fleetmine.core.frames import RGBDFrame, StereoFrame
+from fleetmine.mining.frontend.border import extend_into_border, sensor_border
 from fleetmine.mining.frontend.classify import DEFAULT_WEIGHTS, UniformClassifier, make_classifier
 from fleetmine.mining.frontend.depth import (DepthConfig, StereoDepth, decode_pixels, depth_from_rgbd, fill_holes, median_depth,
                                               point_cloud, to_grey)
@@ -313,7 +314,7 @@ class FrontEnd:
             self.cpu_timings[step] = self.cpu_timings.get(step, 0.0) + clock() - cpu
 
     def _depth(self, frame: StereoFrame | RGBDFrame):
-        """(image, depth, calibration, camera, baseline, v-disparity camera height) of a frame."""
+        """(image, depth, calibration, camera, baseline, v-disparity camera height, depth border band) of a frame."""
         if isinstance(frame, StereoFrame):
             rig = self.rig or frame.rig
             with self._timed("decode"):
@@ -325,7 +326,7 @@ class FrontEnd:
                 depth, disparity = self.stereo.depth_and_disparity(
                     left, right, focal_baseline=rig.focal_baseline, disparity=self.config.ground.vdisparity_check)
             reference_height = None if disparity is None else self._vdisparity_height(disparity, rig)
-            return _as_rgb(left), depth, rig.left, frame.left.camera, rig.baseline, reference_height
+            return _as_rgb(left), depth, rig.left, frame.left.camera, rig.baseline, reference_height, (0, 0, 0, 0)
         if isinstance(frame, RGBDFrame):
             with self._timed("decode"):
                 try:
@@ -334,11 +335,12 @@ class FrontEnd:
                     raise MiningError(f"the colour image at {frame.log_time_ns} ns does not decode: {err}") from err
             with self._timed("depth"):
                 c = self.config.depth
-                depth = median_depth(depth_from_rgbd(frame, min_depth_m=c.min_depth_m, max_depth_m=c.max_depth_m),
-                                     c.sensor_median)
+                raw = depth_from_rgbd(frame, min_depth_m=c.min_depth_m, max_depth_m=c.max_depth_m)
+                border = sensor_border(raw, c.sensor_border_px)
+                depth = median_depth(raw, c.sensor_median)
                 depth = fill_holes(depth, image, max_px=c.sensor_fill_px, colour_tol=c.sensor_fill_colour)
             calibration = self.calibration or frame.calibration
-            return _as_rgb(image), depth, calibration, frame.color.camera, 0.0, None
+            return _as_rgb(image), depth, calibration, frame.color.camera, 0.0, None, border
         raise MiningError(f"the front end takes StereoFrame or RGBDFrame, not {type(frame).__name__}.")
 
     def _vdisparity_height(self, disparity: np.ndarray, rig: StereoRig) -> float | None:
@@ -362,7 +364,7 @@ class FrontEnd:
 
         Depends on earlier frames only through the ground smoothing and visual odometry, so the
         frames must come in order; ``stream`` runs it in a background thread."""
-        image, depth, calibration, camera, baseline, reference_height = self._depth(frame)
+        image, depth, calibration, camera, baseline, reference_height, border = self._depth(frame)
         with self._timed("ground"):
             points = point_cloud(depth, calibration)
             plane = self.ground.update(points, reference_height_m=reference_height)
@@ -377,12 +379,13 @@ class FrontEnd:
         return FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,
                          image=image, depth=depth, points=points, ground=plane, pose=pose,
                          disparity_sigma_px=self.config.disparity_sigma_px if baseline > 0 else 0.0,
-                         baseline=baseline, ground_map=ground_map)
+                         baseline=baseline, ground_map=ground_map, depth_border=border)
 
     def observe(self, data: FrameData) -> list[Observation]:
         """Proposals of a prepared frame with their class posteriors (<= max proposals)."""
         with self._timed("proposals"):
             observations = self.generator.propose(data) if data.ground is not None else []
+            observations = extend_into_border(observations, data, data.depth_border)
         with self._timed("classify"):
             if observations:
                 posteriors = self.classifier.classify(data, observations)

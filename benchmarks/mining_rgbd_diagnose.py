@@ -1,0 +1,250 @@
+"""Where mining loses the RGB-D objects within the sensor's range: stage by stage, per seed.
+
+    .venv/bin/python benchmarks/mining_rgbd_diagnose.py --work /tmp/bench --seeds 1-10 [--suffix _ideal]
+        [--config my.toml] [--cache /tmp/cache] [--json out.json]
+
+Reads ``<work>/rgbd_full_30f_s<seed><suffix>/{drive.mcap,gt}`` (``benchmarks/mining.py --per-kind
+--kinds rgbd`` renders them; ``--suffix _ideal`` for ``--depth-sensor ideal``), runs the front end
+once per drive (``--cache``: its observations are kept on disk, keyed by the front-end
+configuration, so back-end-only changes re-run in seconds) and the back end with every exported
+tracklet and every selection recorded. Prints per seed: recall within 10 m and in the depth view
+(``mining_kinds.evaluate``), HOTA and its parts (DetRe, DetPr, AssA, LocA), and, for every missed
+object of the two groups, the first stage at which it is lost. For a GT object's eligible frames
+(visible, < 10 m; "view": also >= half inside the depth sensor's field of view) a stage *covers* a
+frame when it holds a box of IoU >= 0.5 with the GT box there:
+
+* ``proposal``  no observation (proposal) covers >= 50 % of the frames;
+* ``tracklet``  the exported tracklets (union) cover < 50 %;
+* ``selected``  the selected frames of the selected tracklets (union) cover < 50 %;
+* ``fragmented`` the final tracks (union) cover >= 50 %, but no single track does;
+* ``merged``    the selected tracklets do, the final tracks (union) do not.
+
+Also per missed object: the share of the GT box with (filled) depth, its best proposal IoU, distance.
+Tuning seeds only (1-10): the held-out seeds are the lead's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import pickle
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mining_kinds import _fmt, _image_size, _in_depth_view, evaluate  # noqa: E402
+
+from fleetmine.core.mcapio import RecordingReader  # noqa: E402
+from fleetmine.mining import load_config  # noqa: E402
+from fleetmine.mining import pipeline  # noqa: E402
+from fleetmine.mining.backend.session import MiningSession  # noqa: E402
+from fleetmine.mining.evaluation import box_iou_matrix, evaluate_sequence  # noqa: E402
+from fleetmine.mining.evaluation_io import load_sequence  # noqa: E402
+from fleetmine.mining.frontend.frame import FrontEndConfig  # noqa: E402
+
+RANGE_M = 10.0
+STAGES = ("proposal", "tracklet", "selected", "merged", "fragmented")
+
+
+class RecordingSession(MiningSession):
+    """A ``MiningSession`` that keeps every exported tracklet (``all_tracklets``)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.all_tracklets: list = []
+        update, finish = self.tracker.update, self.tracker.finish
+
+        def _update(frame, observations):
+            out = update(frame, observations)
+            self.all_tracklets.extend(out)
+            return out
+
+        def _finish():
+            out = finish()
+            self.all_tracklets.extend(out)
+            return out
+
+        self.tracker.update, self.tracker.finish = _update, _finish
+
+
+def _strip(frame):
+    """FrameData without the pixel arrays (the back end reads calibration and pose only)."""
+    small = np.zeros((1, 1), np.float32)
+    return dataclasses.replace(frame, image=np.zeros((1, 1, 3), np.uint8), depth=small,
+                               points=np.zeros((1, 1, 3), np.float32), ground_map=None)
+
+
+def front_end(mcap: Path, config, cache: Path | None) -> tuple[list, list[str], list[np.ndarray]]:
+    """(stripped items, classes, per-frame valid-depth masks) of a drive, cached by front-end config."""
+    fe = FrontEndConfig.from_mapping(config.frontend)
+    key = hashlib.sha1((str(mcap.resolve()) + repr(fe)).encode()).hexdigest()[:16]
+    path = cache / f"{key}.pkl" if cache is not None else None
+    if path is not None and path.is_file():
+        return pickle.loads(path.read_bytes())
+    with RecordingReader(mcap) as reader:
+        classes: list[str] = []
+        items, valid = [], []
+        for frame, obs in pipeline._frame_stream(reader, pipeline.detect_sensors(reader, None), fe, {}, {}, classes, []):
+            valid.append(np.isfinite(frame.depth))
+            items.append((_strip(frame), obs))
+    out = (items, classes, valid)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(pickle.dumps(out))
+        tmp.rename(path)
+    return out
+
+
+def back_end(items, classes, config, out: Path):
+    """(sidecar, session) of the back end over the items, with all tracklets recorded."""
+    sessions = []
+
+    def make(*args, **kwargs):
+        sessions.append(RecordingSession(*args, **kwargs))
+        return sessions[-1]
+
+    original = pipeline.MiningSession
+    pipeline.MiningSession = make
+    try:
+        result = pipeline.mine_frames(iter(items), out, recording="drive", source=str(out), config=config,
+                                      classes=classes, overwrite=True)
+    finally:
+        pipeline.MiningSession = original
+    return result.sidecar, sessions[0]
+
+
+def _boxes_by_frame(entries) -> dict[int, np.ndarray]:
+    out: dict[int, list] = {}
+    for t, box in entries:
+        out.setdefault(t, []).append(box)
+    return {t: np.asarray(b, np.float64).reshape(-1, 4) for t, b in out.items()}
+
+
+def _covers(gt_box, boxes: np.ndarray | None, iou: float = 0.5) -> bool:
+    return boxes is not None and len(boxes) > 0 and bool((box_iou_matrix(gt_box[None], boxes)[0] >= iou).any())
+
+
+def stage_of_misses(seq, view_seq, items, session, valid, min_frames: int = 5) -> list[dict]:
+    """Per GT object eligible within 10 m (and in the depth view) and not recalled there: its stage."""
+    props = {frame.index: np.asarray([o.box for o in obs], np.float64).reshape(-1, 4) for frame, obs in items}
+    tracklet_boxes = _boxes_by_frame((t, f.box) for tr in session.all_tracklets for t, f in tr.frames.items())
+    selected = _boxes_by_frame((t, item.tracklet.frames[t].box) for item in session._selected.values()
+                               for t in item.unary if t in item.tracklet.frames)
+    rows = []
+    for group, s in (("range", seq), ("view", view_seq)):
+        frames_of: dict[int, list[tuple[int, int]]] = {}
+        for t, g in enumerate(s.gt):
+            for r, tid in enumerate(g.ids):
+                d = g.distance[r] if g.distance is not None else np.nan
+                if (g.visible is None or g.visible[r]) and d < RANGE_M:
+                    frames_of.setdefault(int(tid), []).append((t, r))
+        for tid, frames in frames_of.items():
+            if len(frames) < min_frames:
+                continue
+            n = len(frames)
+            cover = {k: 0 for k in ("proposal", "tracklet", "selected", "track")}
+            per_track: dict[int, int] = {}
+            best_iou, depth_share, dist = [], [], []
+            for t, r in frames:
+                gt_box = s.gt[t].boxes[r]
+                p = props.get(t)
+                best_iou.append(float(box_iou_matrix(gt_box[None], p)[0].max()) if p is not None and len(p) else 0.0)
+                cover["proposal"] += best_iou[-1] >= 0.5
+                cover["tracklet"] += _covers(gt_box, tracklet_boxes.get(t))
+                cover["selected"] += _covers(gt_box, selected.get(t))
+                pred = seq.pred[t]
+                ious = box_iou_matrix(gt_box[None], pred.boxes)[0] if len(pred.ids) else np.zeros(0)
+                cover["track"] += bool((ious >= 0.5).any())
+                for pid in pred.ids[ious >= 0.5]:
+                    per_track[int(pid)] = per_track.get(int(pid), 0) + 1
+                x0, y0, x1, y1 = (int(round(v)) for v in gt_box)
+                box = valid[t][max(y0, 0):max(y1, 0), max(x0, 0):max(x1, 0)]
+                depth_share.append(float(box.mean()) if box.size else 0.0)
+                dist.append(float(s.gt[t].distance[r]))
+            if max(per_track.values(), default=0) >= 0.5 * n:
+                continue  # recalled
+            stage = next((k for k in ("proposal", "tracklet", "selected") if cover[k] < 0.5 * n), None)
+            if stage is None:
+                stage = "merged" if cover["track"] < 0.5 * n else "fragmented"
+            track = seq.gt_tracks.get(tid)
+            rows.append({"group": group, "gt_id": tid, "cls": track.cls if track else "?",
+                         "known": bool(track.known) if track else False, "frames": n, "stage": stage,
+                         **{f"{k}_share": round(v / n, 2) for k, v in cover.items()},
+                         "best_single_track": round(max(per_track.values(), default=0) / n, 2),
+                         "best_proposal_iou": round(float(np.median(best_iou)), 2),
+                         "depth_share": round(float(np.median(depth_share)), 2),
+                         "distance_m": round(float(np.median(dist)), 1)})
+    return rows
+
+
+def parse_seeds(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        out += list(range(int(lo), int(hi or lo) + 1))
+    return out
+
+
+def run(args: argparse.Namespace) -> dict:
+    config = load_config(args.config)
+    report: dict = {"seeds": {}, "misses": []}
+    for seed in parse_seeds(args.seeds):
+        root = Path(args.work) / f"rgbd_full_{args.frames}f_s{seed}{args.suffix}"
+        items, classes, valid = front_end(root / "drive.mcap", config, args.cache)
+        with tempfile.TemporaryDirectory() as tmp:
+            sidecar, session = back_end(items, classes, config, Path(tmp))
+            result = evaluate("rgbd", seed, True, sidecar, root / "gt", 0.0)
+            seq = load_sequence(sidecar, root / "gt")
+            metrics = evaluate_sequence(seq).metrics
+            view_seq = _in_depth_view(seq, RANGE_M, _image_size(root / "gt"))
+            misses = stage_of_misses(seq, view_seq, items, session, valid)
+        n_tracks = len({int(i) for f in seq.pred for i in f.ids})
+        report["seeds"][seed] = {"range_known": result.range_known, "range_unknown": result.range_unknown,
+                                 "view_known": result.view_known, "view_unknown": result.view_unknown,
+                                 "tracks": n_tracks, "proposals": sum(len(o) for _, o in items) / max(len(items), 1),
+                                 **{k: round(float(metrics[k]), 3) for k in
+                                    ("HOTA", "DetA", "AssA", "DetRe", "DetPr", "LocA")}}
+        report["misses"] += [{"seed": seed, **m} for m in misses]
+        r = report["seeds"][seed]
+        print(f"seed {seed}: range known {_fmt(r['range_known'])} unknown {_fmt(r['range_unknown'])}, view known "
+              f"{_fmt(r['view_known'])} unknown {_fmt(r['view_unknown'])}; HOTA {r['HOTA']:.3f} DetRe {r['DetRe']:.3f} "
+              f"DetPr {r['DetPr']:.3f} AssA {r['AssA']:.3f} LocA {r['LocA']:.3f}; {n_tracks} tracks, "
+              f"{r['proposals']:.1f} proposals/frame", flush=True)
+        for m in misses:
+            print("   miss", json.dumps(m), flush=True)
+    seeds = report["seeds"].values()
+    pooled = {k: [sum(s[k][0] for s in seeds), sum(s[k][1] for s in seeds)]
+              for k in ("range_known", "range_unknown", "view_known", "view_unknown")}
+    report["pooled"] = {**pooled, "HOTA_mean": round(float(np.mean([s["HOTA"] for s in seeds])), 4)}
+    print("pooled:", json.dumps(report["pooled"]))
+    stages = {k: sum(1 for m in report["misses"] if m["stage"] == k and m["group"] == "view") for k in STAGES}
+    print("misses in the depth view by stage:", json.dumps(stages))
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", required=True)
+    parser.add_argument("--seeds", default="1-10", help="tuning seeds, e.g. 1-10 or 1,3,5")
+    parser.add_argument("--suffix", default="", help="drive folder suffix (_ideal for --depth-sensor ideal)")
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--config", default=None, help="mining config TOML overlaid on the defaults")
+    parser.add_argument("--cache", type=Path, default=None, help="folder for cached front-end observations")
+    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    args = parser.parse_args(argv)
+    if any(s > 10 for s in parse_seeds(args.seeds)):
+        parser.error("RGB-D seeds above 10 are held out: diagnose on the tuning seeds 1-10 only.")
+    report = run(args)
+    if args.json is not None:
+        args.json.write_text(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""RGB-D proposals at the registered depth's border band (``fleetmine.mining.frontend.border``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fleetmine.core.errors import MiningError
+from fleetmine.mining.frontend.border import extend_into_border, extend_mask, sensor_border
+from fleetmine.mining.frontend.depth import DepthConfig
+from tests.mining.synth import CALIB, GROUND, HEIGHT, WIDTH, empty_frame, rect_observation
+
+NAN = np.float32(np.nan)
+BORDER = (8, 2, 10, 6)  # top, bottom, left, right
+GROUND_ROW_10M = 87  # the synthetic camera (f 160 px, cy 60, 1.65 m high) sees the floor 10 m away at row 86.4
+
+
+def _sensor_depth() -> np.ndarray:
+    depth = np.full((HEIGHT, WIDTH), 7.0, np.float32)
+    depth[:BORDER[0]], depth[HEIGHT - BORDER[1]:] = NAN, NAN
+    depth[:, :BORDER[2]], depth[:, WIDTH - BORDER[3]:] = NAN, NAN
+    return depth
+
+
+def test_sensor_border_measures_the_band_without_depth() -> None:
+    depth = _sensor_depth()
+    depth[40:50, 10:30] = NAN  # a hole inside the view is no band
+    assert sensor_border(depth, 40) == BORDER
+    assert sensor_border(depth, 5) == (5, 2, 5, 5)  # at most max_px
+    assert sensor_border(depth, 0) == (0, 0, 0, 0)  # off
+    assert sensor_border(np.full((HEIGHT, WIDTH), NAN, np.float32), 40) == (40, 40, 40, 40)
+
+
+def _torso(full_rows: slice = slice(40, 60), cols: slice = slice(0, 20)) -> np.ndarray:
+    mask = np.zeros((HEIGHT, WIDTH), bool)
+    mask[full_rows, cols] = True
+    return mask
+
+
+def test_band_columns_run_down_to_the_ground_row() -> None:
+    mask = _torso()  # a torso whose depth the row fill carried into the left band; its legs are in the band
+    depth = _sensor_depth()
+    depth[:, 10:13] = NAN  # beside the band: a projector shadow (no reading)
+    before = mask.copy()
+    assert extend_mask(mask, BORDER, GROUND_ROW_10M, depth=depth, object_depth=10.0)
+    assert mask[60:GROUND_ROW_10M, :10].all()  # the band's columns reach the floor at the footpoint
+    assert not mask[GROUND_ROW_10M:].any()
+    np.testing.assert_array_equal(mask[:, 10:], before[:, 10:])  # columns with depth are not touched
+    unchanged = _torso()
+    assert not extend_mask(unchanged, BORDER, None, depth=depth, object_depth=10.0)  # no footpoint row: as it was
+    assert not extend_mask(_torso(cols=slice(30, 50)), BORDER, GROUND_ROW_10M, depth=depth, object_depth=10.0)
+
+
+def test_extension_stops_at_depth_in_the_band_and_at_a_nearer_occluder() -> None:
+    depth = _sensor_depth()
+    depth[:, 10:13] = NAN
+    depth[70:, :10] = 9.0  # the fill gave the band the floor's depth from row 70 on
+    mask = _torso()
+    extend_mask(mask, BORDER, GROUND_ROW_10M, depth=depth, object_depth=10.0)
+    assert mask[60:70, :10].all() and not mask[70:, :10].any()
+    depth = _sensor_depth()
+    depth[:, 10:13] = NAN
+    depth[65:, 10:13] = 8.0  # a crate 2 m in front of the object beside the band, from row 65
+    mask = _torso()
+    extend_mask(mask, BORDER, GROUND_ROW_10M, depth=depth, object_depth=10.0)
+    assert mask[60:65, :10].all() and not mask[65:, :10].any()
+    depth[65:, 10:13] = 30.0  # the far background there instead: no occluder
+    mask = _torso()
+    extend_mask(mask, BORDER, GROUND_ROW_10M, depth=depth, object_depth=10.0)
+    assert mask[60:GROUND_ROW_10M, :10].all()
+
+
+def test_right_band_too() -> None:
+    depth = _sensor_depth()
+    depth[:, WIDTH - 9:WIDTH - 6] = NAN
+    mask = _torso(cols=slice(WIDTH - 20, WIDTH))
+    assert extend_mask(mask, BORDER, GROUND_ROW_10M, depth=depth, object_depth=10.0)
+    assert mask[60:GROUND_ROW_10M, WIDTH - 6:].all() and not mask[60:, :WIDTH - 6].any()
+
+
+def _frame(border: tuple[int, int, int, int]):
+    depth = _sensor_depth()
+    depth[:, 10:13] = NAN
+    return dataclasses.replace(empty_frame(), depth=depth, depth_border=border)
+
+
+def test_observations_at_the_band_get_their_box_to_the_floor() -> None:
+    at_band = rect_observation((0.0, 40.0, 20.0, 60.0), foot_xz=(-5.0, 10.0))
+    inside = rect_observation((100.0, 40.0, 140.0, 60.0), foot_xz=(0.0, 10.0))
+    out = extend_into_border([at_band, inside], _frame(BORDER), BORDER)
+    assert out[0].mask.box == (0.0, 40.0, 20.0, float(GROUND_ROW_10M))
+    np.testing.assert_array_equal(out[0].position, at_band.position)  # the measured 3D stays
+    assert out[1] is inside
+    stereo = extend_into_border([at_band, inside], _frame((0, 0, 0, 0)), (0, 0, 0, 0))
+    assert stereo[0] is at_band and stereo[1] is inside  # no band (stereo frames): nothing changes
+
+
+def test_footpoint_row_follows_the_ground_plane() -> None:
+    assert GROUND.offset == pytest.approx(1.65) and CALIB.fy == pytest.approx(160.0)
+    near = rect_observation((0.0, 40.0, 20.0, 60.0), foot_xz=(-2.0, 5.0))  # the floor 5 m away: row 112.8
+    out = extend_into_border([near], _frame(BORDER), BORDER)
+    assert out[0].mask.box[3] == 113.0
+
+
+def test_config_and_packaged_default() -> None:
+    with pytest.raises(MiningError, match="sensor_border_px"):
+        DepthConfig(sensor_border_px=-1)
+    assert DepthConfig().sensor_border_px == 0  # off unless configured
+    from fleetmine.mining import load_config
+    from fleetmine.mining.frontend.frame import FrontEndConfig
+
+    assert FrontEndConfig.from_mapping(load_config(None).frontend).depth.sensor_border_px == 40
+
+
+@pytest.mark.slow
+def test_border_recovers_a_pedestrian_leaving_the_image_on_the_rgbd_tuning_drive(tmp_path) -> None:
+    """RGB-D tuning seed 9 (30 full-size frames, the Xtion model): a pedestrian 3 m away leaves the
+    image on the left, its legs inside the 23 px border band; within 10 m the extension raises the
+    known objects recalled from 0 to 1 of 1 (benchmarks/mining_rgbd_diagnose.py)."""
+    from fleetmine.mining import load_config, mine_recording
+    from fleetmine.mining.evaluation import track_recall
+    from fleetmine.mining.evaluation_io import load_sequence
+    from fleetmine.samples import GroundTruthSink, McapSink, feed, generate
+
+    drive = generate(kind="rgbd", frames=30, seed=9, size="full")
+    mcap, gt = tmp_path / "drive.mcap", tmp_path / "gt"
+    feed(drive, [McapSink(drive, mcap), GroundTruthSink(drive, gt)])
+    off = tmp_path / "off.toml"
+    off.write_text("[frontend.depth]\nsensor_border_px = 0\n")
+    recall = {}
+    for name, config in (("on", None), ("off", off)):
+        result = mine_recording(mcap, tmp_path / name, config=load_config(config))
+        recall[name] = track_recall(load_sequence(result.sidecar, gt), distance_split=10.0)
+    assert recall["off"]["known_near"] == (0, 1) and recall["on"]["known_near"] == (1, 1)
