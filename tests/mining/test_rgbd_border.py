@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fleetmine.core.errors import MiningError
-from fleetmine.mining.frontend.border import extend_into_border, extend_mask, sensor_border
+from fleetmine.mining.frontend.border import drop_slivers, extend_into_border, extend_mask, sensor_border
 from fleetmine.mining.frontend.depth import DepthConfig
 from tests.mining.synth import CALIB, GROUND, HEIGHT, WIDTH, empty_frame, rect_observation
 
@@ -104,14 +104,47 @@ def test_footpoint_row_follows_the_ground_plane() -> None:
     assert out[0].mask.box[3] == 113.0
 
 
+def test_slivers_are_dropped_by_their_width_at_640_px() -> None:
+    thin = rect_observation((100.0, 40.0, 104.0, 80.0))  # 4 px wide
+    wide = rect_observation((120.0, 40.0, 130.0, 80.0))  # 10 px wide
+    assert drop_slivers([thin, wide], 8, 640) == [wide]
+    assert drop_slivers([thin, wide], 8, 320) == [thin, wide]  # 4 px at half the resolution
+    assert drop_slivers([thin, wide], 0, 640) == [thin, wide]
+
+
 def test_config_and_packaged_default() -> None:
-    with pytest.raises(MiningError, match="sensor_border_px"):
-        DepthConfig(sensor_border_px=-1)
-    assert DepthConfig().sensor_border_px == 0  # off unless configured
+    for field in ("sensor_border_px", "sensor_min_width_px"):
+        with pytest.raises(MiningError, match=field):
+            DepthConfig(**{field: -1})
+    assert DepthConfig().sensor_border_px == 0 and DepthConfig().sensor_min_width_px == 0  # off unless configured
     from fleetmine.mining import load_config
     from fleetmine.mining.frontend.frame import FrontEndConfig
 
-    assert FrontEndConfig.from_mapping(load_config(None).frontend).depth.sensor_border_px == 40
+    depth = FrontEndConfig.from_mapping(load_config(None).frontend).depth
+    assert depth.sensor_border_px == 40 and depth.sensor_min_width_px == 10
+
+
+def test_stereo_frames_keep_their_proposals() -> None:
+    """The front end applies the band and the sliver filter to sensor depth only: a stereo frame's
+    thin proposals at the image edge pass untouched."""
+    from fleetmine.mining.frontend.frame import FrontEnd, FrontEndConfig
+
+    class Fixed:
+        name = "fixed"
+
+        def __init__(self, observations):
+            self.observations = observations
+
+        def propose(self, frame):
+            return list(self.observations)
+
+    thin = rect_observation((0.0, 40.0, 4.0, 60.0), foot_xz=(-5.0, 10.0))
+    config = FrontEndConfig(depth=DepthConfig(sensor_border_px=40, sensor_min_width_px=10), classifier="uniform")
+    front = FrontEnd(config, calibration=CALIB)
+    front.generator = Fixed([thin])
+    stereo = dataclasses.replace(_frame(BORDER), baseline=0.54, depth_border=(0, 0, 0, 0))
+    assert front.observe(stereo)[0].mask.box == thin.mask.box
+    assert front.observe(_frame(BORDER)) == []  # sensor depth: the 4 px sliver goes
 
 
 @pytest.mark.slow

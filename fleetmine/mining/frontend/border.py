@@ -12,6 +12,10 @@ where the proposal's footpoint meets the ground (objects stand on the floor), un
 nearer stands beside the band there. Positions, points and covariances stay those of the measured
 depth. Only the RGB-D path measures a band (``[frontend.depth] sensor_border_px``); stereo frames
 have none and pass unchanged.
+
+``drop_slivers`` removes RGB-D proposals only a few pixels wide (``sensor_min_width_px``): objects at
+the sensor's 10 m limit keep only the pixels whose noise (14 cm there) brought them under it, and
+their sparse points fall apart into thin slices, each a false track.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import numpy.typing as npt
 
 from fleetmine.mining.types import FrameData, Mask, Observation
 
-__all__ = ["extend_into_border", "extend_mask", "sensor_border"]
+__all__ = ["drop_slivers", "extend_into_border", "extend_mask", "sensor_border"]
 
 
 def sensor_border(depth_m: npt.NDArray[np.float32], max_px: int) -> tuple[int, int, int, int]:
@@ -118,3 +122,12 @@ def extend_into_border(observations: Sequence[Observation], frame: FrameData, bo
                 o = replace(o, mask=Mask.from_full(full))
         out.append(o)
     return out
+
+
+def drop_slivers(observations: Sequence[Observation], min_width_px: float, image_width: int) -> list[Observation]:
+    """The observations whose mask box is at least ``min_width_px`` wide at a 640 px wide image
+    (scaled to ``image_width``); 0 keeps them all."""
+    if min_width_px <= 0:
+        return list(observations)
+    limit = min_width_px * image_width / 640.0
+    return [o for o in observations if o.mask.box[2] - o.mask.box[0] >= limit]

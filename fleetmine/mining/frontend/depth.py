@@ -40,7 +40,9 @@ class DepthConfig:
     before that ``sensor_median`` (0 = off, 3 or 5) median-filters the valid sensor depth
     (``median_depth``) against its random error and quantisation steps. ``sensor_border_px`` (RGB-D
     only; 0 = off) measures the band without any depth along each image edge, up to that many pixels
-    (``border.sensor_border``), and extends the proposals that reach it into it (``border.extend_into_border``).
+    (``border.sensor_border``), and extends the proposals that reach it into it (``border.extend_into_border``);
+    ``sensor_min_width_px`` (RGB-D only; 0 = off) drops proposals narrower than that (at 640 px image
+    width, ``border.drop_slivers``).
     """
 
     num_disparities: int | None = None
@@ -62,6 +64,7 @@ class DepthConfig:
     sensor_fill_colour: float = 12.0
     sensor_median: int = 0
     sensor_border_px: int = 0
+    sensor_min_width_px: float = 0.0
 
     def __post_init__(self) -> None:
         if self.num_disparities is not None and (self.num_disparities <= 0 or self.num_disparities % 16):
@@ -79,8 +82,9 @@ class DepthConfig:
             raise MiningError(f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty.")
         if self.sensor_median not in (0, 3, 5):
             raise MiningError(f"sensor_median must be 0 (off), 3 or 5, got {self.sensor_median}.")
-        if self.sensor_border_px < 0:
-            raise MiningError(f"sensor_border_px must be >= 0 (0 = off), got {self.sensor_border_px}.")
+        if self.sensor_border_px < 0 or self.sensor_min_width_px < 0:
+            raise MiningError(f"sensor_border_px and sensor_min_width_px must be >= 0 (0 = off), got "
+                              f"{self.sensor_border_px} and {self.sensor_min_width_px}.")
         if self.sensor_fill_px < 0 or self.sensor_fill_colour < 0:
             raise MiningError(f"sensor_fill_px and sensor_fill_colour must be >= 0, got {self.sensor_fill_px} "
                               f"and {self.sensor_fill_colour}.")

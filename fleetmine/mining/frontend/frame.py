@@ -23,7 +23,7 @@ import numpy as np
 from fleetmine.core.camera import CameraCalibration, StereoRig
 from fleetmine.core.errors import ContractError, MiningError
 from fleetmine.core.frames import RGBDFrame, StereoFrame
-from fleetmine.mining.frontend.border import extend_into_border, sensor_border
+from fleetmine.mining.frontend.border import drop_slivers, extend_into_border, sensor_border
 from fleetmine.mining.frontend.classify import DEFAULT_WEIGHTS, UniformClassifier, make_classifier
 from fleetmine.mining.frontend.depth import (DepthConfig, StereoDepth, decode_pixels, depth_from_rgbd, fill_holes, median_depth,
                                               point_cloud, to_grey)
@@ -385,7 +385,9 @@ class FrontEnd:
         """Proposals of a prepared frame with their class posteriors (<= max proposals)."""
         with self._timed("proposals"):
             observations = self.generator.propose(data) if data.ground is not None else []
-            observations = extend_into_border(observations, data, data.depth_border)
+            if data.baseline == 0:  # sensor depth (RGB-D): its border band and its slivers at the range limit
+                observations = extend_into_border(observations, data, data.depth_border)
+                observations = drop_slivers(observations, self.config.depth.sensor_min_width_px, data.calibration.width)
         with self._timed("classify"):
             if observations:
                 posteriors = self.classifier.classify(data, observations)
