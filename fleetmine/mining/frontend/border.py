@@ -63,22 +63,23 @@ def extend_mask(full: npt.NDArray[np.bool_], border: tuple[int, int, int, int], 
         return False
     h, w = full.shape
     _, _, left, right = border
-    before = int(np.count_nonzero(full))
     g = int(np.clip(ground_row, 0, h))
     nearer_than = object_depth + occluder_margin_m
+    changed = False
     for band, beside in ((slice(0, left), slice(left, left + 3)), (slice(w - right, w), slice(w - right - 3, w - right))):
         if band.stop > band.start:
-            _extend_down(full, band, beside, g, depth, nearer_than)
-    return int(np.count_nonzero(full)) != before
+            changed |= _extend_down(full, band, beside, g, depth, nearer_than)
+    return changed
 
 
 def _extend_down(full: npt.NDArray[np.bool_], band: slice, beside: slice, ground_row: int,
-                 depth: npt.NDArray[np.float32] | None, nearer_than: float) -> None:
+                 depth: npt.NDArray[np.float32] | None, nearer_than: float) -> bool:
     """The band columns ``band`` of the mask run down from their lowest mask pixel to ``ground_row``,
-    or to the first row where ``depth`` in the columns ``beside`` is nearer than ``nearer_than``."""
+    or to the first row where ``depth`` in the columns ``beside`` is nearer than ``nearer_than``;
+    returns whether a pixel was added."""
     part = full[:, band]
     if part.size == 0 or not part.any():
-        return
+        return False
     h = full.shape[0]
     has = part.any(axis=0)
     lowest = int((h - 1 - part[::-1].argmax(axis=0))[has].max())
@@ -94,6 +95,7 @@ def _extend_down(full: npt.NDArray[np.bool_], band: slice, beside: slice, ground
     if depth is not None:  # a column stops at its first pixel with depth (the filled floor, another object)
         below &= np.cumsum(below & np.isfinite(depth[:, band]), axis=0) == 0
     full[:, band] = part | below
+    return bool(below.any())
 
 
 def _ground_row(observation: Observation, frame: FrameData) -> int | None:
@@ -119,9 +121,18 @@ def extend_into_border(observations: Sequence[Observation], frame: FrameData, bo
         if o.mask.area and ((left and x0 <= left + tolerance_px) or (right and x1 >= w - right - tolerance_px)):
             full = o.mask.to_full()
             if extend_mask(full, border, _ground_row(o, frame), depth=frame.depth, object_depth=float(o.position[2])):
-                o = replace(o, mask=Mask.from_full(full))
+                o = replace(o, mask=_grown_down(full, o.mask))
         out.append(o)
     return out
+
+
+def _grown_down(full: npt.NDArray[np.bool_], mask: Mask) -> Mask:
+    """The extended mask of ``full`` as a crop: it only grows down within its columns, so its crop keeps
+    ``mask``'s left, right and top edges (``Mask.from_full`` would scan the whole image)."""
+    x0, y0 = mask.x0, mask.y0
+    x1 = x0 + mask.crop.shape[1]
+    rows = np.flatnonzero(full[y0:, x0:x1].any(axis=1))
+    return Mask(x0=x0, y0=y0, crop=full[y0:y0 + int(rows[-1]) + 1, x0:x1].copy(), image_size=mask.image_size)
 
 
 def drop_slivers(observations: Sequence[Observation], min_width_px: float, image_width: int) -> list[Observation]:
