@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/mining_rgbd_diagnose.py --work /tmp/bench --seeds 1-10 [--suffix _ideal]
         [--config my.toml] [--cache /tmp/cache] [--json out.json]
 
-Reads ``<work>/rgbd_full_30f_s<seed><suffix>/{drive.mcap,gt}`` (``benchmarks/mining.py --per-kind
---kinds rgbd`` renders them; ``--suffix _ideal`` for ``--depth-sensor ideal``), runs the front end
+Reads ``<work>/rgbd_full_30f_s<seed><suffix>/{drive.mcap,gt}`` as ``benchmarks/mining.py --per-kind
+--kinds rgbd`` leaves them (rendering the missing ones the same way; ``--suffix _ideal`` for
+``--depth-sensor ideal``), runs the front end
 once per drive (``--cache``: its observations are kept on disk, keyed by the front-end
 configuration, so back-end-only changes re-run in seconds) and the back end with every exported
 tracklet and every selection recorded. Prints per seed: recall within 10 m and in the depth view
@@ -37,7 +38,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mining_kinds import _fmt, _image_size, _in_depth_view, evaluate  # noqa: E402
+from mining_kinds import _fmt, _image_size, _in_depth_view, evaluate, make_drive  # noqa: E402
+from rich.console import Console  # noqa: E402
 
 from fleetmine.core.mcapio import RecordingReader  # noqa: E402
 from fleetmine.mining import load_config  # noqa: E402
@@ -196,6 +198,9 @@ def run(args: argparse.Namespace) -> dict:
     report: dict = {"seeds": {}, "misses": []}
     for seed in parse_seeds(args.seeds):
         root = Path(args.work) / f"rgbd_full_{args.frames}f_s{seed}{args.suffix}"
+        if not (root / "drive.mcap").is_file():
+            sensor = args.suffix.lstrip("_") or "xtion-pro-live"
+            make_drive("rgbd", args.frames, seed, "full", "default", Path(args.work), Console(), sensor)
         items, classes, valid = front_end(root / "drive.mcap", config, args.cache)
         with tempfile.TemporaryDirectory() as tmp:
             sidecar, session = back_end(items, classes, config, Path(tmp))
