@@ -123,7 +123,8 @@ class MiningConfig:
     merging: MergeConfig = field(default_factory=MergeConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     frontend: Mapping[str, Any] = field(default_factory=lambda: {"depth": {
-        "block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0},
+        "block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0, "sensor_border_px": 40,
+        "sensor_min_width_px": 10},
         "far_proposals": {"enabled": True, "min_depth_m": 20.0}, "proposals": {
         "max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
         "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1}})  # see default.toml

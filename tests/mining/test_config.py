@@ -22,7 +22,8 @@ def test_defaults_are_camot() -> None:
     # documented deviations from CAMOT (default.toml says why and what they measured)
     assert t.likelihood_max_det == 8.0  # range-aware motion likelihood
     assert t.gate_mask_iou == 0.25 and config.merging.overlap == "tracklet" and config.merging.link_gap == 12 and config.merging.link_static
-    assert config.frontend == {"depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0},
+    assert config.frontend == {"depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
+                                         "sensor_border_px": 40, "sensor_min_width_px": 10},
                                "far_proposals": {"enabled": True, "min_depth_m": 20.0},
                                "proposals": PROPOSALS}  # the RGB-D hole fill: default.toml says what it measured
     assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
@@ -37,7 +38,7 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
     assert config.selection.tau == 30.0
     assert config.frontend == {"proposals": PROPOSALS, "far_proposals": {"enabled": True, "min_depth_m": 20.0},
                                "depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
-                                         "half_resolution": True}}
+                                         "sensor_border_px": 40, "sensor_min_width_px": 10, "half_resolution": True}}
     assert config.digest() != load_config().digest()
     assert config.digest() == load_config(path).digest()
 
