@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
+from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_to_ground
 from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
@@ -64,6 +65,10 @@ class FarProposalConfig:
     bin_px: float = 0.0                 # > 0: also cut where floor(d / bin_px) changes (ramps), in two passes
                                         # offset by half a bin; 0 = neighbour differences only
     height_stride: int = 2              # heights above ground on every 2nd row/column (each block shares it)
+    colour_tol: float = 0.0             # > 0: a further pass also cuts between left-right neighbours whose colours
+                                        # differ by more than this (sum of |RGB| differences); its new regions are added
+    ground_gap_m: float = 0.0           # > 0: masks of every proposal at >= refine_min_depth_m ending at most this many
+    refine_min_depth_m: float = 25.0    # metres above their ground row grow down to it (far_refine.py); 0 = off
 
     def __post_init__(self) -> None:
         if not 0 < self.min_depth_m < self.max_depth_m:
@@ -86,19 +91,40 @@ class FarRegions:
 
 
 def far_regions(disparity: npt.NDArray[np.float32], candidate: npt.NDArray[np.bool_], *, fx: float, fy: float,
-                focal_baseline: float, config: FarProposalConfig, top_row: int = 0) -> FarRegions:
+                focal_baseline: float, config: FarProposalConfig, top_row: int = 0,
+                image: npt.NDArray[np.uint8] | None = None) -> FarRegions:
     """Regions of near-constant disparity among ``candidate`` pixels of an (H, W) disparity image
     (steps 2-4 of the module docstring); NaN disparities never take part. The image is rows
     ``top_row``... of the frame (a region touching frame row 0 is refused); pixel indices and
-    boxes are of the given image."""
+    boxes are of the given image. With ``config.colour_tol`` > 0 and the (H, W, 3) colour
+    ``image``, a further pass cuts at colour edges too (``colour_edges``) and adds its regions."""
+    kw = dict(fx=fx, fy=fy, focal_baseline=focal_baseline, config=config, top_row=top_row)
     if config.bin_px <= 0:
-        return _regions_of_pass(disparity, candidate, fx=fx, fy=fy, focal_baseline=focal_baseline, config=config,
-                                top_row=top_row, bin_offset=None)
-    first = _regions_of_pass(disparity, candidate, fx=fx, fy=fy, focal_baseline=focal_baseline, config=config,
-                             top_row=top_row, bin_offset=0.0)
-    second = _regions_of_pass(disparity, candidate, fx=fx, fy=fy, focal_baseline=focal_baseline, config=config,
-                              top_row=top_row, bin_offset=0.5 * config.bin_px)
-    taken = np.zeros(disparity.size, np.int64)
+        regions = _regions_of_pass(disparity, candidate, **kw, bin_offset=None)
+    else:
+        regions = _union(_regions_of_pass(disparity, candidate, **kw, bin_offset=0.0),
+                         _regions_of_pass(disparity, candidate, **kw, bin_offset=0.5 * config.bin_px), disparity.size)
+    if config.colour_tol > 0 and image is not None:
+        edges = colour_edges(image, config.colour_tol)
+        regions = _union(regions, _regions_of_pass(disparity, candidate, **kw, bin_offset=None, edges=edges),
+                         disparity.size)
+    return regions
+
+
+def colour_edges(image: npt.NDArray[np.uint8], tol: float) -> npt.NDArray[np.bool_]:
+    """(H, W - 1) flags: pixel x and x + 1 of a row differ in colour by more than ``tol`` (sum of
+    |RGB| differences). A far pedestrian beside another, or before a facade at nearly its disparity,
+    differs in colour where disparity cannot tell them apart."""
+    img = image.astype(np.int16)
+    return np.abs(img[:, 1:] - img[:, :-1]).sum(axis=2) > tol
+
+
+def _union(first: FarRegions, second: FarRegions, size: int) -> FarRegions:
+    """``first``'s regions plus those of ``second`` that no region of ``first`` covers (pixel IoU > 0.5);
+    ``size`` = pixels of the image."""
+    if not second.pixels:
+        return first
+    taken = np.zeros(size, np.int64)
     for k, p in enumerate(first.pixels):
         taken[p] = k + 1
     sizes = np.array([0] + [len(p) for p in first.pixels], np.float64)
@@ -111,12 +137,12 @@ def far_regions(disparity: npt.NDArray[np.float32], candidate: npt.NDArray[np.bo
             extra.append(k)
     return FarRegions(pixels=first.pixels + [second.pixels[k] for k in extra],
                       disparity=np.r_[first.disparity, second.disparity[extra]],
-                      boxes=np.vstack([first.boxes, second.boxes[extra]]))
+                      boxes=np.vstack([first.boxes.reshape(-1, 4), second.boxes[extra].reshape(-1, 4)]))
 
 
 def _regions_of_pass(disparity: npt.NDArray[np.float32], candidate: npt.NDArray[np.bool_], *, fx: float, fy: float,
                      focal_baseline: float, config: FarProposalConfig, top_row: int,
-                     bin_offset: float | None) -> FarRegions:
+                     bin_offset: float | None, edges: npt.NDArray[np.bool_] | None = None) -> FarRegions:
     c = config
     h, w = disparity.shape
     d = np.where(candidate, disparity, np.float32(np.nan)).astype(np.float32)
@@ -136,8 +162,16 @@ def _regions_of_pass(disparity: npt.NDArray[np.float32], candidate: npt.NDArray[
                 step = q[b] != q[a]
                 cut[a] |= step & (diff > 0)
                 cut[b] |= step & (diff <= 0)
-    keep = (valid & ~cut).astype(np.uint8)
+    colour_cut = None
+    if edges is not None:  # colour edges between left-right neighbours: both pixels are cut, then re-attached
+        colour_cut = np.zeros((h, w), bool)
+        colour_cut[:, :-1] |= edges
+        colour_cut[:, 1:] |= edges
+        colour_cut &= valid & ~cut
+    keep = (valid & ~cut & (~colour_cut if colour_cut is not None else True)).astype(np.uint8)
     n, labels = cv2.connectedComponents(keep, connectivity=4, ltype=cv2.CV_32S)  # stats: 3x slower on noise
+    if colour_cut is not None and edges is not None:
+        _reattach(labels, colour_cut, edges)
     empty = FarRegions(pixels=[], disparity=np.zeros(0), boxes=np.zeros((0, 4)))
     if n <= 1:
         return empty
@@ -176,6 +210,24 @@ def _regions_of_pass(disparity: npt.NDArray[np.float32], candidate: npt.NDArray[
     pixels = [members[starts[k]:ends[k]].astype(np.int64) for k in chosen]
     boxes = np.stack([x0[chosen], y0[chosen], x1[chosen], y1[chosen]], axis=1).astype(np.float64)
     return FarRegions(pixels=pixels, disparity=mean_d[chosen], boxes=boxes)
+
+
+def _reattach(labels: npt.NDArray[np.int32], colour_cut: npt.NDArray[np.bool_], edges: npt.NDArray[np.bool_]) -> None:
+    """Give a pixel cut by a colour edge on one side only the label of its neighbour on the other
+    side (in place): the edge then runs between the two pixels, and an object keeps its edge columns."""
+    h, w = labels.shape
+    right_edge = np.zeros((h, w), bool)
+    left_edge = np.zeros((h, w), bool)
+    right_edge[:, :-1] = edges
+    left_edge[:, 1:] = edges
+    left_label = np.zeros_like(labels)
+    right_label = np.zeros_like(labels)
+    left_label[:, 1:] = labels[:, :-1]
+    right_label[:, :-1] = labels[:, 1:]
+    take_left = colour_cut & right_edge & ~left_edge & (left_label > 0)
+    take_right = colour_cut & left_edge & ~right_edge & (right_label > 0)
+    labels[take_left] = left_label[take_left]
+    labels[take_right] = right_label[take_right]
 
 
 def row_band(frame: FrameData, config: FarProposalConfig) -> tuple[int, int]:
@@ -234,6 +286,7 @@ class WithFarProposals:
         self.limit = limit  # at most this many proposals in all (the base generator's own limit)
         self.name = f"{base.name}+far"
         self.builder = ObservationBuilder(geometry, seed=seed)
+        self.refine = FarRefineConfig(min_depth_m=config.refine_min_depth_m, max_gap_m=config.ground_gap_m)
 
     def far(self, frame: FrameData) -> list[Observation]:
         """The far-range observations of a stereo frame (before deduplication)."""
@@ -245,7 +298,8 @@ class WithFarProposals:
             return []
         disparity, candidate = candidate_pixels(frame, c, (r0, r1))
         regions = far_regions(disparity, candidate, fx=frame.calibration.fx, fy=frame.calibration.fy,
-                              focal_baseline=frame.calibration.fx * frame.baseline, config=c, top_row=r0)
+                              focal_baseline=frame.calibration.fx * frame.baseline, config=c, top_row=r0,
+                              image=frame.image[r0:r1] if c.colour_tol > 0 else None)
         if not regions.pixels:
             return []
         offset = r0 * frame.depth.shape[1]
@@ -254,9 +308,13 @@ class WithFarProposals:
 
     def propose(self, frame: FrameData) -> list[Observation]:
         base = self.base.propose(frame)
+        if self.refine.max_gap_m > 0 and frame.baseline > 0:
+            base = [extend_to_ground(frame, o, self.refine) for o in base]
         extra = self.far(frame)
         if not extra:
             return base
+        if self.refine.max_gap_m > 0:
+            extra = [extend_to_ground(frame, o, self.refine) for o in extra]
         boxes = np.array([o.box for o in base]).reshape(-1, 4)
         kept: list[Observation] = []
         for obs in extra:
