@@ -51,7 +51,7 @@ class TrackletConfig:
     adaptive_closing: bool = True
     mask_outlier_mahalanobis: float = 10.0
     max_prediction_points: int = 500
-    min_mask_pixels: int = 100
+    min_mask_pixels: int = 40
     temporal_window: int = 5
     early_reject_frames: int = 2
     min_inliers_init: int = 3
@@ -124,7 +124,7 @@ class MiningConfig:
     output: OutputConfig = field(default_factory=OutputConfig)
     frontend: Mapping[str, Any] = field(default_factory=lambda: {"depth": {
         "block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0},
-        "far_proposals": {"enabled": True, "min_depth_m": 20.0}, "proposals": {
+        "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0, "ground_gap_m": 0.3}, "proposals": {
         "max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
         "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1}})  # see default.toml
 

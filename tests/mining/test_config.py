@@ -23,7 +23,7 @@ def test_defaults_are_camot() -> None:
     assert t.likelihood_max_det == 8.0  # range-aware motion likelihood
     assert t.gate_mask_iou == 0.25 and config.merging.overlap == "tracklet" and config.merging.link_gap == 12 and config.merging.link_static
     assert config.frontend == {"depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0},
-                               "far_proposals": {"enabled": True, "min_depth_m": 20.0},
+                               "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0, "ground_gap_m": 0.3},
                                "proposals": PROPOSALS}  # the RGB-D hole fill: default.toml says what it measured
     assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
     assert s.branching == (10, 5, 2)
@@ -35,7 +35,8 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
     config = load_config(path)
     assert config.selection.e1 == 3.0 and config.selection.branching == (4, 2)
     assert config.selection.tau == 30.0
-    assert config.frontend == {"proposals": PROPOSALS, "far_proposals": {"enabled": True, "min_depth_m": 20.0},
+    assert config.frontend == {"proposals": PROPOSALS, "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0,
+                                                                          "ground_gap_m": 0.3},
                                "depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
                                          "half_resolution": True}}
     assert config.digest() != load_config().digest()

@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
-from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_to_ground
+from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_all_to_ground
 from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
@@ -67,6 +67,8 @@ class FarProposalConfig:
     height_stride: int = 2              # heights above ground on every 2nd row/column (each block shares it)
     colour_tol: float = 0.0             # > 0: a further pass also cuts between left-right neighbours whose colours
                                         # differ by more than this (sum of |RGB| differences); its new regions are added
+    colour_min_fx: float = 480.0        # ... on images with a focal length of at least this (px): at KITTI's small size
+                                        # (f 240 px) a far object is 3-4 px wide and colour edges only fragment it
     ground_gap_m: float = 0.0           # > 0: masks of every proposal at >= refine_min_depth_m ending at most this many
     refine_min_depth_m: float = 25.0    # metres above their ground row grow down to it (far_refine.py); 0 = off
 
@@ -77,6 +79,8 @@ class FarProposalConfig:
             lo, hi = getattr(self, name)
             if not 0 <= lo < hi:
                 raise MiningError(f"far proposals: {name} {getattr(self, name)} must be increasing and non-negative.")
+        if not 0 <= self.colour_tol < 255:
+            raise MiningError(f"far proposals need 0 <= colour_tol < 255, got {self.colour_tol}.")
         if self.tolerance_px <= 0 or self.min_pixels < 1 or self.max_proposals < 0:
             raise MiningError("far proposals need tolerance_px > 0, min_pixels >= 1 and max_proposals >= 0.")
 
@@ -115,8 +119,8 @@ def colour_edges(image: npt.NDArray[np.uint8], tol: float) -> npt.NDArray[np.boo
     """(H, W - 1) flags: pixel x and x + 1 of a row differ in colour by more than ``tol`` (sum of
     |RGB| differences). A far pedestrian beside another, or before a facade at nearly its disparity,
     differs in colour where disparity cannot tell them apart."""
-    img = image.astype(np.int16)
-    return np.abs(img[:, 1:] - img[:, :-1]).sum(axis=2) > tol
+    diff = cv2.absdiff(image[:, 1:], image[:, :-1])
+    return cv2.transform(diff, np.ones((1, 3), np.float32)) > tol  # the sum saturates at 255 > tol
 
 
 def _union(first: FarRegions, second: FarRegions, size: int) -> FarRegions:
@@ -299,7 +303,7 @@ class WithFarProposals:
         disparity, candidate = candidate_pixels(frame, c, (r0, r1))
         regions = far_regions(disparity, candidate, fx=frame.calibration.fx, fy=frame.calibration.fy,
                               focal_baseline=frame.calibration.fx * frame.baseline, config=c, top_row=r0,
-                              image=frame.image[r0:r1] if c.colour_tol > 0 else None)
+                              image=frame.image[r0:r1] if c.colour_tol > 0 and frame.calibration.fx >= c.colour_min_fx else None)
         if not regions.pixels:
             return []
         offset = r0 * frame.depth.shape[1]
@@ -309,12 +313,12 @@ class WithFarProposals:
     def propose(self, frame: FrameData) -> list[Observation]:
         base = self.base.propose(frame)
         if self.refine.max_gap_m > 0 and frame.baseline > 0:
-            base = [extend_to_ground(frame, o, self.refine) for o in base]
+            base = extend_all_to_ground(frame, base, self.refine)
         extra = self.far(frame)
         if not extra:
             return base
         if self.refine.max_gap_m > 0:
-            extra = [extend_to_ground(frame, o, self.refine) for o in extra]
+            extra = extend_all_to_ground(frame, extra, self.refine)
         boxes = np.array([o.box for o in base]).reshape(-1, 4)
         kept: list[Observation] = []
         for obs in extra:

@@ -24,7 +24,7 @@ import numpy as np
 from fleetmine.core.errors import MiningError
 from fleetmine.mining.types import FrameData, Mask, Observation
 
-__all__ = ["FarRefineConfig", "extend_to_ground", "ground_row"]
+__all__ = ["FarRefineConfig", "extend_all_to_ground", "extend_to_ground", "ground_row", "ground_rows"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -41,27 +41,46 @@ class FarRefineConfig:
                               f"{self.min_depth_m}, {self.max_gap_m}, {self.profile_rows}.")
 
 
-def ground_row(frame: FrameData, position: np.ndarray) -> float:
-    """Image row (fractional) of the ground point under ``position`` (camera frame), or NaN."""
+def ground_rows(frame: FrameData, positions: np.ndarray) -> np.ndarray:
+    """(N,) image rows (fractional) of the ground points under (N, 3) camera-frame ``positions``
+    (the local ground where the frame has a ground map), NaN where there is none."""
+    p = np.asarray(positions, np.float64).reshape(-1, 3)
     ground = frame.ground
-    if ground is None:
-        return float("nan")
-    p = np.asarray(position, np.float64).reshape(1, 3)
-    if frame.ground_map is not None:
-        height = float(frame.ground_map.heights(p)[0])
-    else:
-        height = float(ground.distance(p)[0])
-    if not np.isfinite(height):
-        height = float(ground.distance(p)[0])
-    foot = p[0] - height * np.asarray(ground.normal, np.float64)
-    if foot[2] <= 1e-3:
-        return float("nan")
+    if ground is None or len(p) == 0:
+        return np.full(len(p), np.nan)
+    plane = ground.distance(p)
+    height = frame.ground_map.heights(p).astype(np.float64) if frame.ground_map is not None else plane
+    height = np.where(np.isfinite(height), height, plane)
+    foot = p - height[:, None] * np.asarray(ground.normal, np.float64)[None, :]
     cal = frame.calibration
-    return float(cal.cy + cal.fy * foot[1] / foot[2])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(foot[:, 2] > 1e-3, cal.cy + cal.fy * foot[:, 1] / foot[:, 2], np.nan)
 
 
-def extend_to_ground(frame: FrameData, obs: Observation, config: FarRefineConfig) -> Observation:
-    """``obs`` with its mask grown down to its ground row (module docstring), or ``obs`` itself."""
+def ground_row(frame: FrameData, position: np.ndarray) -> float:
+    """Image row (fractional) of the ground point under one ``position`` (camera frame), or NaN."""
+    return float(ground_rows(frame, position)[0])
+
+
+def extend_all_to_ground(frame: FrameData, observations: list[Observation], config: FarRefineConfig) -> list[Observation]:
+    """``extend_to_ground`` of every observation, with one ground look-up for all far ones."""
+    if config.max_gap_m <= 0 or not observations:
+        return observations
+    z = np.array([float(o.position[2]) for o in observations])
+    far = np.flatnonzero(z >= config.min_depth_m)
+    if len(far) == 0:
+        return observations
+    rows = ground_rows(frame, np.stack([observations[i].position for i in far]))
+    out = list(observations)
+    for i, row in zip(far, rows, strict=True):
+        out[i] = extend_to_ground(frame, observations[i], config, row=float(row))
+    return out
+
+
+def extend_to_ground(frame: FrameData, obs: Observation, config: FarRefineConfig, *,
+                     row: float | None = None) -> Observation:
+    """``obs`` with its mask grown down to its ground row (module docstring; ``row`` when known),
+    or ``obs`` itself."""
     c = config
     z = float(obs.position[2])
     if c.max_gap_m <= 0 or not z >= c.min_depth_m or obs.mask.area == 0:
@@ -69,7 +88,7 @@ def extend_to_ground(frame: FrameData, obs: Observation, config: FarRefineConfig
     mask = obs.mask
     h_img = mask.image_size[0]
     bottom = mask.y0 + mask.crop.shape[0]                       # exclusive
-    row = ground_row(frame, obs.position)
+    row = ground_row(frame, obs.position) if row is None else row
     if not np.isfinite(row):
         return obs
     target = min(int(np.floor(row)) + 1, h_img)                  # exclusive: the ground row is the last object row
