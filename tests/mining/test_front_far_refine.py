@@ -130,3 +130,31 @@ def test_a_far_pedestrian_proposal_reaches_its_feet_only_with_the_ground_extensi
     assert off_bottom <= truth[0, 3] - 2
     assert abs(on_bottom - truth[0, 3]) <= 1
     assert on > off + 0.05
+
+
+def test_the_colour_pass_needs_a_long_enough_focal_length_and_a_valid_tolerance(monkeypatch):
+    """WithFarProposals hands the image to the colour pass only at f >= colour_min_fx (at KITTI's
+    small size a far object is 3-4 px wide and colour edges only fragment it)."""
+    d, image = _two_pedestrians()
+    seen = []
+
+    def spy(*args, image=None, **kwargs):
+        seen.append(image is not None)
+        return far_regions(*args, image=image, **kwargs)
+
+    import fleetmine.mining.frontend.far_proposals as fp
+
+    for f, expected in ((FX, True), (FX / 3, False)):
+        rig = fs.rig(width=W, height=H, f=f)
+        depth = np.where(np.isfinite(d), FB / d, np.nan).astype(np.float32)
+        frame = FrameData(index=0, timestamp_ns=0, camera="cam_left", calibration=rig.left, image=image, depth=depth,
+                          points=point_cloud(depth, rig.left),
+                          ground=GroundPlane(normal=np.array([0.0, -1.0, 0.0]), offset=1.65), baseline=0.54)
+        gen = WithFarProposals(type("E", (), {"name": "e", "propose": lambda self, fr: []})(),
+                               FarProposalConfig(enabled=True, min_depth_m=20.0, colour_tol=45.0))
+        monkeypatch.setattr(fp, "far_regions", spy)
+        gen.far(frame)
+        monkeypatch.undo()
+        assert seen[-1] is expected
+    with pytest.raises(MiningError):
+        FarProposalConfig(colour_tol=300.0)
