@@ -20,6 +20,13 @@ a compact region of near-constant disparity (7-15 px on KITTI at 25-60 m). This 
    dropped; the rest get objectness ``score`` and go through the same geometric checks
    (``ObservationBuilder``).
 
+With ``colour_tol`` > 0 (images with f >= ``colour_min_fx``) a further pass of steps 2-4 also cuts
+between left-right neighbours whose colours differ by more than ``colour_tol`` and adds the
+regions the first pass lacks: far pedestrians side by side, or before a facade at nearly their
+disparity, are one disparity region but not one colour. With ``ground_gap_m`` > 0 the masks of
+all proposals (base and far) at >= ``refine_min_depth_m`` grow down to their ground row
+(``far_refine.py``).
+
 Sensor-depth (RGB-D) frames are passed through unchanged. Switched by ``[frontend.far_proposals]
 enabled`` in the mining configuration.
 """
