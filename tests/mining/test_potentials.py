@@ -203,13 +203,13 @@ def test_exit_zones_in_the_camera_frame(x: float, z: float, outside: bool) -> No
 
 
 def test_time_steps_and_minimum_mask_size() -> None:
-    config = TrackletConfig(dt=0.05)
+    config = TrackletConfig(dt=0.05, min_mask_pixels=100)
     assert frame_dt(_ctx_at(index=3), _ctx_at(index=4), config) == 0.1  # 100 ms between the log times
     assert frame_dt(_ctx_at(index=4), _ctx_at(index=3), config) == -0.1  # backwards in time
     # two frames with one timestamp: config.dt per frame step
     same = frame_dt(_ctx_at(index=3, timestamp_ns=7), _ctx_at(index=6, timestamp_ns=7), config)
     assert same == pytest.approx(0.15)
-    # min_mask_pixels (100) is at KITTI's 1242 x 375; the 320 x 120 camera scales it by the area ratio
+    # min_mask_pixels (here 100) is at KITTI's 1242 x 375; the 320 x 120 camera scales it by the area ratio
     assert min_pixels(_ctx_at(), config) == pytest.approx(100 * 320 * 120 / (1242 * 375))
 
 
