@@ -31,10 +31,9 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+from mining_kinds import FAR_BAND, FRAMES, _band, make_drive
 from rich.console import Console
 from rich.table import Table
-
-from mining_kinds import FAR_BAND, FRAMES, _band, make_drive
 
 STAGES = ("recalled", "no proposal", "proposal, no tracklet", "tracklet, not selected", "fragmented",
           "selected, box lost")
@@ -51,7 +50,7 @@ class _Observer:
         self.session = None
         self._saved = (session.TrackletTracker.update, session.TrackletTracker.finish, session.MiningSession.finish)
 
-    def __enter__(self) -> _Observer:
+    def __enter__(self) -> _Observer:  # noqa: PYI034 (a script-local helper)
         update, finish, session_finish = self._saved
         observer = self
 
@@ -107,7 +106,11 @@ def _coverage(frames, boxes, per_frame) -> tuple[int, int]:
 
 def diagnose(kind: str, seed: int, args, console: Console) -> tuple[list[dict], dict]:
     from fleetmine.mining import load_config, mine_recording
-    from fleetmine.mining.evaluation import _gt_frames_by_track, evaluate_sequence, track_recall
+    from fleetmine.mining.evaluation import (
+        _gt_frames_by_track,
+        evaluate_sequence,
+        track_recall,
+    )
     from fleetmine.mining.evaluation_io import load_sequence
 
     mcap, gt = make_drive(kind, FRAMES[kind], seed, "full", "default", Path(args.work), console)

@@ -11,8 +11,17 @@ import pytest
 from fleetmine.core.errors import MiningError
 from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.frontend.depth import point_cloud
-from fleetmine.mining.frontend.far_proposals import FarProposalConfig, WithFarProposals, colour_edges, far_regions
-from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_to_ground, ground_row
+from fleetmine.mining.frontend.far_proposals import (
+    FarProposalConfig,
+    WithFarProposals,
+    colour_edges,
+    far_regions,
+)
+from fleetmine.mining.frontend.far_refine import (
+    FarRefineConfig,
+    extend_to_ground,
+    ground_row,
+)
 from fleetmine.mining.types import FrameData, GroundPlane, Mask
 
 FX = 721.5377

@@ -44,7 +44,8 @@ from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_all_to_
 from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
-__all__ = ["FarProposalConfig", "FarRegions", "WithFarProposals", "candidate_pixels", "far_regions", "row_band"]
+__all__ = ["FarProposalConfig", "FarRegions", "WithFarProposals", "candidate_pixels", "colour_edges", "far_regions",
+           "row_band"]
 
 F_REF = 721.5377  # KITTI focal length min_pixels is given at
 IntArray = npt.NDArray[np.int64]
@@ -76,8 +77,8 @@ class FarProposalConfig:
                                         # differ by more than this (sum of |RGB| differences); its new regions are added
     colour_min_fx: float = 480.0        # ... on images with a focal length of at least this (px): at KITTI's small size
                                         # (f 240 px) a far object is 3-4 px wide and colour edges only fragment it
-    ground_gap_m: float = 0.0           # > 0: masks of every proposal at >= refine_min_depth_m ending at most this many
-    refine_min_depth_m: float = 25.0    # metres above their ground row grow down to it (far_refine.py); 0 = off
+    ground_gap_m: float = 0.0           # > 0 (0 = off): the masks of all proposals at >= refine_min_depth_m that end at
+    refine_min_depth_m: float = 25.0    # most this many metres above their ground row grow down to it (far_refine.py)
 
     def __post_init__(self) -> None:
         if not 0 < self.min_depth_m < self.max_depth_m:
@@ -109,16 +110,16 @@ def far_regions(disparity: npt.NDArray[np.float32], candidate: npt.NDArray[np.bo
     ``top_row``... of the frame (a region touching frame row 0 is refused); pixel indices and
     boxes are of the given image. With ``config.colour_tol`` > 0 and the (H, W, 3) colour
     ``image``, a further pass cuts at colour edges too (``colour_edges``) and adds its regions."""
-    kw = dict(fx=fx, fy=fy, focal_baseline=focal_baseline, config=config, top_row=top_row)
+    def one_pass(bin_offset: float | None, edges: npt.NDArray[np.bool_] | None = None) -> FarRegions:
+        return _regions_of_pass(disparity, candidate, fx=fx, fy=fy, focal_baseline=focal_baseline, config=config,
+                                top_row=top_row, bin_offset=bin_offset, edges=edges)
+
     if config.bin_px <= 0:
-        regions = _regions_of_pass(disparity, candidate, **kw, bin_offset=None)
+        regions = one_pass(None)
     else:
-        regions = _union(_regions_of_pass(disparity, candidate, **kw, bin_offset=0.0),
-                         _regions_of_pass(disparity, candidate, **kw, bin_offset=0.5 * config.bin_px), disparity.size)
+        regions = _union(one_pass(0.0), one_pass(0.5 * config.bin_px), disparity.size)
     if config.colour_tol > 0 and image is not None:
-        edges = colour_edges(image, config.colour_tol)
-        regions = _union(regions, _regions_of_pass(disparity, candidate, **kw, bin_offset=None, edges=edges),
-                         disparity.size)
+        regions = _union(regions, one_pass(None, colour_edges(image, config.colour_tol)), disparity.size)
     return regions
 
 
@@ -173,14 +174,15 @@ def _regions_of_pass(disparity: npt.NDArray[np.float32], candidate: npt.NDArray[
                 step = q[b] != q[a]
                 cut[a] |= step & (diff > 0)
                 cut[b] |= step & (diff <= 0)
+    keep = valid & ~cut
     colour_cut = None
     if edges is not None:  # colour edges between left-right neighbours: both pixels are cut, then re-attached
         colour_cut = np.zeros((h, w), bool)
         colour_cut[:, :-1] |= edges
         colour_cut[:, 1:] |= edges
-        colour_cut &= valid & ~cut
-    keep = (valid & ~cut & (~colour_cut if colour_cut is not None else True)).astype(np.uint8)
-    n, labels = cv2.connectedComponents(keep, connectivity=4, ltype=cv2.CV_32S)  # stats: 3x slower on noise
+        colour_cut &= keep
+        keep &= ~colour_cut
+    n, labels = cv2.connectedComponents(keep.astype(np.uint8), connectivity=4, ltype=cv2.CV_32S)  # stats: 3x slower
     if colour_cut is not None and edges is not None:
         _reattach(labels, colour_cut, edges)
     empty = FarRegions(pixels=[], disparity=np.zeros(0), boxes=np.zeros((0, 4)))
@@ -308,9 +310,10 @@ class WithFarProposals:
         if r1 - r0 < 2:
             return []
         disparity, candidate = candidate_pixels(frame, c, (r0, r1))
+        colour = c.colour_tol > 0 and frame.calibration.fx >= c.colour_min_fx
         regions = far_regions(disparity, candidate, fx=frame.calibration.fx, fy=frame.calibration.fy,
                               focal_baseline=frame.calibration.fx * frame.baseline, config=c, top_row=r0,
-                              image=frame.image[r0:r1] if c.colour_tol > 0 and frame.calibration.fx >= c.colour_min_fx else None)
+                              image=frame.image[r0:r1] if colour else None)
         if not regions.pixels:
             return []
         offset = r0 * frame.depth.shape[1]
