@@ -102,9 +102,12 @@ class ObservationBuilder:
 
     def build_many(self, frame: FrameData, pixel_sets: Sequence[npt.NDArray[np.intp]], scores: Sequence[float], *,
                    masks: Sequence[Mask] | None = None, limit: int | None = None,
-                   close_px: int = 0, trim_px: int = 0) -> list[Observation]:
+                   close_px: int = 0, trim_px: int = 0, stray_rows: int = 0,
+                   stray_max_px: int | None = None) -> list[Observation]:
         """Observations of several pixel sets (in the given order) that pass the geometric checks,
-        at most ``limit``; masks are built from the pixels (closed by ``close_px``) when not given."""
+        at most ``limit``; masks are built from the pixels (closed by ``close_px``, outer columns
+        beside the object in up to ``stray_rows`` rows in a row dropped, at most ``stray_max_px``
+        per side: ``trim_stray_rows``) when not given."""
         g = self.geometry
         ground = frame.ground
         sizes = np.array([len(p) for p in pixel_sets], np.int64)
@@ -138,6 +141,8 @@ class ObservationBuilder:
             sub = pixels if len(pixels) <= MAX_POINTS else pixels[np.linspace(0, len(pixels) - 1, MAX_POINTS).astype(np.intp)]
             mask = masks[i] if masks is not None else mask_from_pixels(pixels, frame.depth.shape, close=close_px,
                                                                                      trim=trim_px)
+            if masks is None and stray_rows > 0:
+                mask = trim_stray_rows(mask, stray_rows, stray_max_px)
             extent = np.array([hi[j, 0] - lo[j, 0], max(float(hi[j, 3]), 0.0), hi[j, 2] - lo[j, 2]])
             out.append(Observation(
                 frame_index=frame.index, timestamp_ns=frame.timestamp_ns, mask=mask,
@@ -195,6 +200,35 @@ def mask_from_pixels(pixels: npt.NDArray[np.intp], image_size: tuple[int, int], 
         else:
             return _tight(crop, x0, y0, (h, w))
     return Mask(x0=x0, y0=y0, crop=crop.astype(bool), image_size=(h, w))
+
+
+def trim_stray_rows(mask: Mask, radius: int, max_px: int | None = None) -> Mask:
+    """``mask`` narrowed to the columns its rows span once each row's left and right end are replaced
+    by their median over the 2 ``radius`` + 1 neighbouring rows (with pixels; ends repeated). Stereo
+    proposals pick up stray pixels beside the object in a few rows (ground points at its base,
+    disparity bled into plain background); on a thin object (pole, bollard: 5-15 px wide) those rows
+    double the box's width. The median ignores up to ``radius`` such rows in a row and keeps shapes
+    that widen gradually (a cone towards its base); ``max_px`` caps the columns cut per side."""
+    crop = mask.crop
+    if radius <= 0 or crop.size == 0:
+        return mask
+    rows = np.flatnonzero(crop.any(axis=1))
+    if len(rows) <= 2 * radius:
+        return mask
+    lefts = crop[rows].argmax(axis=1)
+    rights = crop.shape[1] - 1 - crop[rows, ::-1].argmax(axis=1)
+    window = 2 * radius + 1
+    padded = np.pad(np.stack([lefts, rights]), ((0, 0), (radius, radius)), mode="edge")
+    smooth = np.median(np.lib.stride_tricks.sliding_window_view(padded, window, axis=1), axis=2)
+    a, b = int(np.floor(smooth[0].min())), int(np.ceil(smooth[1].max()))
+    if max_px is not None:
+        a, b = min(a, max_px), max(b, crop.shape[1] - 1 - max_px)
+    if a <= 0 and b >= crop.shape[1] - 1:
+        return mask
+    part = crop[:, a:b + 1]
+    if not part.any():
+        return mask
+    return _tight(part.astype(np.uint8), mask.x0 + a, mask.y0, mask.image_size)
 
 
 def _tight(crop: npt.NDArray[np.uint8], x0: int, y0: int, image_size: tuple[int, int]) -> Mask:

@@ -84,6 +84,8 @@ class ProposalConfig:
                                      # cells where > structure_fraction of the points are higher than this; 0 = off
     structure_fraction: float = 0.3
     structure_scales: tuple[float, ...] = (0.25,)  # blur scales of the passes on the structure-free map
+    stray_row_radius: int = 0  # fleetmine: trim mask columns held only by <= this many rows in a row (0 = off;
+    stray_max_px: int = 5      # observations.trim_stray_rows), at most stray_max_px per side; both at KITTI focal length
 
     def __post_init__(self) -> None:
         for band in (self.height_band, self.indoor_height_band):
@@ -296,7 +298,9 @@ class GroundGridProposals:
             pixel_sets = [_gather(grid, merged[j][0]) for j in order]
         return self.builder.build_many(frame, pixel_sets, scores[order].tolist(), limit=c.max_proposals,
                                        close_px=c.mask_closing_px * c.stride,
-                                       trim_px=int(round(c.edge_trim_px * frame.calibration.fx / F_REF)))
+                                       trim_px=int(round(c.edge_trim_px * frame.calibration.fx / F_REF)),
+                                       stray_rows=int(round(c.stray_row_radius * frame.calibration.fx / F_REF)),
+                                       stray_max_px=int(round(c.stray_max_px * frame.calibration.fx / F_REF)))
 
 
 def _upsample_labels(labels: IntArray, shape: tuple[int, int]) -> IntArray:
