@@ -61,7 +61,7 @@ def test_zero_fraction_and_plain_rectangles_are_unchanged() -> None:
 
 def _pole_scene() -> tuple[FrameData, np.ndarray]:
     """A 0.12 m wide, 3 m tall pole at 14 m in front of empty background, and stereo bleeding: in
-    its lowest 8 rows (about 0.6 m) the pixels up to 6 px beside it carry its depth."""
+    three rows near its base and three rows higher up the pixels up to 5 px beside it carry its depth."""
     rng = np.random.default_rng(0)
     x0, x1, z = 3.0, 3.12, 14.0
     u0, u1 = int(np.ceil(F * x0 / z + CALIB.cx)), int(np.floor(F * x1 / z + CALIB.cx))
@@ -70,7 +70,7 @@ def _pole_scene() -> tuple[FrameData, np.ndarray]:
     cloud = np.full((H, W, 3), np.nan, np.float32)
     rows = np.arange(v_top, v_foot + 1)
     for v in rows:
-        bleed = 6 if v > v_foot - 8 else 0
+        bleed = 5 if v_foot - 12 <= v < v_foot - 9 or v_top + 40 <= v < v_top + 43 else 0
         for u in range(u0 - bleed, u1 + 1 + bleed):
             zz = z * (1 + rng.normal(0.0, 0.005))
             cloud[v, u] = ((u - CALIB.cx) * zz / F, (v - CALIB.cy) * zz / F, zz)
