@@ -103,3 +103,20 @@ def test_the_cut_per_side_is_capped() -> None:
     crop[20:22, :] = True
     assert trim_stray_rows(_mask(crop), 3, 5).box == (105.0, 50.0, 125.0, 90.0)
     assert trim_stray_rows(_mask(crop), 3, None).box == (110.0, 50.0, 120.0, 90.0)
+
+
+def test_sensor_depth_frames_are_left_as_they_were() -> None:
+    """The trim was measured on stereo drives only; RGB-D (baseline 0) masks are not trimmed."""
+    shipped = FrontEndConfig.from_mapping(load_config().frontend).proposals
+    frame, box = _pole_scene()
+    rgbd = dataclasses.replace(frame, baseline=0.0)
+    assert _best_iou(rgbd, box, shipped) == pytest.approx(_best_iou(rgbd, box, dataclasses.replace(shipped, stray_row_radius=0)))
+
+
+def test_negative_settings_are_refused() -> None:
+    from fleetmine.core.errors import MiningError
+
+    with pytest.raises(MiningError, match="stray_row_radius"):
+        ProposalConfig(stray_row_radius=-1)
+    with pytest.raises(MiningError, match="stray_max_px"):
+        ProposalConfig(stray_max_px=-2)

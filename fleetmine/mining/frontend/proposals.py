@@ -85,7 +85,8 @@ class ProposalConfig:
     structure_fraction: float = 0.3
     structure_scales: tuple[float, ...] = (0.25,)  # blur scales of the passes on the structure-free map
     stray_row_radius: int = 0  # fleetmine: trim mask columns held only by <= this many rows in a row (0 = off;
-    stray_max_px: int = 5      # observations.trim_stray_rows), at most stray_max_px per side; both at KITTI focal length
+    stray_max_px: int = 5      # observations.trim_stray_rows), at most stray_max_px per side; both at KITTI focal
+                               # length; stereo frames only (sensor-depth frames: not measured, left as they were)
 
     def __post_init__(self) -> None:
         for band in (self.height_band, self.indoor_height_band):
@@ -97,6 +98,8 @@ class ProposalConfig:
             raise MiningError(f"scales {self.scales} must be a non-empty list of positive factors.")
         if self.max_proposals < 1 or self.stride < 1:
             raise MiningError("max_proposals and stride must be at least 1.")
+        if self.stray_row_radius < 0 or self.stray_max_px < 0:
+            raise MiningError(f"stray_row_radius and stray_max_px must be >= 0, got {self.stray_row_radius}, {self.stray_max_px}.")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -244,6 +247,10 @@ class GroundGridProposals:
         scores = stability * np.minimum(1.0, self.config.max_object_m / np.maximum(size, 1e-6))
         return self._observations(frame, grid, merged, scores)
 
+    def _stray_rows(self, frame: FrameData) -> int:
+        """``stray_row_radius`` at this camera's focal length; 0 on sensor-depth (RGB-D) frames."""
+        return int(round(self.config.stray_row_radius * frame.calibration.fx / F_REF)) if frame.baseline > 0 else 0
+
     def _size(self, frame: FrameData, grid: _Grid, bev: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Ground-box extent of each cluster (m): the larger of its lateral extent and its depth
         extent less the stereo depth noise (4 sigma_z, sigma_z = z^2 * 0.5 px / (f b)) that smears
@@ -299,7 +306,7 @@ class GroundGridProposals:
         return self.builder.build_many(frame, pixel_sets, scores[order].tolist(), limit=c.max_proposals,
                                        close_px=c.mask_closing_px * c.stride,
                                        trim_px=int(round(c.edge_trim_px * frame.calibration.fx / F_REF)),
-                                       stray_rows=int(round(c.stray_row_radius * frame.calibration.fx / F_REF)),
+                                       stray_rows=self._stray_rows(frame),
                                        stray_max_px=int(round(c.stray_max_px * frame.calibration.fx / F_REF)))
 
 
