@@ -126,7 +126,8 @@ class MiningConfig:
         "block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0},
         "far_proposals": {"enabled": True, "min_depth_m": 20.0}, "proposals": {
         "max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
-        "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1}})  # see default.toml
+        "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1,
+        "stray_row_radius": 3, "stray_max_px": 5}})  # see default.toml
 
     def __post_init__(self) -> None:
         _validate(self)

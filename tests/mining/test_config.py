@@ -10,7 +10,8 @@ from fleetmine.core.errors import MiningError
 from fleetmine.mining import MiningConfig, load_config
 
 PROPOSALS = {"max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
-             "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1}
+             "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1, "stray_row_radius": 3,
+             "stray_max_px": 5}
 
 
 def test_defaults_are_camot() -> None:
