@@ -219,8 +219,9 @@ def trim_stray_rows(mask: Mask, radius: int, max_px: int | None = None) -> Mask:
     rights = crop.shape[1] - 1 - crop[rows, ::-1].argmax(axis=1)
     window = 2 * radius + 1
     padded = np.pad(np.stack([lefts, rights]), ((0, 0), (radius, radius)), mode="edge")
-    smooth = np.median(np.lib.stride_tricks.sliding_window_view(padded, window, axis=1), axis=2)
-    a, b = int(np.floor(smooth[0].min())), int(np.ceil(smooth[1].max()))
+    windows = np.lib.stride_tricks.sliding_window_view(padded, window, axis=1)
+    smooth = np.partition(windows, radius, axis=2)[..., radius]  # the median of an odd window
+    a, b = int(smooth[0].min()), int(smooth[1].max())
     if max_px is not None:
         a, b = min(a, max_px), max(b, crop.shape[1] - 1 - max_px)
     if a <= 0 and b >= crop.shape[1] - 1:
