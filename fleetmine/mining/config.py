@@ -127,7 +127,8 @@ class MiningConfig:
         "sensor_min_width_px": 10},
         "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0, "ground_gap_m": 0.3}, "proposals": {
         "max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
-        "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1}})  # see default.toml
+        "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1,
+        "stray_row_radius": 3, "stray_max_px": 5}})  # see default.toml
 
     def __post_init__(self) -> None:
         _validate(self)
