@@ -31,7 +31,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
-from mining_kinds import FAR_BAND, FRAMES, _band, make_drive
+from mining_kinds import FAR_BAND, FRAMES, _band, make_drive, parse_seeds
 from rich.console import Console
 from rich.table import Table
 
@@ -162,14 +162,6 @@ def diagnose(kind: str, seed: int, args, console: Console) -> tuple[list[dict], 
     return rows, summary
 
 
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
-
-
 def table(rows: list[dict]) -> Table:
     t = Table("kind", "eligible known / unknown", *STAGES, title="30-60 m objects: the stage that loses them "
               "(known / unknown)")
@@ -192,7 +184,7 @@ def main(argv: list[str] | None = None) -> None:
     console = Console()
     rows, summaries = [], []
     for kind in args.kinds.split(","):
-        for seed in _seeds(args.seeds):
+        for seed in parse_seeds(args.seeds):
             r, s = diagnose(kind, seed, SimpleNamespace(**vars(args)), console)
             rows += r
             summaries.append(s)

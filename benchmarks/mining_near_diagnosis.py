@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mining_kinds import parse_seeds  # noqa: E402
 
 STAGES = ("proposal", "tracklet", "selection", "broken", "box", "other")
 
@@ -194,14 +195,6 @@ def run(root: Path, kind: str, seed: int, config_path: str | None) -> tuple[list
     return rows, evaluate(kind, seed, True, result.sidecar, root / "gt", seconds)
 
 
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--work", required=True)
@@ -213,7 +206,7 @@ def main() -> None:
     frames = {"kitti": 20, "robotcar": 12}
     out = {"rows": [], "seeds": []}
     for kind in args.kinds.split(","):
-        for seed in _seeds(args.seeds):
+        for seed in parse_seeds(args.seeds):
             root = Path(args.work) / f"{kind}_full_{frames[kind]}f_s{seed}"
             rows, res = run(root, kind, seed, args.config)
             for r in rows:

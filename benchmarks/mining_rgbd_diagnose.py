@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mining_kinds import _fmt, _image_size, _in_depth_view, evaluate, make_drive  # noqa: E402
+from mining_kinds import _fmt, _image_size, _in_depth_view, evaluate, make_drive, parse_seeds  # noqa: E402
 from rich.console import Console  # noqa: E402
 
 from fleetmine.core.mcapio import RecordingReader  # noqa: E402
@@ -183,14 +183,6 @@ def stage_of_misses(seq, view_seq, items, session, valid, min_frames: int = 5) -
                          "depth_share": round(float(np.median(depth_share)), 2),
                          "distance_m": round(float(np.median(dist)), 1)})
     return rows
-
-
-def parse_seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
 
 
 def run(args: argparse.Namespace) -> dict:

@@ -11,6 +11,9 @@ import numpy as np
 
 from fleetmine.core.camera import CameraCalibration, StereoRig
 from fleetmine.core.frames import Image, StereoFrame
+from fleetmine.core.geometry import box_iou_matrix
+from fleetmine.mining.frontend.proposals import GroundGridProposals, ProposalConfig
+from fleetmine.mining.types import FrameData, GroundPlane
 
 
 @dataclass(frozen=True)
@@ -91,3 +94,19 @@ def stereo_frame(stereo: StereoRig, left: np.ndarray, right: np.ndarray, t_ns: i
 
 STREET = [Box(x=-3.0, z=12.0, w=1.8, h=1.5, l=4.2), Box(x=2.5, z=18.0, w=0.6, h=1.8, l=0.6),
           Box(x=0.5, z=25.0, w=2.0, h=2.8, l=6.0), Box(x=-6.0, z=8.0, w=0.4, h=0.8, l=0.4)]
+
+
+def cloud_frame(cloud: np.ndarray, calibration: CameraCalibration, cam_height: float) -> FrameData:
+    """A stereo FrameData from an (H, W, 3) camera-frame point cloud (NaN = no depth), a black image and
+    the flat ground ``cam_height`` m below the camera."""
+    h, w = cloud.shape[:2]
+    return FrameData(index=0, timestamp_ns=0, camera="cam_left", calibration=calibration,
+                     image=np.zeros((h, w, 3), np.uint8), depth=cloud[..., 2].copy(), points=cloud,
+                     ground=GroundPlane(normal=np.array([0.0, -1.0, 0.0]), offset=cam_height), baseline=0.54)
+
+
+def best_proposal_iou(frame: FrameData, box: np.ndarray, config: ProposalConfig) -> float:
+    """The best box IoU of ``box`` (1 x 4) among the ground-grid proposals of ``frame``."""
+    observations = GroundGridProposals(config).propose(frame)
+    boxes = np.array([o.box for o in observations], float).reshape(-1, 4)
+    return float(box_iou_matrix(box, boxes)[0].max()) if len(boxes) else 0.0

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from front_scene import (  # registered by tests/conftest.py
+    best_proposal_iou,
+    cloud_frame,
+)
 
 from fleetmine.core.camera import CameraCalibration
-from fleetmine.core.geometry import box_iou_matrix
-from fleetmine.mining.frontend.proposals import GroundGridProposals, ProposalConfig
-from fleetmine.mining.types import FrameData, GroundPlane
+from fleetmine.mining.frontend.proposals import ProposalConfig
+from fleetmine.mining.types import FrameData
 
 W, H, F, CAM_H = 1242, 375, 721.5, 1.65
 CALIB = CameraCalibration.pinhole(frame_id="cam_left", width=W, height=H, fx=F, cx=W / 2, cy=H * 0.46)
@@ -46,23 +49,17 @@ def facade_scene() -> tuple[FrameData, np.ndarray]:
         cloud[v[order], u[order]] = q[order]
     u, v, _ = _pixels(person)
     box = np.array([[u.min(), v.min(), u.max() + 1, v.max() + 1]], float)
-    frame = FrameData(index=0, timestamp_ns=0, camera="cam_left", calibration=CALIB, image=np.zeros((H, W, 3), np.uint8),
-                      depth=cloud[..., 2].copy(), points=cloud,
-                      ground=GroundPlane(normal=np.array([0.0, -1.0, 0.0]), offset=CAM_H), baseline=0.54)
+    frame = cloud_frame(cloud, CALIB, CAM_H)
     return frame, box
 
 
-def _best_iou(frame: FrameData, box: np.ndarray, config: ProposalConfig) -> float:
-    observations = GroundGridProposals(config).propose(frame)
-    boxes = np.array([o.box for o in observations], float).reshape(-1, 4)
-    return float(box_iou_matrix(box, boxes)[0].max()) if len(boxes) else 0.0
 
 
 def test_a_pedestrian_at_a_facade_gets_its_own_proposal(facade_scene) -> None:
     frame, person = facade_scene
     base = dict(scales=(0.25, 1.0), quickshift=False)
-    assert _best_iou(frame, person, ProposalConfig(**base)) < 0.2  # one blob with the facade at every scale
-    assert _best_iou(frame, person, ProposalConfig(**base, structure_height_m=2.0, structure_fraction=0.05)) > 0.7
+    assert best_proposal_iou(frame, person, ProposalConfig(**base)) < 0.2  # one blob with the facade at every scale
+    assert best_proposal_iou(frame, person, ProposalConfig(**base, structure_height_m=2.0, structure_fraction=0.05)) > 0.7
 
 
 def test_the_structure_pass_keeps_free_standing_objects(facade_scene) -> None:
@@ -76,6 +73,6 @@ def test_the_structure_pass_keeps_free_standing_objects(facade_scene) -> None:
                           depth=cloud[..., 2].copy(), points=cloud, ground=frame.ground, baseline=0.54)
     box = np.array([[u.min(), v.min(), u.max() + 1, v.max() + 1]], float)
     base = dict(scales=(0.25, 1.0), quickshift=False)
-    without = _best_iou(with_pole, box, ProposalConfig(**base))
+    without = best_proposal_iou(with_pole, box, ProposalConfig(**base))
     assert without > 0.5
-    assert _best_iou(with_pole, box, ProposalConfig(**base, structure_height_m=2.0, structure_fraction=0.05)) >= without
+    assert best_proposal_iou(with_pole, box, ProposalConfig(**base, structure_height_m=2.0, structure_fraction=0.05)) >= without

@@ -7,14 +7,17 @@ import dataclasses
 
 import numpy as np
 import pytest
+from front_scene import (  # registered by tests/conftest.py
+    best_proposal_iou,
+    cloud_frame,
+)
 
 from fleetmine.core.camera import CameraCalibration
-from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.config import load_config
 from fleetmine.mining.frontend.frame import FrontEndConfig
 from fleetmine.mining.frontend.observations import trim_stray_rows
-from fleetmine.mining.frontend.proposals import GroundGridProposals, ProposalConfig
-from fleetmine.mining.types import FrameData, GroundPlane, Mask
+from fleetmine.mining.frontend.proposals import ProposalConfig
+from fleetmine.mining.types import FrameData, Mask
 
 W, H, F, CAM_H = 1242, 375, 721.5, 1.65
 CALIB = CameraCalibration.pinhole(frame_id="cam_left", width=W, height=H, fx=F, cx=W / 2, cy=H * 0.46)
@@ -75,24 +78,18 @@ def _pole_scene() -> tuple[FrameData, np.ndarray]:
             zz = z * (1 + rng.normal(0.0, 0.005))
             cloud[v, u] = ((u - CALIB.cx) * zz / F, (v - CALIB.cy) * zz / F, zz)
     box = np.array([[u0, v_top, u1 + 1, v_foot + 1]], float)
-    frame = FrameData(index=0, timestamp_ns=0, camera="cam_left", calibration=CALIB, image=np.zeros((H, W, 3), np.uint8),
-                      depth=cloud[..., 2].copy(), points=cloud,
-                      ground=GroundPlane(normal=np.array([0.0, -1.0, 0.0]), offset=CAM_H), baseline=0.54)
+    frame = cloud_frame(cloud, CALIB, CAM_H)
     return frame, box
 
 
-def _best_iou(frame: FrameData, box: np.ndarray, config: ProposalConfig) -> float:
-    observations = GroundGridProposals(config).propose(frame)
-    boxes = np.array([o.box for o in observations], float).reshape(-1, 4)
-    return float(box_iou_matrix(box, boxes)[0].max()) if len(boxes) else 0.0
 
 
 def test_the_shipped_proposals_recall_a_pole_with_bled_base() -> None:
     shipped = FrontEndConfig.from_mapping(load_config().frontend).proposals
     assert (shipped.stray_row_radius, shipped.stray_max_px) == (3, 5)
     frame, box = _pole_scene()
-    without = _best_iou(frame, box, dataclasses.replace(shipped, stray_row_radius=0))
-    with_trim = _best_iou(frame, box, shipped)
+    without = best_proposal_iou(frame, box, dataclasses.replace(shipped, stray_row_radius=0))
+    with_trim = best_proposal_iou(frame, box, shipped)
     assert without < 0.5 <= with_trim, (without, with_trim)
 
 
@@ -110,7 +107,7 @@ def test_sensor_depth_frames_are_left_as_they_were() -> None:
     shipped = FrontEndConfig.from_mapping(load_config().frontend).proposals
     frame, box = _pole_scene()
     rgbd = dataclasses.replace(frame, baseline=0.0)
-    assert _best_iou(rgbd, box, shipped) == pytest.approx(_best_iou(rgbd, box, dataclasses.replace(shipped, stray_row_radius=0)))
+    assert best_proposal_iou(rgbd, box, shipped) == pytest.approx(best_proposal_iou(rgbd, box, dataclasses.replace(shipped, stray_row_radius=0)))
 
 
 def test_negative_settings_are_refused() -> None:
