@@ -147,8 +147,8 @@ class FrameContext:
             chunks.append(pts)
             owners.append(np.full(len(pts), k))
         pts, owner = np.concatenate(chunks), np.concatenate(owners)
-        finite = np.isfinite(pts).all(axis=1)
-        pts, owner = pts[finite], owner[finite]
+        finite = np.flatnonzero(np.isfinite(pts).all(axis=1))  # index arrays: faster than boolean row masks
+        pts, owner = np.take(pts, finite, axis=0), owner[finite]
         keep = np.ones(len(pts), bool)
         if self.outlier_distance > 0 and len(pts):
             cov = np.array([self.observations[i].covariance for i in todo])
@@ -161,7 +161,8 @@ class FrameContext:
             kept = np.bincount(owner[inlier], minlength=len(todo))
             apply = (total > 3) & (kept > 3)  # as per observation: filter only when > 3 points remain
             keep = inlier | ~apply[owner]
-        pts, owner = pts[keep], owner[keep]
+        keep = np.flatnonzero(keep)
+        pts, owner = np.take(pts, keep, axis=0), owner[keep]
         pose = self.frame.pose
         world = pts @ pose[:3, :3].T + pose[:3, 3]
         bounds = np.searchsorted(owner, np.arange(len(todo) + 1))
@@ -194,8 +195,9 @@ def project_many(points: list[FloatArray], context: FrameContext) -> list[Projec
     with np.errstate(divide="ignore", invalid="ignore"):
         uf, vf = homo[:, 0] / z, homo[:, 1] / z
     ok = (z > 0.1) & (uf >= 0) & (uf < calib.width) & (vf >= 0) & (vf < calib.height)
+    ok = np.flatnonzero(ok)  # index arrays: faster than boolean masks
     owner = np.repeat(np.arange(len(points)), sizes)[ok]
-    u, v, inside_pts = uf[ok].astype(np.int64), vf[ok].astype(np.int64), pts[ok]
+    u, v, inside_pts = uf[ok].astype(np.int64), vf[ok].astype(np.int64), np.take(pts, ok, axis=0)
     bounds = np.searchsorted(owner, np.arange(len(points) + 1))
     counts = np.diff(bounds)
     hit = np.flatnonzero(counts > 0)
@@ -303,7 +305,7 @@ def rasterise(projection: Projection, context: FrameContext, *, kernel: int,
     x0, y0 = int(projection.box[0]), int(projection.box[1])
     w, h = int(projection.box[2]) - x0, int(projection.box[3]) - y0
     crop = np.zeros((h + 2 * ky, w + 2 * kx), np.uint8)
-    crop[v - y0 + ky, u - x0 + kx] = 1
+    crop.reshape(-1)[(v - y0 + ky) * crop.shape[1] + (u - x0 + kx)] = 1  # flat: faster than a 2D fancy assignment
     if kx > 0 or ky > 0:
         crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, _rect(kx, ky), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     return Mask(x0=x0, y0=y0, crop=crop[ky:ky + h, kx:kx + w].astype(bool), image_size=(calib.height, calib.width))

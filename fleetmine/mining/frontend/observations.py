@@ -114,7 +114,7 @@ class ObservationBuilder:
         flat_points = frame.points.reshape(-1, 3)
         frac = np.linspace(0.0, 1.0, STAT_POINTS)
         sample = np.stack([pixel_sets[i][np.round(frac * (sizes[i] - 1)).astype(np.int64)] for i in keep])
-        pts = flat_points[sample].astype(np.float64)                       # (P, K, 3)
+        pts = np.take(flat_points, sample, axis=0).astype(np.float64)      # (P, K, 3)
         if frame.ground_map is not None:  # above the local ground (verges, track beds, slopes)
             heights = frame.ground_map.heights(pts.reshape(-1, 3)).reshape(pts.shape[:2]).astype(np.float64)
         else:
@@ -141,7 +141,7 @@ class ObservationBuilder:
             extent = np.array([hi[j, 0] - lo[j, 0], max(float(hi[j, 3]), 0.0), hi[j, 2] - lo[j, 2]])
             out.append(Observation(
                 frame_index=frame.index, timestamp_ns=frame.timestamp_ns, mask=mask,
-                points=np.ascontiguousarray(flat_points[sub], dtype=np.float32), position=positions[j].copy(),
+                points=np.ascontiguousarray(np.take(flat_points, sub, axis=0), dtype=np.float32), position=positions[j].copy(),
                 footpoint=feet[j].copy(), covariance=covs[c], extent=extent,
                 score=float(np.clip(scores[i], 0.0, 1.0))))
         return out
@@ -177,7 +177,7 @@ def mask_from_pixels(pixels: npt.NDArray[np.intp], image_size: tuple[int, int], 
         return Mask(x0=0, y0=0, crop=np.zeros((0, 0), bool), image_size=(h, w))
     y0, x0 = int(ys.min()), int(xs.min())
     crop = np.zeros((int(ys.max()) - y0 + 1, int(xs.max()) - x0 + 1), np.uint8)
-    crop[ys - y0, xs - x0] = 1
+    crop.reshape(-1)[(ys - y0) * crop.shape[1] + (xs - x0)] = 1  # flat: faster than a 2D fancy assignment
     if close > 0 or trim > 0:
         import cv2
 

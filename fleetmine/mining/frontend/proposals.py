@@ -152,18 +152,21 @@ class GroundGridProposals:
             height = pts @ ground.normal.astype(np.float32) + np.float32(ground.offset)
             rise = float(terrain.offset.max(initial=0.0)) if terrain is not None else 0.0
             keep = (height > lo) & (height < hi + rise)  # the map only raises the ground (offsets >= 0)
-        pts, flat_px, height = pts[keep], flat_px[keep], height[keep]
+        keep = np.flatnonzero(keep)  # np.take of the rows: several times faster than a boolean row mask
+        pts, flat_px, height = np.take(pts, keep, axis=0), flat_px[keep], height[keep]
         lat = pts @ lateral_axis.astype(np.float32)
         fwd = pts @ forward_axis.astype(np.float32)
         if terrain is not None:  # height above the local ground (verges, track beds, slopes)
             height -= terrain.lookup(lat, fwd)
             keep = (height > lo) & (height < hi)
-            pts, flat_px, height, lat, fwd = pts[keep], flat_px[keep], height[keep], lat[keep], fwd[keep]
+            keep = np.flatnonzero(keep)
+            pts, flat_px, height, lat, fwd = np.take(pts, keep, axis=0), flat_px[keep], height[keep], lat[keep], fwd[keep]
         n_rows, n_cols = int(round(c.depth_range_m / c.cell_m)), int(round(c.lateral_range_m / c.cell_m))
         col = np.floor((lat + c.lateral_range_m / 2) / c.cell_m).astype(np.int64)
         row = np.floor(fwd / c.cell_m).astype(np.int64)
         inside = (col >= 0) & (col < n_cols) & (row >= 0) & (row < n_rows)
-        row, col, flat_px, z, height = row[inside], col[inside], flat_px[inside], pts[inside, 2], height[inside]
+        inside = np.flatnonzero(inside)
+        row, col, flat_px, z, height = row[inside], col[inside], flat_px[inside], pts[:, 2][inside], height[inside]
         r0 = 0
         if len(row):  # crop the grid to the occupied area plus the widest blur's reach
             margin = int(np.ceil(3 * max(max(p) for p in self.passes()))) + 2
@@ -274,10 +277,11 @@ class GroundGridProposals:
         blurred = cv2.GaussianBlur(density, (0, 0), sigmaX=sigma[0], sigmaY=sigma[1],
                                    borderType=cv2.BORDER_CONSTANT)
         support = blurred > c.support_threshold
-        _, comp, stats, _ = cv2.connectedComponentsWithStats(support.astype(np.uint8), connectivity=8)
-        big = stats[:, cv2.CC_STAT_AREA] >= (c.min_component_cells / 4 if coarse else c.min_component_cells)
+        n_labels, comp = cv2.connectedComponents(support.astype(np.uint8), connectivity=8)
+        area = np.bincount(comp.reshape(-1), minlength=n_labels)  # = CC_STAT_AREA; the other stats cost ~2x the labelling
+        big = area >= (c.min_component_cells / 4 if coarse else c.min_component_cells)
         big[0] = False
-        labels = np.where(big[comp], comp, 0)
+        labels = np.where(big, np.arange(len(big), dtype=comp.dtype), 0).astype(comp.dtype)[comp]  # = where(big[comp], comp, 0)
         groups = [labels]
         if quickshift:
             groups.append(_quickshift_modes(blurred, labels > 0).reshape(labels.shape))
