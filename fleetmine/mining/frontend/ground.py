@@ -202,7 +202,7 @@ class GroundMap:
             c = np.floor((lateral + np.float32(self.width / 2)) * np.float32(1.0 / self.cell_lat))
             inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
         out = np.zeros(r.shape, np.float32)
-        inside = np.flatnonzero(inside)  # index arrays: faster than boolean masks
+        inside = np.nonzero(inside)  # index arrays (any shape): faster than a boolean mask
         out[inside] = self.offset[r[inside].astype(np.int64), c[inside].astype(np.int64)]
         return out
 
