@@ -155,7 +155,7 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
     each_cpu = ", ".join(f"{1000 * r[1] / frames:.0f}" for r in runs)
     console.print(f"[bold]{frames / wall:.2f} frames/s overall[/bold], median of {len(runs)} run(s) [{each}] "
                   f"({wall:.1f} s wall, {cpu:.1f} s CPU of this process = {1000 * cpu / frames:.0f} CPU ms/frame "
-                  f"[runs: {each_cpu}; 5 frames/s on 2 cores needs <= 400 = 2 x 200 ms], "
+                  f"(runs: {each_cpu}; 5 frames/s on 2 cores needs <= 400 = 2 x 200 ms), "
                   f"load average {os.getloadavg()[0]:.1f}); "
                   f"decode baseline of that run {frames / baseline:.1f} frames/s -> mining costs "
                   f"{wall / baseline:.1f}x reading the images")
