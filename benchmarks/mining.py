@@ -146,7 +146,7 @@ def run_kind(kind: str, args: argparse.Namespace) -> Outcome:
     frames = result.statistics.frames
     console.print(timing_table(result.seconds, frames, result.cpu_seconds))
     if result.overlapped:
-        console.print("front end overlapped: decode, depth, ground and egomotion of the next frames ran in a "
+        console.print("front end overlapped: decode, depth, ground, egomotion and the proposals' ground grid of the next frames ran in a "
                       "background thread (with overlap_observe proposals and classify in a second one) beside the "
                       "other stages; each stage's wall and CPU are those of its own "
                       "thread (CPU without OpenCV's worker threads), so the stage rows add up to more than the "

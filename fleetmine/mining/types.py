@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -126,6 +126,9 @@ class FrameData:
             or None (heights above ground are then measured from the plane).
         depth_border: (top, bottom, left, right) image rows / columns at the edges without any sensor
             depth (an RGB-D sensor's registered border band; ``frontend.border``), all 0 for stereo.
+        prepared: work a proposal generator did ahead for this frame (its ``prepare``, run by the
+            front end's background thread beside the previous frame's proposals), by key; empty
+            when none was done (the generator then does it in ``propose``).
     """
 
     index: int
@@ -141,6 +144,7 @@ class FrameData:
     baseline: float = 0.0
     ground_map: GroundMap | None = None
     depth_border: tuple[int, int, int, int] = (0, 0, 0, 0)
+    prepared: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -177,7 +181,12 @@ class Observation:
 
 @runtime_checkable
 class ProposalGenerator(Protocol):
-    """Turns one frame into category-agnostic observations (registry: ``mining.frontend.proposals``)."""
+    """Turns one frame into category-agnostic observations (registry: ``mining.frontend.proposals``).
+
+    A generator may also have ``prepare(frame) -> dict[str, Any]``: work that depends on the frame
+    alone, which the front end then runs in its background thread (with decode, depth and ground)
+    and hands to ``propose`` as ``frame.prepared``; ``propose`` must give the same result with or
+    without it."""
 
     name: str
 

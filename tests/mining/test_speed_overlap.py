@@ -187,3 +187,25 @@ def test_opencv_threads_are_limited_while_overlapped_and_restored(drive: Path, o
         assert cv2.getNumThreads() == 2
     finally:
         cv2.setNumThreads(previous)
+
+
+def test_the_ground_grid_is_built_ahead_and_used_only_by_its_own_configuration(drive: Path) -> None:
+    from dataclasses import replace
+
+    from fleetmine.mining.frontend.proposals import GroundGridProposals, ProposalConfig
+
+    with RecordingReader(drive) as reader:
+        rig = reader.stereo_rig("cam_left", "cam_right")
+        fe = FrontEnd(FrontEndConfig(egomotion="none"), rig=rig)
+        frame = next(iter(reader.stereo_frames("cam_left", "cam_right")))
+        data = fe.prepare(frame, 0)
+    assert "ground_grid" in data.prepared and fe.cpu_timings["grid"] > 0  # built in prepare (the background step)
+    bare = replace(data, prepared={})
+    boxes = [o.box for o in fe.generator.propose(data)]
+    assert boxes and boxes == [o.box for o in fe.generator.propose(bare)]
+    calls = []
+    other = GroundGridProposals(ProposalConfig(scales=(1.0,), quickshift=False))
+    original = other.grid
+    other.grid = lambda f: calls.append(1) or original(f)  # type: ignore[method-assign]
+    assert [o.box for o in other.propose(data)] == [o.box for o in other.propose(bare)]
+    assert len(calls) == 2  # another configuration builds its own grid, never the prepared one

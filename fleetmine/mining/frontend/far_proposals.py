@@ -34,6 +34,7 @@ enabled`` in the mining configuration.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -319,6 +320,11 @@ class WithFarProposals:
         offset = r0 * frame.depth.shape[1]
         return self.builder.build_many(frame, [p + offset for p in regions.pixels], [c.score] * len(regions.pixels),
                                        limit=c.max_proposals, close_px=c.mask_closing_px)
+
+    def prepare(self, frame: FrameData) -> dict[str, Any]:
+        """The base generator's work ahead of ``propose`` (``ProposalGenerator``), if it has any."""
+        prepare = getattr(self.base, "prepare", None)
+        return prepare(frame) if prepare is not None else {}
 
     def propose(self, frame: FrameData) -> list[Observation]:
         base = self.base.propose(frame)

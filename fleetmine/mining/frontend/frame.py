@@ -38,8 +38,8 @@ __all__ = ["EGOMOTION_SOURCES", "Background", "FrontEnd", "FrontEndConfig", "bla
 
 log = logging.getLogger(__name__)
 EGOMOTION_SOURCES = ("auto", "tf", "gps", "vo", "none")
-STEPS = ("decode", "depth", "ground", "egomotion", "proposals", "classify")
-GEOMETRY_STEPS = ("decode", "depth", "ground", "egomotion")  # FrontEnd.prepare: the overlapped part
+STEPS = ("decode", "depth", "ground", "egomotion", "grid", "proposals", "classify")
+GEOMETRY_STEPS = ("decode", "depth", "ground", "egomotion", "grid")  # FrontEnd.prepare: the overlapped part
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -376,10 +376,15 @@ class FrontEnd:
                 ground_map = local_ground_map(points, plane, self.config.ground, first_row=first_row)
         with self._timed("egomotion"):
             pose = self._pose(frame.log_time_ns, image, depth, calibration)
-        return FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,
+        data = FrameData(index=index, timestamp_ns=frame.log_time_ns, camera=camera, calibration=calibration,
                          image=image, depth=depth, points=points, ground=plane, pose=pose,
                          disparity_sigma_px=self.config.disparity_sigma_px if baseline > 0 else 0.0,
                          baseline=baseline, ground_map=ground_map, depth_border=border)
+        ahead = getattr(self.generator, "prepare", None)
+        if ahead is not None and plane is not None:
+            with self._timed("grid"):  # the proposals' frame-only work (the ground grid), off the caller's thread
+                data.prepared.update(ahead(data))
+        return data
 
     def observe(self, data: FrameData) -> list[Observation]:
         """Proposals of a prepared frame with their class posteriors (<= max proposals)."""

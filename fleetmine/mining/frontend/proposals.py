@@ -208,8 +208,19 @@ class GroundGridProposals:
         return [(k * sx, k * sz) for k in (scales or self.config.scales) for sx, sz in ((r, r), (r / 2, r), (r, r / 2))]
 
     # -- merge and build -------------------------------------------------------------------
+    def prepare(self, frame: FrameData) -> dict[str, Any]:
+        """The ground grid of a frame ahead of ``propose`` (the front end's background thread), with the
+        configuration it was built with."""
+        return {"ground_grid": (self.config, self.grid(frame))}
+
+    def _grid_of(self, frame: FrameData) -> _Grid | None:
+        ahead = frame.prepared.get("ground_grid")
+        if ahead is not None and ahead[0] == self.config:
+            return ahead[1]
+        return self.grid(frame)
+
     def propose(self, frame: FrameData) -> list[Observation]:
-        grid = self.grid(frame)
+        grid = self._grid_of(frame)
         if grid is None:
             return []
         scale = (frame.calibration.fx / F_REF) ** 2 / self.config.stride**2
