@@ -8,6 +8,8 @@ keys, so a typo never silently falls back to a default.
 
 from __future__ import annotations
 
+import copy
+import functools
 import hashlib
 import json
 import os
@@ -114,6 +116,14 @@ class OutputConfig:
     posterior_top_k: int = 5
 
 
+@functools.cache
+def _packaged_frontend() -> dict[str, Any]:
+    """The ``[frontend]`` tables of the packaged ``default.toml`` (read once): the front end's defaults
+    live there only, with the measurements behind them."""
+    text = resources.files("fleetmine.mining").joinpath("default.toml").read_text()
+    return dict(tomllib.loads(text).get("frontend", {}))
+
+
 @dataclass(frozen=True, kw_only=True)
 class MiningConfig:
     """The whole mining configuration; ``frontend`` is handed to ``FrontEndConfig.from_mapping``."""
@@ -122,13 +132,7 @@ class MiningConfig:
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     merging: MergeConfig = field(default_factory=MergeConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
-    frontend: Mapping[str, Any] = field(default_factory=lambda: {"depth": {
-        "block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0, "sensor_border_px": 40,
-        "sensor_min_width_px": 10},
-        "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0, "ground_gap_m": 0.3}, "proposals": {
-        "max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
-        "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1,
-        "stray_row_radius": 3, "stray_max_px": 5}})  # see default.toml
+    frontend: Mapping[str, Any] = field(default_factory=lambda: copy.deepcopy(_packaged_frontend()))
 
     def __post_init__(self) -> None:
         _validate(self)
