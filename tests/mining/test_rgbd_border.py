@@ -8,9 +8,22 @@ import numpy as np
 import pytest
 
 from fleetmine.core.errors import MiningError
-from fleetmine.mining.frontend.border import drop_slivers, extend_into_border, extend_mask, sensor_border
+from fleetmine.mining.frontend.border import (
+    drop_slivers,
+    extend_into_border,
+    extend_mask,
+    sensor_border,
+)
 from fleetmine.mining.frontend.depth import DepthConfig
-from tests.mining.synth import CALIB, GROUND, HEIGHT, WIDTH, empty_frame, rect_observation
+from tests.mining.drives import recall_on_and_off
+from tests.mining.synth import (
+    CALIB,
+    GROUND,
+    HEIGHT,
+    WIDTH,
+    empty_frame,
+    rect_observation,
+)
 
 NAN = np.float32(np.nan)
 BORDER = (8, 2, 10, 6)  # top, bottom, left, right
@@ -152,18 +165,6 @@ def test_border_recovers_a_pedestrian_leaving_the_image_on_the_rgbd_tuning_drive
     """RGB-D tuning seed 9 (30 full-size frames, the Xtion model): a pedestrian 3 m away leaves the
     image on the left, its legs inside the 23 px border band; within 10 m the extension raises the
     known objects recalled from 0 to 1 of 1 (benchmarks/mining_rgbd_diagnose.py)."""
-    from fleetmine.mining import load_config, mine_recording
-    from fleetmine.mining.evaluation import track_recall
-    from fleetmine.mining.evaluation_io import load_sequence
-    from fleetmine.samples import GroundTruthSink, McapSink, feed, generate
-
-    drive = generate(kind="rgbd", frames=30, seed=9, size="full")
-    mcap, gt = tmp_path / "drive.mcap", tmp_path / "gt"
-    feed(drive, [McapSink(drive, mcap), GroundTruthSink(drive, gt)])
-    off = tmp_path / "off.toml"
-    off.write_text("[frontend.depth]\nsensor_border_px = 0\n")
-    recall = {}
-    for name, config in (("on", None), ("off", off)):
-        result = mine_recording(mcap, tmp_path / name, config=load_config(config))
-        recall[name] = track_recall(load_sequence(result.sidecar, gt), distance_split=10.0)
+    recall = recall_on_and_off(tmp_path, kind="rgbd", seed=9, frames=30,
+                               off_toml="[frontend.depth]\nsensor_border_px = 0\n", distance_split=10.0)
     assert recall["off"]["known_near"] == (0, 1) and recall["on"]["known_near"] == (1, 1)

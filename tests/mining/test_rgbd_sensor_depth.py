@@ -7,6 +7,7 @@ import pytest
 
 from fleetmine.core.errors import MiningError
 from fleetmine.mining.frontend.depth import DepthConfig, fill_holes, median_depth
+from tests.mining.drives import recall_on_and_off
 
 NAN = np.float32(np.nan)
 
@@ -89,19 +90,7 @@ def test_packaged_config_fills_rgbd_holes() -> None:
 def test_fill_recovers_an_object_on_the_rgbd_tuning_drive(tmp_path) -> None:
     """RGB-D tuning seed 1 (30 full-size frames, the Xtion model): within 10 m the fill raises the
     unknown objects recalled from 1 to 2 of 3 (known 3 / 3 either way; benchmarks/mining.py --per-kind)."""
-    from fleetmine.mining import load_config, mine_recording
-    from fleetmine.mining.evaluation import track_recall
-    from fleetmine.mining.evaluation_io import load_sequence
-    from fleetmine.samples import GroundTruthSink, McapSink, feed, generate
-
-    drive = generate(kind="rgbd", frames=30, seed=1, size="full")
-    mcap, gt = tmp_path / "drive.mcap", tmp_path / "gt"
-    feed(drive, [McapSink(drive, mcap), GroundTruthSink(drive, gt)])
-    off = tmp_path / "off.toml"
-    off.write_text("[frontend.depth]\nsensor_fill_px = 0\n")
-    recall = {}
-    for name, config in (("on", None), ("off", off)):
-        result = mine_recording(mcap, tmp_path / name, config=load_config(config))
-        recall[name] = track_recall(load_sequence(result.sidecar, gt), distance_split=10.0)
+    recall = recall_on_and_off(tmp_path, kind="rgbd", seed=1, frames=30,
+                               off_toml="[frontend.depth]\nsensor_fill_px = 0\n", distance_split=10.0)
     assert recall["on"]["known_near"] == recall["off"]["known_near"] == (3, 3)
     assert recall["off"]["unknown_near"] == (1, 3) and recall["on"]["unknown_near"] == (2, 3)
