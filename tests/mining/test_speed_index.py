@@ -10,22 +10,20 @@ import numpy as np
 
 from fleetmine.mining.frontend.ground import GroundMap
 from fleetmine.mining.frontend.observations import mask_from_pixels
+from fleetmine.mining.frontend.proposals import large_components
 from fleetmine.mining.types import GroundPlane
 
 
-def test_connected_component_areas_from_bincount_equal_the_stats() -> None:
+def test_large_components_equal_the_stats_based_selection() -> None:
     rng = np.random.default_rng(12)
-    support = (cv2.GaussianBlur(rng.random((300, 200)).astype(np.float32), (0, 0), 2.0) > 0.52).astype(np.uint8)
-    n_stats, comp_stats, stats, _ = cv2.connectedComponentsWithStats(support, connectivity=8)
-    n, comp = cv2.connectedComponents(support, connectivity=8)
-    assert n == n_stats > 10 and np.array_equal(comp, comp_stats)
-    area = np.bincount(comp.reshape(-1), minlength=n)
-    assert np.array_equal(area, stats[:, cv2.CC_STAT_AREA])
-    big = area >= 10
+    support = cv2.GaussianBlur(rng.random((300, 200)).astype(np.float32), (0, 0), 2.0) > 0.52
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(support.astype(np.uint8), connectivity=8)
+    big = stats[:, cv2.CC_STAT_AREA] >= 10
     big[0] = False
-    lookup = np.where(big, np.arange(len(big), dtype=comp.dtype), 0).astype(comp.dtype)[comp]
     reference = np.where(big[comp], comp, 0)
-    assert lookup.dtype == reference.dtype and np.array_equal(lookup, reference)
+    assert n > 10 and 0 < big.sum() < n - 1  # some components are dropped, some kept
+    labels = large_components(support, 10)
+    assert labels.dtype == reference.dtype and np.array_equal(labels, reference)
 
 
 def test_mask_from_pixels_sets_the_given_pixels() -> None:

@@ -44,8 +44,8 @@ from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBu
 from fleetmine.mining.frontend.options import options_into
 from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
-__all__ = ["PROPOSAL_GENERATORS", "GroundGridProposals", "ProposalConfig", "ground_axes", "make_proposal_generator",
-           "options_into"]
+__all__ = ["PROPOSAL_GENERATORS", "GroundGridProposals", "ProposalConfig", "ground_axes", "large_components",
+           "make_proposal_generator", "options_into"]
 
 log = logging.getLogger(__name__)
 IntArray = npt.NDArray[np.int64]
@@ -127,6 +127,16 @@ class _Clusters:
     bev: npt.NDArray[np.float64]    # (n, 4) row0, col0, row1, col1 (inclusive-exclusive)
     img: npt.NDArray[np.float64]    # (n, 4) x0, y0, x1, y1 pixels
     npts: IntArray
+
+
+def large_components(support: npt.NDArray[np.bool_], min_cells: float) -> npt.NDArray[np.int32]:
+    """8-connected component labels of ``support`` with the components smaller than ``min_cells``
+    (and the background) set to 0; the others keep their label."""
+    n_labels, comp = cv2.connectedComponents(support.astype(np.uint8), connectivity=8)
+    area = np.bincount(comp.reshape(-1), minlength=n_labels)  # = CC_STAT_AREA; the other stats cost ~2x the labelling
+    big = area >= min_cells
+    big[0] = False
+    return np.where(big, np.arange(len(big), dtype=comp.dtype), 0).astype(comp.dtype)[comp]  # = where(big[comp], comp, 0)
 
 
 class GroundGridProposals:
@@ -296,12 +306,8 @@ class GroundGridProposals:
             sigma = (sigma[0] / 2, sigma[1] / 2)
         blurred = cv2.GaussianBlur(density, (0, 0), sigmaX=sigma[0], sigmaY=sigma[1],
                                    borderType=cv2.BORDER_CONSTANT)
-        support = blurred > c.support_threshold
-        n_labels, comp = cv2.connectedComponents(support.astype(np.uint8), connectivity=8)
-        area = np.bincount(comp.reshape(-1), minlength=n_labels)  # = CC_STAT_AREA; the other stats cost ~2x the labelling
-        big = area >= (c.min_component_cells / 4 if coarse else c.min_component_cells)
-        big[0] = False
-        labels = np.where(big, np.arange(len(big), dtype=comp.dtype), 0).astype(comp.dtype)[comp]  # = where(big[comp], comp, 0)
+        labels = large_components(blurred > c.support_threshold,
+                                  c.min_component_cells / 4 if coarse else c.min_component_cells)
         groups = [labels]
         if quickshift:
             groups.append(_quickshift_modes(blurred, labels > 0).reshape(labels.shape))
