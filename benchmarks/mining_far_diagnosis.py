@@ -17,143 +17,64 @@ in >= 50 % of them. A missed object's stage is the first of:
 * ``fragmented``: the predicted tracks together cover half its frames, none alone;
 * ``selected, box lost``: the rest (merging or write-back lost the boxes).
 
-The tracker's and the session's internals are observed by wrapping ``TrackletTracker.update`` /
-``finish`` and ``MiningSession.finish`` for the run (this script only).
+The tracker's and the session's internals are captured by ``mining_diagnosis_common.capture_internals``
+(the tracklets the tracker exported, the session's selection).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import time
 from collections import Counter
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+from mining_diagnosis_common import (
+    coverage,
+    eligible_frames,
+    first_lost,
+    mine_captured,
+    predicted_boxes_by_frame,
+    proposal_boxes_by_frame,
+    selected_boxes_by_frame,
+    tracklet_boxes_by_frame,
+)
 from mining_kinds import FAR_BAND, FRAMES, _band, make_drive, parse_seeds
 from rich.console import Console
 from rich.table import Table
 
+# the first stage lost: (name, coverage, measure); the tracklet and selection stages need one tracklet
+_STEPS = (("no proposal", "proposal", "union"), ("proposal, no tracklet", "tracklet", "best"),
+          ("tracklet, not selected", "selected", "best"))
 STAGES = ("recalled", "no proposal", "proposal, no tracklet", "tracklet, not selected", "fragmented",
           "selected, box lost")
 
 
-class _Observer:
-    """Collects the exported tracklets and the finished session of one mining run."""
-
-    def __init__(self) -> None:
-        from fleetmine.mining.backend import session
-
-        self.module = session
-        self.tracklets: list = []
-        self.session = None
-        self._saved = (session.TrackletTracker.update, session.TrackletTracker.finish, session.MiningSession.finish)
-
-    def __enter__(self) -> _Observer:  # noqa: PYI034 (a script-local helper)
-        update, finish, session_finish = self._saved
-        observer = self
-
-        def t_update(tracker, frame, observations):
-            out = update(tracker, frame, observations)
-            observer.tracklets.extend(out)
-            return out
-
-        def t_finish(tracker):
-            out = finish(tracker)
-            observer.tracklets.extend(out)
-            return out
-
-        def s_finish(sess):
-            out = session_finish(sess)
-            observer.session = sess
-            return out
-
-        self.module.TrackletTracker.update, self.module.TrackletTracker.finish = t_update, t_finish
-        self.module.MiningSession.finish = s_finish
-        return self
-
-    def __exit__(self, *exc) -> None:
-        (self.module.TrackletTracker.update, self.module.TrackletTracker.finish,
-         self.module.MiningSession.finish) = self._saved
-
-
-def _per_frame(tracklets, frames_of=None) -> dict[int, list]:
-    out: dict[int, list] = {}
-    for tr in tracklets:
-        for t, f in tr.frames.items():
-            if frames_of is None or t in frames_of.get(tr.id, ()):
-                out.setdefault(t, []).append((tr.id, f.box))
-    return out
-
-
-def _coverage(frames, boxes, per_frame) -> tuple[int, int]:
-    """(frames covered by the best single id, frames covered by any) at box IoU >= 0.5."""
-    from fleetmine.core.geometry import box_iou_matrix
-
-    counts: Counter = Counter()
-    union = 0
-    for t, g in zip(frames, boxes, strict=True):
-        entries = per_frame.get(t, [])
-        if not entries:
-            continue
-        ious = box_iou_matrix(np.array([g]), np.array([e[1] for e in entries], float).reshape(-1, 4))[0]
-        hit = {entries[j][0] for j in np.flatnonzero(ious >= 0.5)}
-        union += bool(hit)
-        counts.update(hit)
-    return max(counts.values(), default=0), union
-
-
 def diagnose(kind: str, seed: int, args, console: Console) -> tuple[list[dict], dict]:
-    from fleetmine.mining import load_config, mine_recording
-    from fleetmine.mining.evaluation import (
-        _gt_frames_by_track,
-        evaluate_sequence,
-        track_recall,
-    )
+    from fleetmine.mining.evaluation import evaluate_sequence, track_recall
     from fleetmine.mining.evaluation_io import load_sequence
 
     mcap, gt = make_drive(kind, FRAMES[kind], seed, "full", "default", Path(args.work), console)
-    start = time.perf_counter()
-    with _Observer() as seen:
-        res = mine_recording(mcap, mcap.parent / "mined", config=load_config(args.config), overwrite=True,
-                             keep_proposals=True)
-    seconds = time.perf_counter() - start
+    res, seen, seconds = mine_captured(mcap, args.config)
     seq = load_sequence(res.sidecar, gt)
     band = _band(seq, *FAR_BAND)
-    selected = [item.tracklet for item in seen.session._selected.values()]
-    selected_frames = {item.tracklet.id: set(item.unary) for item in seen.session._selected.values()}
-    proposals = {t: [(k, b) for k, b in enumerate(boxes)] for t, boxes in res.proposal_boxes.items()}
-    tracklets = _per_frame(seen.tracklets)
-    chosen = _per_frame(selected, selected_frames)
-    predicted = {t: [(int(i), b) for i, b in zip(p.ids, p.boxes, strict=True)] for t, p in enumerate(seq.pred)}
+    sources = {"proposal": proposal_boxes_by_frame(res.proposal_boxes), "tracklet": tracklet_boxes_by_frame(seen.exported),
+               "selected": selected_boxes_by_frame(seen.session), "track": predicted_boxes_by_frame(seq)}
     rows = []
-    for tid, visible in _gt_frames_by_track(band).items():
-        if len(visible) < 5:
-            continue
-        frames = [t for t, _ in visible]
-        boxes = [tuple(map(float, band.gt[t].boxes[r])) for t, r in visible]
+    for tid, frames in eligible_frames(seq, FAR_BAND[1], FAR_BAND[0]).items():
+        cover = {k: coverage(src, seq, frames) for k, src in sources.items()}
         need = 0.5 * len(frames)
-        prop = _coverage(frames, boxes, proposals)[1]
-        trk, sel, (fin, fin_any) = (_coverage(frames, boxes, tracklets)[0], _coverage(frames, boxes, chosen)[0],
-                                    _coverage(frames, boxes, predicted))
-        if fin >= need:
+        if cover["track"].best >= need:
             stage = "recalled"
-        elif prop < need:
-            stage = "no proposal"
-        elif trk < need:
-            stage = "proposal, no tracklet"
-        elif sel < need:
-            stage = "tracklet, not selected"
-        elif fin_any >= need:
-            stage = "fragmented"
         else:
-            stage = "selected, box lost"
+            stage = first_lost(cover, need, _STEPS) or ("fragmented" if cover["track"].union >= need
+                                                        else "selected, box lost")
         track = seq.gt_tracks.get(tid)
-        widths = [b[2] - b[0] for b in boxes]
+        widths = [float(seq.gt[t].boxes[r][2]) - float(seq.gt[t].boxes[r][0]) for t, r in frames]
         rows.append({"kind": kind, "seed": seed, "track": tid, "cls": track.cls if track else "unknown",
                      "known": bool(track and track.known), "frames": len(frames), "stage": stage,
-                     "width_px": float(np.median(widths)), "proposal_frames": prop})
+                     "width_px": float(np.median(widths)), "proposal_frames": cover["proposal"].union})
     near, far = track_recall(seq), track_recall(band)
     summary = {"kind": kind, "seed": seed, "near": near, "far": far, "hota": float(evaluate_sequence(seq).metrics["HOTA"]),
                "seconds": seconds}

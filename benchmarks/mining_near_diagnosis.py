@@ -21,62 +21,26 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mining_diagnosis_common import (  # noqa: E402
+    Coverage,
+    coverage,
+    eligible_frames,
+    first_lost,
+    mine_captured,
+    predicted_boxes_by_frame,
+    proposal_boxes_by_frame,
+    selected_boxes_by_frame,
+    tracklet_boxes_by_frame,
+)
 from mining_kinds import parse_seeds  # noqa: E402
 
 STAGES = ("proposal", "tracklet", "selection", "broken", "box", "other")
-
-
-def _capturing_session():
-    """A MiningSession subclass that keeps every tracklet and selected tracklet for diagnosis."""
-    from fleetmine.mining.backend.session import MiningSession
-
-    class Capturing(MiningSession):
-        last: Capturing | None = None
-
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            self.all_tracklets: dict[int, object] = {}
-            Capturing.last = self
-
-        def update(self, frame, observations):
-            super().update(frame, observations)
-            for tr in self.tracker.active:
-                self.all_tracklets[tr.id] = tr
-
-        def finish(self):
-            result = super().finish()
-            for tr in self._pool.values():
-                self.all_tracklets[tr.id] = tr
-            return result
-
-    return Capturing
-
-
-def _coverage(boxes_by_frame: dict[int, list[tuple[int, tuple]]], gt_box, t: int, thr: float) -> set[int]:
-    """Ids of the items whose box in frame t has IoU >= thr with gt_box."""
-    from fleetmine.core.geometry import box_iou_matrix
-
-    items = boxes_by_frame.get(t, [])
-    if not items:
-        return set()
-    ious = box_iou_matrix(np.asarray([gt_box], float), np.asarray([b for _, b in items], float))[0]
-    return {i for (i, _), v in zip(items, ious) if v >= thr}
-
-
-def _best_single(covers: list[set[int]]) -> int:
-    counts = Counter(i for c in covers for i in c)
-    return max(counts.values()) if counts else 0
-
-
-def _union(covers: list[set[int]]) -> int:
-    return sum(1 for c in covers if c)
 
 
 def _best_proposal_shape(prop_boxes: dict, seq, frames: list[tuple[int, int]]) -> dict:
@@ -102,14 +66,14 @@ def _best_proposal_shape(prop_boxes: dict, seq, frames: list[tuple[int, int]]) -
     return {"best_iou": med(ious), "w_ratio": med(wr), "h_ratio": med(hr), "gt_w": med(gw), "gt_h": med(gh)}
 
 
-def _best_tracklet_info(tracklets, covers: list[set[int]], selection) -> dict:
+def _best_tracklet_info(tracklets, cover: Coverage, selection) -> dict:
     """Inliers, mean objectness and best unary (with offset) of the tracklet covering most frames."""
     from fleetmine.mining.backend.tracklet_steps import unary
 
-    counts = Counter(i for c in covers for i in c)
-    if not counts:
+    best_id = cover.most_common()
+    if best_id is None:
         return {}
-    best = next(tr for tr in tracklets if tr.id == counts.most_common(1)[0][0])
+    best = next(tr for tr in tracklets if tr.id == best_id)
     inl = [f for f in best.frames.values() if f.obs >= 0]
     best_unary = max(unary(best, t, selection, future=True) for t in best.frames) - selection.e1
     return {"tl_inliers": len(inl), "tl_span": [best.start, best.end],
@@ -117,81 +81,50 @@ def _best_tracklet_info(tracklets, covers: list[set[int]], selection) -> dict:
             "tl_assoc": round(float(np.mean([f.association for f in inl])), 3), "tl_unary": round(best_unary, 2)}
 
 
-def diagnose(seq, proposals, tracklets, selected, selection) -> list[dict]:
+# the first stage lost: (name, coverage, measure); each stage's frames may come from several ids
+_STEPS = (("proposal", "proposal", "union"), ("tracklet", "tracklet", "union"), ("selection", "selection", "union"))
+
+
+def _stage(cover: dict[str, Coverage], loose: Coverage, need: float) -> str:
+    """The stage that loses an object not recalled (see the module docstring)."""
+    stage = first_lost(cover, need, _STEPS)
+    if stage is not None:
+        return stage
+    if loose.best >= need:
+        return "box"
+    if cover["track"].union >= need or cover["selection"].best < need:
+        return "broken"
+    return "other"
+
+
+def diagnose(seq, proposals, tracklets, session) -> list[dict]:
     """One row per eligible < 30 m GT object: class, known, frames, recalled, stage lost."""
-    tl_boxes: dict[int, list] = {}
-    for tr in tracklets:
-        for t, f in tr.frames.items():
-            tl_boxes.setdefault(t, []).append((tr.id, f.box))
-    sel_boxes: dict[int, list] = {}
-    for item in selected:
-        for t in item.unary:
-            if t in item.tracklet.frames:
-                sel_boxes.setdefault(t, []).append((item.tracklet.id, item.tracklet.frames[t].box))
-    prop_boxes = {t: list(enumerate(map(tuple, b))) for t, b in proposals.items()}
-    pred_boxes = {t: list(zip(map(int, p.ids), map(tuple, p.boxes))) for t, p in enumerate(seq.pred)}
+    prop_boxes = proposal_boxes_by_frame(proposals)
+    sources = {"proposal": prop_boxes, "tracklet": tracklet_boxes_by_frame(tracklets),
+               "selection": selected_boxes_by_frame(session), "track": predicted_boxes_by_frame(seq)}
     rows = []
-    frames_of: dict[int, list[tuple[int, int]]] = {}
-    for t, gt in enumerate(seq.gt):
-        for r, tid in enumerate(gt.ids):
-            vis = gt.visible is None or bool(gt.visible[r])
-            d = float(gt.distance[r]) if gt.distance is not None else np.nan
-            if vis and d < 30.0:
-                frames_of.setdefault(int(tid), []).append((t, r))
-    for tid, frames in frames_of.items():
-        if len(frames) < 5:
-            continue
+    for tid, frames in eligible_frames(seq, 30.0).items():
         need = 0.5 * len(frames)
-        cov = {name: [_coverage(src, seq.gt[t].boxes[r], t, 0.5) for t, r in frames]
-               for name, src in (("proposal", prop_boxes), ("tracklet", tl_boxes), ("selection", sel_boxes),
-                                 ("track", pred_boxes))}
-        loose = [_coverage(pred_boxes, seq.gt[t].boxes[r], t, 0.3) for t, r in frames]
+        cov = {name: coverage(src, seq, frames) for name, src in sources.items()}
         track = seq.gt_tracks.get(tid)
         shape = _best_proposal_shape(prop_boxes, seq, frames)
         row = {**shape, "id": tid, "cls": track.cls if track else "?", "known": bool(track and track.known),
-               "frames": len(frames), "first": frames[0][0], "recalled": _best_single(cov["track"]) >= need,
-               "proposal_frames": _union(cov["proposal"]), "tracklet_best": _best_single(cov["tracklet"]),
-               "selected_union": _union(cov["selection"]), "track_best": _best_single(cov["track"])}
-        row.update(_best_tracklet_info(tracklets, cov["tracklet"], selection))
-        if row["recalled"]:
-            row["stage"] = ""
-        elif _union(cov["proposal"]) < need:
-            row["stage"] = "proposal"
-        elif _union(cov["tracklet"]) < need:
-            row["stage"] = "tracklet"
-        elif _union(cov["selection"]) < need:
-            row["stage"] = "selection"
-        elif _best_single(loose) >= need:
-            row["stage"] = "box"
-        elif _union(cov["track"]) >= need or _best_single(cov["selection"]) < need:
-            row["stage"] = "broken"
-        else:
-            row["stage"] = "other"
+               "frames": len(frames), "first": frames[0][0], "recalled": cov["track"].best >= need,
+               "proposal_frames": cov["proposal"].union, "tracklet_best": cov["tracklet"].best,
+               "selected_union": cov["selection"].union, "track_best": cov["track"].best}
+        row.update(_best_tracklet_info(tracklets, cov["tracklet"], session.config.selection))
+        row["stage"] = "" if row["recalled"] else _stage(cov, coverage(sources["track"], seq, frames, 0.3), need)
         rows.append(row)
     return rows
 
 
 def run(root: Path, kind: str, seed: int, config_path: str | None) -> tuple[list[dict], object]:
-    import fleetmine.mining.pipeline as pipeline
-    from fleetmine.mining import load_config
     from fleetmine.mining.evaluation_io import load_sequence
     from mining_kinds import evaluate
 
-    capturing = _capturing_session()
-    original = pipeline.MiningSession
-    pipeline.MiningSession = capturing
-    try:
-        start = time.perf_counter()
-        result = pipeline.mine_recording(root / "drive.mcap", root / "mined", config=load_config(config_path),
-                                         overwrite=True, keep_proposals=True)
-        seconds = time.perf_counter() - start
-    finally:
-        pipeline.MiningSession = original
-    session = capturing.last
+    result, seen, seconds = mine_captured(root / "drive.mcap", config_path)
     seq = load_sequence(result.sidecar, root / "gt")
-    proposals = {t: np.asarray(b, float).reshape(-1, 4) for t, b in result.proposal_boxes.items()}
-    selected = [s for s in session._selected.values() if s.unary]
-    rows = diagnose(seq, proposals, list(session.all_tracklets.values()), selected, session.config.selection)
+    rows = diagnose(seq, result.proposal_boxes, list(seen.hypotheses.values()), seen.session)
     return rows, evaluate(kind, seed, True, result.sidecar, root / "gt", seconds)
 
 

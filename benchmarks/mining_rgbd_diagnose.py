@@ -38,40 +38,28 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mining_diagnosis_common import (  # noqa: E402
+    capture_internals,
+    coverage,
+    eligible_frames,
+    first_lost,
+    predicted_boxes_by_frame,
+    proposal_boxes_by_frame,
+    selected_boxes_by_frame,
+    tracklet_boxes_by_frame,
+)
 from mining_kinds import _fmt, _image_size, _in_depth_view, evaluate, make_drive, parse_seeds  # noqa: E402
 from rich.console import Console  # noqa: E402
 
 from fleetmine.core.mcapio import RecordingReader  # noqa: E402
 from fleetmine.mining import load_config  # noqa: E402
 from fleetmine.mining import pipeline  # noqa: E402
-from fleetmine.mining.backend.session import MiningSession  # noqa: E402
 from fleetmine.mining.evaluation import box_iou_matrix, evaluate_sequence  # noqa: E402
 from fleetmine.mining.evaluation_io import load_sequence  # noqa: E402
 from fleetmine.mining.frontend.frame import FrontEndConfig  # noqa: E402
 
 RANGE_M = 10.0
 STAGES = ("proposal", "tracklet", "selected", "merged", "fragmented")
-
-
-class RecordingSession(MiningSession):
-    """A ``MiningSession`` that keeps every exported tracklet (``all_tracklets``)."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.all_tracklets: list = []
-        update, finish = self.tracker.update, self.tracker.finish
-
-        def _update(frame, observations):
-            out = update(frame, observations)
-            self.all_tracklets.extend(out)
-            return out
-
-        def _finish():
-            out = finish()
-            self.all_tracklets.extend(out)
-            return out
-
-        self.tracker.update, self.tracker.finish = _update, _finish
 
 
 def _strip(frame):
@@ -104,81 +92,45 @@ def front_end(mcap: Path, config, cache: Path | None) -> tuple[list, list[str], 
 
 
 def back_end(items, classes, config, out: Path):
-    """(sidecar, session) of the back end over the items, with all tracklets recorded."""
-    sessions = []
-
-    def make(*args, **kwargs):
-        sessions.append(RecordingSession(*args, **kwargs))
-        return sessions[-1]
-
-    original = pipeline.MiningSession
-    pipeline.MiningSession = make
-    try:
+    """(sidecar, capture) of the back end over the items, with its internals captured."""
+    with capture_internals() as capture:
         result = pipeline.mine_frames(iter(items), out, recording="drive", source=str(out), config=config,
                                       classes=classes, overwrite=True)
-    finally:
-        pipeline.MiningSession = original
-    return result.sidecar, sessions[0]
+    return result.sidecar, capture
 
 
-def _boxes_by_frame(entries) -> dict[int, np.ndarray]:
-    out: dict[int, list] = {}
-    for t, box in entries:
-        out.setdefault(t, []).append(box)
-    return {t: np.asarray(b, np.float64).reshape(-1, 4) for t, b in out.items()}
+# the first stage lost: (name, coverage, measure); each stage's frames may come from several ids
+_STEPS = (("proposal", "proposal", "union"), ("tracklet", "tracklet", "union"), ("selected", "selected", "union"))
 
 
-def _covers(gt_box, boxes: np.ndarray | None, iou: float = 0.5) -> bool:
-    return boxes is not None and len(boxes) > 0 and bool((box_iou_matrix(gt_box[None], boxes)[0] >= iou).any())
-
-
-def stage_of_misses(seq, view_seq, items, session, valid, min_frames: int = 5) -> list[dict]:
+def stage_of_misses(seq, view_seq, items, capture, valid, min_frames: int = 5) -> list[dict]:
     """Per GT object eligible within 10 m (and in the depth view) and not recalled there: its stage."""
     props = {frame.index: np.asarray([o.box for o in obs], np.float64).reshape(-1, 4) for frame, obs in items}
-    tracklet_boxes = _boxes_by_frame((t, f.box) for tr in session.all_tracklets for t, f in tr.frames.items())
-    selected = _boxes_by_frame((t, item.tracklet.frames[t].box) for item in session._selected.values()
-                               for t in item.unary if t in item.tracklet.frames)
+    sources = {"proposal": proposal_boxes_by_frame(props), "tracklet": tracklet_boxes_by_frame(capture.exported),
+               "selected": selected_boxes_by_frame(capture.session), "track": predicted_boxes_by_frame(seq)}
     rows = []
     for group, s in (("range", seq), ("view", view_seq)):
-        frames_of: dict[int, list[tuple[int, int]]] = {}
-        for t, g in enumerate(s.gt):
-            for r, tid in enumerate(g.ids):
-                d = g.distance[r] if g.distance is not None else np.nan
-                if (g.visible is None or g.visible[r]) and d < RANGE_M:
-                    frames_of.setdefault(int(tid), []).append((t, r))
-        for tid, frames in frames_of.items():
-            if len(frames) < min_frames:
-                continue
+        for tid, frames in eligible_frames(s, RANGE_M, min_frames=min_frames).items():
             n = len(frames)
-            cover = {k: 0 for k in ("proposal", "tracklet", "selected", "track")}
-            per_track: dict[int, int] = {}
+            cover = {k: coverage(src, s, frames) for k, src in sources.items()}
+            if cover["track"].best >= 0.5 * n:
+                continue  # recalled
+            stage = first_lost(cover, 0.5 * n, _STEPS) or ("merged" if cover["track"].union < 0.5 * n
+                                                          else "fragmented")
             best_iou, depth_share, dist = [], [], []
             for t, r in frames:
                 gt_box = s.gt[t].boxes[r]
                 p = props.get(t)
                 best_iou.append(float(box_iou_matrix(gt_box[None], p)[0].max()) if p is not None and len(p) else 0.0)
-                cover["proposal"] += best_iou[-1] >= 0.5
-                cover["tracklet"] += _covers(gt_box, tracklet_boxes.get(t))
-                cover["selected"] += _covers(gt_box, selected.get(t))
-                pred = seq.pred[t]
-                ious = box_iou_matrix(gt_box[None], pred.boxes)[0] if len(pred.ids) else np.zeros(0)
-                cover["track"] += bool((ious >= 0.5).any())
-                for pid in pred.ids[ious >= 0.5]:
-                    per_track[int(pid)] = per_track.get(int(pid), 0) + 1
                 x0, y0, x1, y1 = (int(round(v)) for v in gt_box)
                 box = valid[t][max(y0, 0):max(y1, 0), max(x0, 0):max(x1, 0)]
                 depth_share.append(float(box.mean()) if box.size else 0.0)
                 dist.append(float(s.gt[t].distance[r]))
-            if max(per_track.values(), default=0) >= 0.5 * n:
-                continue  # recalled
-            stage = next((k for k in ("proposal", "tracklet", "selected") if cover[k] < 0.5 * n), None)
-            if stage is None:
-                stage = "merged" if cover["track"] < 0.5 * n else "fragmented"
             track = seq.gt_tracks.get(tid)
             rows.append({"group": group, "gt_id": tid, "cls": track.cls if track else "?",
                          "known": bool(track.known) if track else False, "frames": n, "stage": stage,
-                         **{f"{k}_share": round(v / n, 2) for k, v in cover.items()},
-                         "best_single_track": round(max(per_track.values(), default=0) / n, 2),
+                         **{f"{k}_share": round(c.union / n, 2) for k, c in cover.items()},
+                         "best_single_track": round(cover["track"].best / n, 2),
                          "best_proposal_iou": round(float(np.median(best_iou)), 2),
                          "depth_share": round(float(np.median(depth_share)), 2),
                          "distance_m": round(float(np.median(dist)), 1)})
@@ -195,12 +147,12 @@ def run(args: argparse.Namespace) -> dict:
             make_drive("rgbd", args.frames, seed, "full", "default", Path(args.work), Console(), sensor)
         items, classes, valid = front_end(root / "drive.mcap", config, args.cache)
         with tempfile.TemporaryDirectory() as tmp:
-            sidecar, session = back_end(items, classes, config, Path(tmp))
+            sidecar, capture = back_end(items, classes, config, Path(tmp))
             result = evaluate("rgbd", seed, True, sidecar, root / "gt", 0.0)
             seq = load_sequence(sidecar, root / "gt")
             metrics = evaluate_sequence(seq).metrics
             view_seq = _in_depth_view(seq, RANGE_M, _image_size(root / "gt"))
-            misses = stage_of_misses(seq, view_seq, items, session, valid)
+            misses = stage_of_misses(seq, view_seq, items, capture, valid)
         n_tracks = len({int(i) for f in seq.pred for i in f.ids})
         report["seeds"][seed] = {"range_known": result.range_known, "range_unknown": result.range_unknown,
                                  "view_known": result.view_known, "view_unknown": result.view_unknown,

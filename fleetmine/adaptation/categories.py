@@ -14,7 +14,6 @@ name, HDBSCAN's leaf clusters often split one category); without it a cluster is
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ from pathlib import Path
 from fleetmine.adaptation.mined import MinedBox, known_class
 from fleetmine.adaptation.model import Detector
 from fleetmine.core.errors import AdaptationError
+from fleetmine.core.jsonfile import read_json_object
 
 __all__ = ["Discovery", "cluster_labeller", "cluster_name", "parse_cluster_names", "read_discovery", "with_new_categories"]
 
@@ -119,11 +119,8 @@ def read_discovery(folder: str | os.PathLike[str]) -> Discovery:
     """The ``discovery.json`` of ``fleetmine discover -o FOLDER`` (or the file itself)."""
     path = Path(folder)
     path = path / "discovery.json" if path.is_dir() else path
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise AdaptationError(f"{str(path)!r} is not a readable discovery summary (fleetmine discover -o DIR): {err}") from err
-    if not isinstance(data, dict) or data.get("fleetmine") != "discovery" or "collection" not in data:
+    data = read_json_object(path, AdaptationError, "a discovery summary (fleetmine discover -o DIR)")
+    if data.get("fleetmine") != "discovery" or "collection" not in data:
         raise AdaptationError(f"{str(path)!r} is not a discovery summary (no fleetmine = 'discovery' / collection).")
     collection = Path(data["collection"])
     if not (collection / "tracks").is_dir():

@@ -15,7 +15,6 @@ a new-category detector, e.g. ``traffic_cone``).
 
 from __future__ import annotations
 
-import json
 import os
 from collections import defaultdict
 from collections.abc import Collection, Mapping
@@ -30,6 +29,7 @@ from fleetmine.adaptation.data import (
     samples_from_objects,
 )
 from fleetmine.core.errors import AdaptationError
+from fleetmine.core.jsonfile import read_json_object
 
 __all__ = ["COCO_CLASS_MAP", "coco_samples", "ground_truth_samples", "kitti_samples", "parse_kitti_labels"]
 
@@ -136,11 +136,8 @@ _COCO_NEIGHBOURS = frozenset({"truck", "bus", "motorcycle", "train", *NEIGHBOURS
 
 
 def _coco_json(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise AdaptationError(f"the COCO annotation file {str(path)!r} does not read as JSON: {err}") from err
-    if not isinstance(data, dict) or not all(isinstance(data.get(k), list) for k in ("images", "annotations", "categories")):
+    data = read_json_object(path, AdaptationError, "a COCO annotation file")
+    if not all(isinstance(data.get(k), list) for k in ("images", "annotations", "categories")):
         raise AdaptationError(f"{str(path)!r} is not a COCO annotation file: it needs lists 'images', 'annotations' "
                               "and 'categories'.")
     return data

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from fleetmine.core.errors import DiscoveryError
+from fleetmine.core.jsonfile import read_json_object
 
 __all__ = ["GatheredStore", "StoreRecording", "discover_store", "gather_store", "publish_collection", "scan_store",
            "version_key"]
@@ -111,12 +112,8 @@ def _read_sources(work: Path) -> dict[str, str]:
     path = work / GATHERED
     if not path.is_file():
         return {}
-    try:
-        sources = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise DiscoveryError(f"{str(path)!r} cannot be read ({err}); remove it to gather every log again.") from err
-    if not isinstance(sources, dict):
-        raise DiscoveryError(f"{str(path)!r} is not a mapping of recording ids to store results.")
+    sources = read_json_object(path, DiscoveryError,
+                               "a mapping of recording ids to store results; remove it to gather every log again")
     return {str(k): str(v) for k, v in sources.items()}
 
 

@@ -82,6 +82,8 @@ class SelectionConfig:
     e2: float = 0.5
     branching: tuple[int, ...] = (10, 5, 2)
     full_camot_branching: bool = False
+    glued_fraction: float = 0.5  # fleetmine: a tracklet whose observations were split (glued neighbours) in more
+    glued_unary: float = 0.7     # than this fraction of its window's inliers has its unary x glued_unary (1 = off)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -104,6 +106,8 @@ class MergeConfig:
     exclusive_iou: float = 0.0  # ... i.e. with masks of IoU <= this there
     exclusive_frames: int = 5  # ... in at least this many common selected frames
     exclusive_distance_m: float = 1.0  # ... and with positions (camera x, z) more than this apart
+    band_coast_frames: int = 8  # fleetmine (RGB-D): tracks ending / starting at the depth border band coast out of the
+    band_coast_min_speed_px: float = 0.5  # image for up to this many frames, when moving outwards this fast (coasting.py)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -193,6 +197,8 @@ def _validate(config: MiningConfig) -> None:
         (t.dt > 0, f"tracklets.dt must be positive, not {t.dt}"),
         (s.window >= 0 and s.window % 2 == 0, f"selection.window must be even and >= 0, not {s.window}"),
         (s.tau > 0, f"selection.tau must be positive, not {s.tau}"),
+        (0.0 < s.glued_unary <= 1.0 and 0.0 <= s.glued_fraction < 1.0,
+         f"selection.glued_unary must lie in (0, 1] and glued_fraction in [0, 1), not {s.glued_unary}, {s.glued_fraction}"),
         (len(s.branching) >= 1 and all(b >= 1 for b in s.branching),
          f"selection.branching must be positive integers, not {s.branching}"),
         (0.0 <= m.gamma <= 1.0, f"merging.gamma must lie in [0, 1], not {m.gamma}"),

@@ -161,6 +161,8 @@ class Observation:
         extent: (3,) width (x), height above ground, length (z), metres.
         score: objectness in [0, 1].
         class_posterior: (C,) posterior over the classifier's classes (set by classification), or None.
+        glued: its mask was split into two glued neighbours (``frontend/glued.py``), which are
+            proposals of their own beside it.
     """
 
     frame_index: int
@@ -173,6 +175,7 @@ class Observation:
     extent: FloatArray
     score: float
     class_posterior: npt.NDArray[np.float64] | None = None
+    glued: bool = False
 
     @property
     def box(self) -> tuple[float, float, float, float]:

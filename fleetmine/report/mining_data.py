@@ -6,7 +6,6 @@ The collection is preferred; a folder without one falls back to the sidecar's
 
 from __future__ import annotations
 
-import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -14,6 +13,7 @@ from pathlib import Path
 
 from fleetmine.core import contract as c
 from fleetmine.core.errors import ContractError, ReportError
+from fleetmine.core.jsonfile import read_json_object
 from fleetmine.core.mcapio import RecordingReader
 from fleetmine.report.inputs import MiningRun
 
@@ -53,13 +53,7 @@ class RunData:
 
 
 def read_summary(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise ReportError(f"{str(path)!r} is not a readable JSON summary: {err}") from err
-    if not isinstance(data, dict):
-        raise ReportError(f"{str(path)!r} holds {type(data).__name__}, not a JSON object.")
-    return data
+    return read_json_object(path, ReportError, "a mining summary")
 
 
 def _median(values: list[float]) -> float:

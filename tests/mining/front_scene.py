@@ -110,3 +110,16 @@ def best_proposal_iou(frame: FrameData, box: np.ndarray, config: ProposalConfig)
     observations = GroundGridProposals(config).propose(frame)
     boxes = np.array([o.box for o in observations], float).reshape(-1, 4)
     return float(box_iou_matrix(box, boxes)[0].max()) if len(boxes) else 0.0
+
+
+class FixedProposals:
+    """A proposal generator that returns the same observations for every frame (the front end's
+    ``generator`` slot, or the inner generator of ``WithFarProposals``)."""
+
+    name = "fixed"
+
+    def __init__(self, observations):
+        self.observations = observations
+
+    def propose(self, frame):
+        return list(self.observations)

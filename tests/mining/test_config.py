@@ -11,7 +11,7 @@ from fleetmine.mining import MiningConfig, load_config
 
 PROPOSALS = {"max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
              "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1, "stray_row_radius": 3,
-             "stray_max_px": 5}
+             "stray_max_px": 5, "split_step": 0.3, "split_max_focal_baseline": 300.0}
 
 
 def test_defaults_are_camot() -> None:
@@ -24,8 +24,10 @@ def test_defaults_are_camot() -> None:
     assert t.likelihood_max_det == 8.0  # range-aware motion likelihood
     assert t.gate_mask_iou == 0.25 and config.merging.overlap == "tracklet" and config.merging.link_gap == 12 and config.merging.link_static
     assert config.frontend == {"depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
-                                         "sensor_border_px": 40, "sensor_min_width_px": 10},
+                                         "sensor_border_px": 40, "sensor_min_width_px": 10,
+                                         "sensor_limit_width_px": 16, "sensor_limit_margin_m": 3.0},
                                "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0, "ground_gap_m": 0.3},
+                               "far_split": {"enabled": False, "min_depth_m": 30.0},
                                "proposals": PROPOSALS}  # the RGB-D hole fill: default.toml says what it measured
     assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
     assert s.branching == (10, 5, 2)
@@ -39,8 +41,10 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
     assert config.selection.tau == 30.0
     assert config.frontend == {"proposals": PROPOSALS, "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0,
                                                                           "ground_gap_m": 0.3},
+                               "far_split": {"enabled": False, "min_depth_m": 30.0},
                                "depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
-                                         "sensor_border_px": 40, "sensor_min_width_px": 10, "half_resolution": True}}
+                                         "sensor_border_px": 40, "sensor_min_width_px": 10,
+                                         "sensor_limit_width_px": 16, "sensor_limit_margin_m": 3.0, "half_resolution": True}}
     assert config.digest() != load_config().digest()
     assert config.digest() == load_config(path).digest()
 

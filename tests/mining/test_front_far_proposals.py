@@ -120,16 +120,6 @@ def test_config_is_checked():
 
 # -- the generator on an exact-depth scene ----------------------------------------------------------
 
-class _Fixed:
-    name = "fixed"
-
-    def __init__(self, observations):
-        self.observations = observations
-
-    def propose(self, frame):
-        return list(self.observations)
-
-
 def _far_scene():
     rig = fs.rig(width=1242, height=375, f=FX)
     boxes = [fs.Box(x=2.0, z=40.0, w=1.8, h=1.5, l=4.0), fs.Box(x=-3.0, z=45.0, w=0.6, h=1.8, l=0.6)]
@@ -145,7 +135,7 @@ def test_far_objects_become_proposals_with_their_own_boxes():
     data, ids = _far_scene()
     r0, r1 = row_band(data, FarProposalConfig())
     assert r0 > 0 and r1 < 375 and r0 < data.calibration.cy < r1
-    gen = WithFarProposals(_Fixed([]), FarProposalConfig(enabled=True))
+    gen = WithFarProposals(fs.FixedProposals([]), FarProposalConfig(enabled=True))
     obs = gen.propose(data)
     assert len(obs) == 2
     for k in (1, 2):
@@ -154,21 +144,21 @@ def test_far_objects_become_proposals_with_their_own_boxes():
         assert best.footpoint[2] == pytest.approx(40.0 if k == 1 else 45.0, abs=2.5)
     # the base generator's proposal of the car is kept and the far copy of it dropped
     car = max(obs, key=lambda o: o.box[2] - o.box[0])
-    merged = WithFarProposals(_Fixed([car]), FarProposalConfig(enabled=True)).propose(data)
+    merged = WithFarProposals(fs.FixedProposals([car]), FarProposalConfig(enabled=True)).propose(data)
     assert len(merged) == 2 and merged[0] is car
     # by objectness, at most the limit in all
     low = type(car)(**{**{f: getattr(car, f) for f in ("frame_index", "timestamp_ns", "mask", "points", "position",
                                                         "footpoint", "covariance", "extent")}, "score": 0.1})
-    ranked = WithFarProposals(_Fixed([low]), FarProposalConfig(enabled=True)).propose(data)
+    ranked = WithFarProposals(fs.FixedProposals([low]), FarProposalConfig(enabled=True)).propose(data)
     assert [o.score for o in ranked] == sorted((o.score for o in ranked), reverse=True) and ranked[-1] is low
-    assert len(WithFarProposals(_Fixed([low]), FarProposalConfig(enabled=True), limit=1).propose(data)) == 1
+    assert len(WithFarProposals(fs.FixedProposals([low]), FarProposalConfig(enabled=True), limit=1).propose(data)) == 1
 
 
 def test_sensor_depth_frames_and_the_switch():
     data, _ = _far_scene()
     rgbd = FrameData(**{**{f: getattr(data, f) for f in ("index", "timestamp_ns", "camera", "calibration", "image",
                                                           "depth", "points", "ground")}, "baseline": 0.0})
-    assert WithFarProposals(_Fixed([]), FarProposalConfig(enabled=True)).propose(rgbd) == []
+    assert WithFarProposals(fs.FixedProposals([]), FarProposalConfig(enabled=True)).propose(rgbd) == []
     rig = fs.rig()
     on = FrontEnd(FrontEndConfig.from_mapping({"far_proposals": {"enabled": True}}), rig=rig)
     off = FrontEnd(FrontEndConfig.from_mapping({}), rig=rig)

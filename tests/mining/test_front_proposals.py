@@ -84,7 +84,7 @@ def test_ground_plane_on_the_synthetic_street(street_results):
 
 def test_observations_are_consistent(street_results):
     for _, data, obs in street_results:
-        assert 0 < len(obs) <= _shipped().proposals.max_proposals
+        assert 0 < len(obs) <= _shipped().proposals.max_proposals + _shipped().far_split.max_per_frame  # far pieces on top
         scores = np.array([o.score for o in obs])
         assert np.all(np.diff(scores) <= 1e-12) and scores.min() >= 0 and scores.max() <= 1
         for o in obs[:50]:

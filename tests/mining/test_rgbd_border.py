@@ -16,6 +16,7 @@ from fleetmine.mining.frontend.border import (
 )
 from fleetmine.mining.frontend.depth import DepthConfig
 from tests.mining.drives import recall_on_and_off
+from tests.mining.front_scene import FixedProposals
 from tests.mining.synth import (
     CALIB,
     GROUND,
@@ -85,6 +86,21 @@ def test_extension_stops_at_depth_in_the_band_and_at_a_nearer_occluder() -> None
     assert mask[60:GROUND_ROW_10M, :10].all()
 
 
+def test_the_objects_own_pixels_beside_the_band_do_not_stop_it() -> None:
+    # legs just outside the band (the object's own depth, +-0.3 m) below the torso: not an occluder
+    for own in (10.0, 9.7, 10.3):
+        depth = _sensor_depth()
+        depth[:, 10:13] = NAN
+        depth[60:75, 10:13] = own
+        mask = _torso()
+        assert extend_mask(mask, BORDER, GROUND_ROW_10M, depth=depth, object_depth=10.0)
+        assert mask[60:GROUND_ROW_10M, :10].all(), own
+    depth[60:75, 10:13] = 9.4  # 0.6 m in front of it: an occluder (margin 0.5 m)
+    mask = _torso()
+    extend_mask(mask, BORDER, GROUND_ROW_10M, depth=depth, object_depth=10.0)
+    assert not mask[60:, :10].any()
+
+
 def test_right_band_too() -> None:
     depth = _sensor_depth()
     depth[:, WIDTH - 9:WIDTH - 6] = NAN
@@ -125,8 +141,20 @@ def test_slivers_are_dropped_by_their_width_at_640_px() -> None:
     assert drop_slivers([thin, wide], 0, 640) == [thin, wide]
 
 
+def test_slivers_near_the_range_limit_need_the_wider_width() -> None:
+    at_limit = rect_observation((100.0, 40.0, 112.0, 80.0), foot_xz=(0.0, 9.5))  # 12 px, 9.5 m: a slice at 10 m
+    inside = rect_observation((100.0, 40.0, 112.0, 80.0), foot_xz=(0.0, 6.0))  # 12 px, 6 m
+    assert drop_slivers([at_limit, inside], 10, 640, limit_width_px=16, limit_depth_m=9.99) == [inside]
+    assert drop_slivers([at_limit, inside], 10, 640, limit_width_px=16, limit_depth_m=9.99,
+                        limit_margin_m=4.0) == []  # 6 m is within 4 m of the limit
+    # exact depth out to 60 m: 9.5 m is far from the frame's farthest depth, narrow objects stay
+    assert drop_slivers([at_limit, inside], 10, 640, limit_width_px=16, limit_depth_m=60.0) == [at_limit, inside]
+    assert drop_slivers([at_limit, inside], 10, 640) == [at_limit, inside]  # no limit width
+    assert drop_slivers([at_limit], 0, 640, limit_width_px=16, limit_depth_m=9.99) == []
+
+
 def test_config_and_packaged_default() -> None:
-    for field in ("sensor_border_px", "sensor_min_width_px"):
+    for field in ("sensor_border_px", "sensor_min_width_px", "sensor_limit_width_px", "sensor_limit_margin_m"):
         with pytest.raises(MiningError, match=field):
             DepthConfig(**{field: -1})
     assert DepthConfig().sensor_border_px == 0 and DepthConfig().sensor_min_width_px == 0  # off unless configured
@@ -135,6 +163,7 @@ def test_config_and_packaged_default() -> None:
 
     depth = FrontEndConfig.from_mapping(load_config(None).frontend).depth
     assert depth.sensor_border_px == 40 and depth.sensor_min_width_px == 10
+    assert (depth.sensor_limit_width_px, depth.sensor_limit_margin_m) == (16, 3.0)
 
 
 def test_stereo_frames_keep_their_proposals() -> None:
@@ -142,22 +171,26 @@ def test_stereo_frames_keep_their_proposals() -> None:
     thin proposals at the image edge pass untouched."""
     from fleetmine.mining.frontend.frame import FrontEnd, FrontEndConfig
 
-    class Fixed:
-        name = "fixed"
-
-        def __init__(self, observations):
-            self.observations = observations
-
-        def propose(self, frame):
-            return list(self.observations)
-
     thin = rect_observation((0.0, 40.0, 4.0, 60.0), foot_xz=(-5.0, 10.0))
     config = FrontEndConfig(depth=DepthConfig(sensor_border_px=40, sensor_min_width_px=10), classifier="uniform")
     front = FrontEnd(config, calibration=CALIB)
-    front.generator = Fixed([thin])
+    front.generator = FixedProposals([thin])
     stereo = dataclasses.replace(_frame(BORDER), baseline=0.54, depth_border=(0, 0, 0, 0))
     assert front.observe(stereo)[0].mask.box == thin.mask.box
     assert front.observe(_frame(BORDER)) == []  # sensor depth: the 4 px sliver goes
+
+
+def test_the_front_end_takes_the_range_limit_from_the_frames_farthest_depth() -> None:
+    from fleetmine.mining.frontend.frame import FrontEnd, FrontEndConfig
+
+    # 6 px at 320 px width = 12 px at 640: under 16 (the limit width), over 10; the frame's depth ends at 7 m
+    near_limit = rect_observation((100.0, 40.0, 106.0, 60.0), foot_xz=(0.0, 6.0))
+    nearer = rect_observation((150.0, 40.0, 156.0, 60.0), foot_xz=(0.0, 3.0))
+    config = FrontEndConfig(depth=DepthConfig(sensor_min_width_px=10, sensor_limit_width_px=16), classifier="uniform")
+    front = FrontEnd(config, calibration=CALIB)
+    front.generator = FixedProposals([near_limit, nearer])
+    kept = front.observe(_frame(BORDER))  # sensor depth 7 m everywhere: 6 m is within 3 m of its limit
+    assert [o.mask.box for o in kept] == [nearer.mask.box]
 
 
 @pytest.mark.slow

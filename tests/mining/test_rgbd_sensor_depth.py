@@ -89,8 +89,11 @@ def test_packaged_config_fills_rgbd_holes() -> None:
 @pytest.mark.slow
 def test_fill_recovers_an_object_on_the_rgbd_tuning_drive(tmp_path) -> None:
     """RGB-D tuning seed 1 (30 full-size frames, the Xtion model): within 10 m the fill raises the
-    unknown objects recalled from 1 to 2 of 3 (known 3 / 3 either way; benchmarks/mining.py --per-kind)."""
+    unknown objects recalled from 1 to 2 of 3 (known 3 / 3 either way; benchmarks/mining.py --per-kind).
+    Coasting through the border band is held off in both runs: with it the third unknown object is
+    recalled and the fill-off run reaches 3 / 3 too, which would hide a broken fill."""
     recall = recall_on_and_off(tmp_path, kind="rgbd", seed=1, frames=30,
-                               off_toml="[frontend.depth]\nsensor_fill_px = 0\n", distance_split=10.0)
+                               off_toml="[frontend.depth]\nsensor_fill_px = 0\n", distance_split=10.0,
+                               base_toml="[merging]\nband_coast_frames = 0\n")
     assert recall["on"]["known_near"] == recall["off"]["known_near"] == (3, 3)
     assert recall["off"]["unknown_near"] == (1, 3) and recall["on"]["unknown_near"] == (2, 3)

@@ -173,3 +173,76 @@ def test_among_equal_best_gains_the_lowest_index_is_taken() -> None:
         np.fill_diagonal(q, worth)
         m, e = multi_branch_search(q, (1,))
         assert np.flatnonzero(m).tolist() == [int(np.flatnonzero(worth == worth.max())[0])] and e == worth.max()
+
+
+def _glued_scene(glued_frames: set[int], frames: range = range(10)):
+    """One tracklet with inliers in ``frames`` whose observation is a glued proposal in ``glued_frames``
+    (duck-typed: ``glued_factors`` reads ``frames[s].obs`` and ``contexts[s].observations[k].glued``)."""
+    from types import SimpleNamespace as NS
+
+    tracklet = NS(frames={s: NS(obs=0) for s in frames})
+    tracker = NS(contexts={s: NS(observations=[NS(glued=s in glued_frames)]) for s in frames})
+    return tracklet, tracker
+
+
+def test_a_mostly_glued_tracklet_has_its_unary_lowered() -> None:
+    from fleetmine.mining.backend.selection import glued_factors
+    from fleetmine.mining.config import load_config
+
+    shipped = load_config().selection
+    assert (shipped.glued_unary, shipped.glued_fraction) == (0.7, 0.5)
+    t = 5  # window [0, 10]
+    mostly, tracker = _glued_scene({0, 1, 2, 3, 4, 5})
+    assert glued_factors([mostly], t, tracker, shipped).tolist() == [0.7]
+    half, tracker = _glued_scene({0, 1, 2, 3, 4})  # 5 of 10: a step now and then, not two objects
+    assert glued_factors([half], t, tracker, shipped).tolist() == [1.0]
+    # only inliers inside the window count: glued frames far before t do not
+    late, tracker = _glued_scene({0, 1, 2, 3, 4, 5}, range(10))
+    assert glued_factors([late], 14, tracker, shipped).tolist() == [1.0]  # window [9, 19]: frame 9 only, not glued
+
+
+def test_glued_factors_are_one_when_off_or_never_split() -> None:
+    import dataclasses
+
+    from fleetmine.mining.backend.selection import glued_factors
+    from fleetmine.mining.config import load_config
+
+    shipped = load_config().selection
+    glued, tracker = _glued_scene(set(range(10)))
+    assert glued_factors([glued], 5, tracker, dataclasses.replace(shipped, glued_unary=1.0)).tolist() == [1.0]
+    plain, tracker = _glued_scene(set())
+    assert glued_factors([plain, plain], 5, tracker, shipped).tolist() == [1.0, 1.0]
+    assert glued_factors([], 5, tracker, shipped).shape == (0,)
+
+
+@pytest.mark.parametrize("bad", ["glued_unary = 0.0", "glued_unary = 1.5", "glued_fraction = 1.0"])
+def test_bad_glued_settings_are_refused(tmp_path, bad: str) -> None:
+    from fleetmine.mining.config import load_config
+
+    path = tmp_path / "c.toml"
+    path.write_text(f"[selection]\n{bad}\n")
+    with pytest.raises(MiningError, match="glued"):
+        load_config(path)
+
+
+def test_two_sides_win_over_their_glued_tracklet() -> None:
+    """A glued tracklet (0) overlapping both of its sides (1, 2; which do not overlap each other)
+    outscores each side; without the glued factor it is selected alone, with it the two sides are."""
+    import dataclasses
+    from types import SimpleNamespace as NS
+
+    from fleetmine.mining.backend.selection import select_frame
+    from fleetmine.mining.config import load_config
+
+    iou = np.array([[1.0, 0.5, 0.5], [0.5, 1.0, 0.0], [0.5, 0.0, 1.0]])
+    frames = range(11)
+    contexts = {s: NS(observations=[NS(glued=True), NS(glued=False), NS(glued=False)],
+                      iou_submatrix=lambda sub: iou[np.ix_(sub, sub)]) for s in frames}
+    candidates = [NS(id=k, frames={s: NS(obs=k) for s in frames}, u=u) for k, u in enumerate((3.5, 2.6, 2.6))]
+    tracker = NS(contexts=contexts, unary=lambda c, t: c.u)
+    shipped = load_config().selection
+    chosen, unary = select_frame(candidates, 5, tracker, shipped)
+    assert sorted(c.id for c in chosen) == [1, 2]
+    assert unary.tolist() == pytest.approx([3.5 * 0.7 - 2.0, 0.6, 0.6])
+    chosen, _ = select_frame(candidates, 5, tracker, dataclasses.replace(shipped, glued_unary=1.0))
+    assert [c.id for c in chosen] == [0]

@@ -24,7 +24,7 @@ from fleetmine.mining.config import TrackletConfig
 from fleetmine.mining.types import FrameData, Mask, Observation
 
 __all__ = ["Association", "Candidates", "FrameContext", "PointSpacing", "Projection", "associate", "box_iou_matrix",
-           "gate_many", "project_many", "rasterise"]
+           "close_binary", "gate_many", "project_many", "rasterise"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -287,6 +287,27 @@ def _rect(kx: int, ky: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_RECT, (2 * kx + 1, 2 * ky + 1))
 
 
+BOX_CLOSING_MIN_HALF = 16  # closing half-sizes from which running box sums beat OpenCV's morphology
+
+
+def close_binary(crop: npt.NDArray[np.uint8], kx: int, ky: int) -> npt.NDArray[np.uint8]:
+    """Morphological closing of a 0/1 uint8 image with a (2 kx + 1) x (2 ky + 1) rectangle, the
+    image's outside counting as 0 (``cv2.morphologyEx`` with ``BORDER_CONSTANT``, value 0).
+
+    OpenCV's rectangle morphology costs O(kx + ky) per pixel; the adaptive closing of sparse
+    prediction points reaches half-widths of 100+ px, where one such call took ~1 ms. From
+    ``BOX_CLOSING_MIN_HALF`` on the closing is computed from running box sums instead (O(1) per
+    pixel): a pixel of the dilation is set when its window holds any set pixel, one of the erosion
+    when its window of the dilation is full. The result is the same 0/1 image."""
+    if max(kx, ky) < BOX_CLOSING_MIN_HALF:
+        return cv2.morphologyEx(crop, cv2.MORPH_CLOSE, _rect(kx, ky), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    size = (2 * kx + 1, 2 * ky + 1)
+    area = size[0] * size[1]
+    depth = cv2.CV_16U if area <= np.iinfo(np.uint16).max else cv2.CV_32S
+    dilated = (cv2.boxFilter(crop, depth, size, normalize=False, borderType=cv2.BORDER_CONSTANT) > 0).view(np.uint8)
+    return (cv2.boxFilter(dilated, depth, size, normalize=False, borderType=cv2.BORDER_CONSTANT) == area).view(np.uint8)
+
+
 def rasterise(projection: Projection, context: FrameContext, *, kernel: int,
               spacing: PointSpacing | None = None) -> Mask:
     """The projected points as a mask, closed with a rectangle (2.5).
@@ -307,7 +328,7 @@ def rasterise(projection: Projection, context: FrameContext, *, kernel: int,
     crop = np.zeros((h + 2 * ky, w + 2 * kx), np.uint8)
     crop.reshape(-1)[(v - y0 + ky) * crop.shape[1] + (u - x0 + kx)] = 1  # flat: faster than a 2D fancy assignment
     if kx > 0 or ky > 0:
-        crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, _rect(kx, ky), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        crop = close_binary(crop, kx, ky)
     return Mask(x0=x0, y0=y0, crop=crop[ky:ky + h, kx:kx + w].astype(bool), image_size=(calib.height, calib.width))
 
 

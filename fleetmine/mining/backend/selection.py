@@ -23,7 +23,7 @@ from fleetmine.core.errors import MiningError
 from fleetmine.mining.config import SelectionConfig
 from fleetmine.mining.backend.tracklets import Tracklet, TrackletTracker
 
-__all__ = ["brute_force", "camot_branching", "energy", "multi_branch_search", "pairwise_matrix", "select_frame"]
+__all__ = ["brute_force", "camot_branching", "energy", "glued_factors", "multi_branch_search", "pairwise_matrix", "select_frame"]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -58,23 +58,29 @@ def multi_branch_search(q: FloatArray, branching: Sequence[int]) -> tuple[BoolAr
     if q.shape != (n, n):
         raise MiningError(f"selection matrix must be square, not of shape {q.shape}.")
     best: list = [np.zeros(n, bool), 0.0]
+    if n == 0:
+        return best[0], best[1]
     seen: set[frozenset[int]] = set()
+    columns = np.ascontiguousarray((2.0 * q).T)  # columns[j] = 2 q[:, j], one contiguous row per candidate
 
     def expand(chosen: list[int], gains: FloatArray, value: float, depth: int) -> None:
         if value > best[1] + 1e-12:
-            best[0], best[1] = np.isin(np.arange(n), chosen), value
+            selected = np.zeros(n, bool)
+            selected[chosen] = True
+            best[0], best[1] = selected, value
         width = branching[depth] if depth < len(branching) else 1
         masked = gains.copy()
         masked[chosen] = -np.inf
-        order = np.argsort(-masked, kind="stable")[:width]
-        for j in order:
-            if masked[j] <= 0:
+        # the best ``width`` by gain, ties by index (argmax: the first maximum, as the stable sort gives it)
+        order = [int(np.argmax(masked))] if width == 1 else np.argsort(-masked, kind="stable")[:width].tolist()
+        for j, gain in zip(order, masked[order].tolist(), strict=True):
+            if gain <= 0:
                 break
-            key = frozenset([*chosen, int(j)])
+            key = frozenset([*chosen, j])
             if key in seen:
                 continue
             seen.add(key)
-            expand([*chosen, int(j)], gains + 2.0 * q[:, j], value + float(gains[j]), depth + 1)
+            expand([*chosen, j], gains + columns[j], value + gain, depth + 1)
 
     expand([], np.diag(q).copy(), 0.0, 0)
     return best[0], best[1]
@@ -113,12 +119,36 @@ def pairwise_matrix(candidates: Sequence[Tracklet], t: int, tracker: TrackletTra
     return -0.5 * config.e2 * q
 
 
+def glued_factors(candidates: Sequence[Tracklet], t: int, tracker: TrackletTracker,
+                  config: SelectionConfig) -> FloatArray:
+    """(n,) unary factors: ``glued_unary`` for a tracklet whose inliers in the window were glued
+    proposals (split into two neighbours, ``frontend/glued.py``) in more than ``glued_fraction`` of
+    their frames, else 1. Such a tracklet follows two objects; its sides' tracklets take native,
+    lower-scoring proposals where the split did not fire, so its unary tops theirs, and the overlap
+    term lets only one win. A tracklet split only now and then (a spurious step) keeps its unary."""
+    factors = np.ones(len(candidates))
+    if config.glued_unary == 1.0:
+        return factors
+    half = config.window // 2
+    for k, c in enumerate(candidates):
+        glued = total = 0
+        for s, f in c.frames.items():
+            ctx = tracker.contexts.get(s)
+            if f.obs < 0 or abs(s - t) > half or ctx is None:
+                continue
+            total += 1
+            glued += ctx.observations[f.obs].glued
+        if total and glued > config.glued_fraction * total:
+            factors[k] = config.glued_unary
+    return factors
+
+
 def select_frame(candidates: Sequence[Tracklet], t: int, tracker: TrackletTracker,
                  config: SelectionConfig) -> tuple[list[Tracklet], FloatArray]:
     """The tracklets selected at frame t and the unary (with offset) of every candidate."""
     if not candidates:
         return [], np.zeros(0)
-    unary = np.array([tracker.unary(c, t) for c in candidates]) - config.e1
+    unary = np.array([tracker.unary(c, t) for c in candidates]) * glued_factors(candidates, t, tracker, config) - config.e1
     q = pairwise_matrix(candidates, t, tracker, config)
     q[np.diag_indices_from(q)] = unary
     positive = np.flatnonzero(unary > 0)

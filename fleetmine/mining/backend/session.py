@@ -17,6 +17,7 @@ import numpy.typing as npt
 from fleetmine.core.camera import CameraCalibration
 from fleetmine.core.errors import MiningError
 from fleetmine.mining.config import MiningConfig
+from fleetmine.mining.backend.coasting import BandFrame, coast_tracks
 from fleetmine.mining.backend.merging import MinedTrack, SelectedTracklet, merge_tracklets
 from fleetmine.mining.backend.selection import select_frame
 from fleetmine.mining.backend.tracklets import Tracklet, TrackletTracker
@@ -81,6 +82,7 @@ class MiningSession:
         self.tracker = TrackletTracker(self.config.tracklets, self.config.selection)
         self.frames: dict[int, FrameInfo] = {}
         self.proposals: dict[int, int] = {}
+        self._bands: dict[int, BandFrame] = {}  # RGB-D depth border band per frame (coasting.py)
         self._order: list[int] = []
         self._pool: dict[int, Tracklet] = {}
         self._selected: dict[int, SelectedTracklet] = {}
@@ -97,6 +99,9 @@ class MiningSession:
                                              camera=frame.camera, calibration=frame.calibration,
                                              pose=np.asarray(frame.pose, dtype=np.float64))
         self.proposals[frame.index] = len(observations)
+        _, _, left, right = frame.depth_border
+        self._bands[frame.index] = BandFrame(timestamp_ns=frame.timestamp_ns, width=frame.calibration.width,
+                                             height=frame.calibration.height, left=left, right=right)
         self._order.append(frame.index)
         for tracklet in self.tracker.update(frame, observations):
             self._pool[tracklet.id] = tracklet
@@ -144,6 +149,9 @@ class MiningSession:
                 selected.append(item)
         poses = {i: info.pose for i, info in self.frames.items() if info.pose is not None}
         tracks = merge_tracklets(selected, self.config.merging, poses)
+        merging = self.config.merging
+        tracks = coast_tracks(tracks, self._bands, max_frames=merging.band_coast_frames,
+                              min_speed_px=merging.band_coast_min_speed_px)
         self.seconds["merging"] += time.perf_counter() - start
         self.cpu_seconds["merging"] += self._cpu_clock() - cpu
         return SessionResult(tracks=tracks, frames=dict(self.frames), proposals_per_frame=dict(self.proposals),

@@ -341,11 +341,14 @@ def drop_duplicates(seeds: Sequence[Tracklet], active: Sequence[Tracklet], confi
     """``active`` plus the seeds that do not repeat an active hypothesis or an earlier kept seed
     (2.6 step 3)."""
     kept = list(active)
+    last_boxes = [t.last.box for t in kept]  # kept in step with ``kept`` (not rebuilt for every seed)
     for seed in seeds:
-        boxes = np.array([t.last.box for t in kept]).reshape(-1, 4)
-        close = np.flatnonzero(box_iou_matrix(np.asarray(seed.last.box)[None], boxes)[0] >= config.duplicate_box_iou)
+        box = seed.last.box
+        close = np.flatnonzero(box_iou_matrix(np.asarray(box)[None], np.array(last_boxes).reshape(-1, 4))[0]
+                               >= config.duplicate_box_iou)
         if not any(same(seed, kept[i], config) for i in close):
             kept.append(seed)
+            last_boxes.append(box)
     return kept
 
 

@@ -55,8 +55,11 @@ def extend_mask(full: npt.NDArray[np.bool_], border: tuple[int, int, int, int], 
     ``ground_row`` (None: not known, nothing changes) through pixels without depth (``depth``: a
     pixel that has depth, e.g. the floor the row fill carried into the band, ends its column),
     stopping at the first row where the depth just inside the band (the first three columns of the
-    depth view) is nearer than ``object_depth`` + ``occluder_margin_m``: something in front of the
-    object's lower part, or the floor at its foot. Rows are not extended sideways: where the colour
+    depth view) is nearer than ``object_depth`` - ``occluder_margin_m``: something in front of the
+    object's lower part (the floor at its foot is ``ground_row``). Pixels there at the object's own
+    depth are mostly the object itself (its legs just outside the band): they do not stop it (with
+    ``object_depth`` + margin, as before, they did: a pedestrian at the right edge of RGB-D seed 2 kept
+    only its torso in 23 frames). Rows are not extended sideways: where the colour
     continues, ``depth.fill_holes`` has carried the row to the edge already, and where it stopped the
     object ends (extending those rows to the edge lowered HOTA on the tuning seeds)."""
     if ground_row is None:
@@ -64,7 +67,7 @@ def extend_mask(full: npt.NDArray[np.bool_], border: tuple[int, int, int, int], 
     h, w = full.shape
     _, _, left, right = border
     g = int(np.clip(ground_row, 0, h))
-    nearer_than = object_depth + occluder_margin_m
+    nearer_than = object_depth - occluder_margin_m
     changed = False
     for band, beside in ((slice(0, left), slice(left, left + 3)), (slice(w - right, w), slice(w - right - 3, w - right))):
         if band.stop > band.start:
@@ -135,10 +138,20 @@ def _grown_down(full: npt.NDArray[np.bool_], mask: Mask) -> Mask:
     return Mask(x0=x0, y0=y0, crop=full[y0:y0 + int(rows[-1]) + 1, x0:x1].copy(), image_size=mask.image_size)
 
 
-def drop_slivers(observations: Sequence[Observation], min_width_px: float, image_width: int) -> list[Observation]:
+def drop_slivers(observations: Sequence[Observation], min_width_px: float, image_width: int, *,
+                 limit_width_px: float = 0.0, limit_depth_m: float = np.inf, limit_margin_m: float = 3.0) -> list[Observation]:
     """The observations whose mask box is at least ``min_width_px`` wide at a 640 px wide image
-    (scaled to ``image_width``); 0 keeps them all."""
-    if min_width_px <= 0:
+    (scaled to ``image_width``), and at least ``limit_width_px`` wide when their depth is within
+    ``limit_margin_m`` of ``limit_depth_m`` (the sensor's range limit: the slices of objects just
+    beyond it are found there, while narrow objects farther inside the range stay); 0 keeps them all."""
+    if min_width_px <= 0 and limit_width_px <= 0:
         return list(observations)
-    limit = min_width_px * image_width / 640.0
-    return [o for o in observations if o.mask.box[2] - o.mask.box[0] >= limit]
+    scale = image_width / 640.0
+    near_limit = limit_depth_m - limit_margin_m
+
+    def wide_enough(o: Observation) -> bool:
+        width = o.mask.box[2] - o.mask.box[0]
+        needed = max(min_width_px, limit_width_px) if float(o.position[2]) >= near_limit else min_width_px
+        return width >= needed * scale
+
+    return [o for o in observations if wide_enough(o)]

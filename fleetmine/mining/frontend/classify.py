@@ -27,8 +27,8 @@ from fleetmine.mining.frontend.checkpoints import load_checkpoint
 from fleetmine.mining.types import Classifier, FrameData, Observation
 
 __all__ = ["CLASSIFIERS", "CROP_SIZE", "DEFAULT_WEIGHTS", "KNOWN_CLASSES", "CropCNNClassifier",
-           "UniformClassifier", "build_crop_cnn", "crop_batch", "fuse_for_inference", "load_checkpoint",
-           "make_classifier"]
+           "UniformClassifier", "build_crop_cnn", "crop_batch", "fuse_for_inference", "input_table", "load_checkpoint",
+           "make_classifier", "normalised_input"]
 
 log = logging.getLogger(__name__)
 CROP_SIZE = 64
@@ -90,6 +90,28 @@ def fuse_for_inference(model):
     return nn.Sequential(*fused).eval().to(memory_format=torch.channels_last)
 
 
+def input_table(mean, std) -> npt.NDArray[np.float32]:
+    """(1, 256, 3) float32: the network input of every uint8 value in each RGB channel,
+    ``(value / 255 - mean) / std`` computed with the same float32 torch operations as a whole crop
+    batch would be (so a table look-up gives the identical tensor); ``mean`` and ``std`` (1, 3, 1, 1)."""
+    import torch
+
+    values = torch.arange(256, dtype=torch.uint8).view(1, 1, 256, 1).expand(1, 3, 256, 1)
+    table = (values.float().div_(255.0) - mean) / std  # (1, 3, 256, 1)
+    return np.ascontiguousarray(table[0, :, :, 0].T.numpy()).reshape(1, 256, 3)
+
+
+def normalised_input(crops: npt.NDArray[np.uint8], table: npt.NDArray[np.float32]):
+    """(N, 3, size, size) float32 network input (channels-last strides) of (N, size, size, 3) uint8
+    crops through ``input_table``: one OpenCV look-up pass instead of torch's convert, scale,
+    subtract and divide passes (4.5 -> 1 ms per 64 crops; bit-identical)."""
+    import torch
+
+    n, h, w, ch = crops.shape
+    x = cv2.LUT(np.ascontiguousarray(crops).reshape(n * h, w, ch), table).reshape(n, h, w, ch)
+    return torch.from_numpy(x).permute(0, 3, 1, 2)
+
+
 class UniformClassifier:
     """No evidence: uniform posteriors."""
 
@@ -125,6 +147,7 @@ class CropCNNClassifier:
         self.inference = fuse_for_inference(self.model) if fuse else self.model  # ``fuse``: see fuse_for_inference
         self.mean = torch.tensor(data.get("mean", [0.5, 0.5, 0.5]), dtype=torch.float32).view(1, 3, 1, 1)
         self.std = torch.tensor(data.get("std", [0.25, 0.25, 0.25]), dtype=torch.float32).view(1, 3, 1, 1)
+        self.input_table = input_table(self.mean, self.std)
         self.batch_size = batch_size
         self.top_k = top_k
         self.threads = threads
@@ -143,8 +166,8 @@ class CropCNNClassifier:
         try:
             with torch.inference_mode():
                 for i in range(0, len(crops), self.batch_size):
-                    x = torch.from_numpy(crops[i:i + self.batch_size]).permute(0, 3, 1, 2).float().div_(255.0)
-                    outs.append(torch.softmax(self.inference((x - self.mean) / self.std), dim=1).numpy())
+                    x = normalised_input(crops[i:i + self.batch_size], self.input_table)
+                    outs.append(torch.softmax(self.inference(x), dim=1).numpy())
         finally:
             torch.set_num_threads(previous)
         return np.concatenate(outs).astype(np.float64)

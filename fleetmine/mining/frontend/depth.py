@@ -42,7 +42,8 @@ class DepthConfig:
     only; 0 = off) measures the band without any depth along each image edge, up to that many pixels
     (``border.sensor_border``), and extends the proposals that reach it into it (``border.extend_into_border``);
     ``sensor_min_width_px`` (RGB-D only; 0 = off) drops proposals narrower than that (at 640 px image
-    width, ``border.drop_slivers``).
+    width, ``border.drop_slivers``), and narrower than ``sensor_limit_width_px`` within ``sensor_limit_margin_m``
+    of the frame's farthest valid depth (the sensor's range limit).
     """
 
     num_disparities: int | None = None
@@ -65,6 +66,8 @@ class DepthConfig:
     sensor_median: int = 0
     sensor_border_px: int = 0
     sensor_min_width_px: float = 0.0
+    sensor_limit_width_px: float = 0.0
+    sensor_limit_margin_m: float = 3.0
 
     def __post_init__(self) -> None:
         if self.num_disparities is not None and (self.num_disparities <= 0 or self.num_disparities % 16):
@@ -82,6 +85,9 @@ class DepthConfig:
             raise MiningError(f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty.")
         if self.sensor_median not in (0, 3, 5):
             raise MiningError(f"sensor_median must be 0 (off), 3 or 5, got {self.sensor_median}.")
+        if self.sensor_limit_width_px < 0 or self.sensor_limit_margin_m < 0:
+            raise MiningError(f"sensor_limit_width_px and sensor_limit_margin_m must be >= 0, got "
+                              f"{self.sensor_limit_width_px} and {self.sensor_limit_margin_m}.")
         if self.sensor_border_px < 0 or self.sensor_min_width_px < 0:
             raise MiningError(f"sensor_border_px and sensor_min_width_px must be >= 0 (0 = off), got "
                               f"{self.sensor_border_px} and {self.sensor_min_width_px}.")

@@ -42,6 +42,7 @@ import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
 from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_all_to_ground
+from fleetmine.mining.frontend.far_split import FarSplitConfig, split_far
 from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
@@ -294,9 +295,10 @@ class WithFarProposals:
     that none of them covers (stereo frames only), by objectness, at most ``limit`` in all."""
 
     def __init__(self, base: ProposalGenerator, config: FarProposalConfig, *, geometry: GeometryFilter | None = None,
-                 seed: int = 0, limit: int | None = None) -> None:
+                 seed: int = 0, limit: int | None = None, split: FarSplitConfig | None = None) -> None:
         self.base = base
         self.config = config
+        self.split = split  # far_split.py: pieces of far proposals, on top of the limit (off unless enabled)
         self.limit = limit  # at most this many proposals in all (the base generator's own limit)
         self.name = f"{base.name}+far"
         self.builder = ObservationBuilder(geometry, seed=seed)
@@ -327,6 +329,15 @@ class WithFarProposals:
         return prepare(frame) if prepare is not None else {}
 
     def propose(self, frame: FrameData) -> list[Observation]:
+        out = self._merged(frame)
+        if self.split is not None and self.split.enabled and frame.baseline > 0:
+            pieces = split_far(frame, out, self.split, self.builder)
+            if pieces:  # by objectness, on top of the limit (at most split.max_per_frame of them): cut to the
+                out = _by_score(out + pieces, None)  # limit, KITTI-like tuning seed 3 lost two far known objects
+        return out
+
+    def _merged(self, frame: FrameData) -> list[Observation]:
+        """The base generator's proposals and the far regions none of them covers, by objectness."""
         base = self.base.propose(frame)
         if self.refine.max_gap_m > 0 and frame.baseline > 0:
             base = extend_all_to_ground(frame, base, self.refine)
@@ -342,6 +353,10 @@ class WithFarProposals:
             near = np.flatnonzero((boxes[:, 0] < x1) & (boxes[:, 2] > x0) & (boxes[:, 1] < y1) & (boxes[:, 3] > y0))
             if all(obs.mask.iou(base[j].mask) <= self.config.dedupe_iou for j in near):
                 kept.append(obs)
-        merged = base + kept
-        order = sorted(range(len(merged)), key=lambda i: -merged[i].score)  # stable: by objectness, as generators give
-        return [merged[i] for i in order[:self.limit]]
+        return _by_score(base + kept, self.limit)
+
+
+def _by_score(observations: list[Observation], limit: int | None) -> list[Observation]:
+    """The observations by objectness (stable, as generators give them), at most ``limit``."""
+    order = sorted(range(len(observations)), key=lambda i: -observations[i].score)
+    return [observations[i] for i in order[:limit]]

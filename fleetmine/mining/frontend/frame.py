@@ -29,6 +29,7 @@ from fleetmine.mining.frontend.depth import (DepthConfig, StereoDepth, decode_pi
                                               point_cloud, to_grey)
 from fleetmine.mining.frontend.egomotion import OdometryConfig, PoseSource, VisualOdometry
 from fleetmine.mining.frontend.far_proposals import FarProposalConfig, WithFarProposals
+from fleetmine.mining.frontend.far_split import FarSplitConfig
 from fleetmine.mining.frontend.ground import GroundConfig, GroundEstimator, local_ground_map, vdisparity_pitch_height
 from fleetmine.mining.frontend.observations import GeometryFilter
 from fleetmine.mining.frontend.proposals import ProposalConfig, make_proposal_generator, options_into
@@ -69,6 +70,7 @@ class FrontEndConfig:
     ground: GroundConfig = field(default_factory=GroundConfig)
     proposals: ProposalConfig = field(default_factory=ProposalConfig)
     far_proposals: FarProposalConfig = field(default_factory=FarProposalConfig)
+    far_split: FarSplitConfig = field(default_factory=FarSplitConfig)
     geometry: GeometryFilter = field(default_factory=GeometryFilter)
     proposal_generator: str = "ground_grid"
     proposal_options: tuple[tuple[str, Any], ...] = ()
@@ -104,10 +106,11 @@ class FrontEndConfig:
             [proposals]   generator = "ground_grid"      # + ProposalConfig fields (or the generator's options)
             [geometry]    max_depth_m = 40.0             # GeometryFilter fields
             [far_proposals] enabled = true               # FarProposalConfig fields (stereo, far range)
+            [far_split]   enabled = true                 # FarSplitConfig fields (pieces of far proposals)
             [classifier]  name = "crop_cnn"   weights = "my.pt"   top_k = 100   # + the classifier's options
             [egomotion]   source = "auto"                # + OdometryConfig fields
         """
-        known = {"depth", "ground", "proposals", "far_proposals", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
+        known = {"depth", "ground", "proposals", "far_proposals", "far_split", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
                  "overlap", "overlap_observe", "prefetch_frames", "blas_threads", "opencv_threads"}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -121,6 +124,7 @@ class FrontEndConfig:
             ground=options_into(GroundConfig, data.get("ground", {}), "[ground]"),
             proposals=options_into(ProposalConfig, props, "[proposals]") if generator == "ground_grid" else ProposalConfig(),
             far_proposals=options_into(FarProposalConfig, data.get("far_proposals", {}), "[far_proposals]"),
+            far_split=options_into(FarSplitConfig, data.get("far_split", {}), "[far_split]"),
             proposal_options=() if generator == "ground_grid" else tuple(sorted(props.items())),
             geometry=options_into(GeometryFilter, data.get("geometry", {}), "[geometry]"),
             proposal_generator=generator,
@@ -150,6 +154,12 @@ def _as_rgb(image: np.ndarray) -> np.ndarray:
     return image
 
 
+def _depth_limit(depth: np.ndarray) -> float:
+    """The farthest valid depth of a frame (m; inf without any): a sensor's range limit (10 m for the Xtion)."""
+    valid = depth[np.isfinite(depth)]
+    return float(valid.max()) if valid.size else float("inf")
+
+
 def _make_generator(config: FrontEndConfig) -> ProposalGenerator:
     if config.proposal_generator == "ground_grid":
         from fleetmine.mining.frontend.proposals import GroundGridProposals
@@ -159,7 +169,8 @@ def _make_generator(config: FrontEndConfig) -> ProposalGenerator:
         base = make_proposal_generator(config.proposal_generator, **dict(config.proposal_options))
     if config.far_proposals.enabled:
         limit = config.proposals.max_proposals if config.proposal_generator == "ground_grid" else None
-        return WithFarProposals(base, config.far_proposals, geometry=config.geometry, seed=config.seed, limit=limit)
+        return WithFarProposals(base, config.far_proposals, geometry=config.geometry, seed=config.seed, limit=limit,
+                                split=config.far_split)
     return base
 
 
@@ -392,7 +403,11 @@ class FrontEnd:
             observations = self.generator.propose(data) if data.ground is not None else []
             if data.baseline == 0:  # sensor depth (RGB-D): its border band and its slivers at the range limit
                 observations = extend_into_border(observations, data, data.depth_border)
-                observations = drop_slivers(observations, self.config.depth.sensor_min_width_px, data.calibration.width)
+                c = self.config.depth
+                limit_m = _depth_limit(data.depth) if c.sensor_limit_width_px > 0 and observations else float("inf")
+                observations = drop_slivers(observations, c.sensor_min_width_px, data.calibration.width,
+                                            limit_width_px=c.sensor_limit_width_px, limit_depth_m=limit_m,
+                                            limit_margin_m=c.sensor_limit_margin_m)
         with self._timed("classify"):
             if observations:
                 posteriors = self.classifier.classify(data, observations)

@@ -9,6 +9,7 @@ depth-noise model along the ray); both plus CAMOT's prior +0.5 m^2 on var(x) and
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -16,9 +17,10 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.camera import CameraCalibration
+from fleetmine.mining.frontend.glued import split_pixels, top_step_column
 from fleetmine.mining.types import FrameData, GroundPlane, Mask, Observation
 
-__all__ = ["GeometryFilter", "ObservationBuilder", "rgbd_covariance", "stereo_covariance"]
+__all__ = ["GeometryFilter", "ObservationBuilder", "SplitRule", "rgbd_covariance", "stereo_covariance"]
 
 FloatArray = npt.NDArray[np.float64]
 MAX_POINTS = 2000
@@ -55,6 +57,19 @@ def rgbd_covariance(position: FloatArray, calibration: CameraCalibration, *, pix
     jac = np.array([[z / fx, 0.0, x / z], [0.0, z / fy, y / z], [0.0, 0.0, 1.0]])
     cov = jac @ np.diag([pixel_variance, pixel_variance, sz * sz]) @ jac.T
     return cov + np.diag(prior)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SplitRule:
+    """When a proposal mask is split into two glued neighbours (``glued.top_step_column``): its top
+    edge steps by >= ``min_step`` of the mask's height between two runs of >= ``min_side_px``
+    columns (pixels at this camera's focal length); the parts score ``score`` x the proposal's."""
+
+    min_step: float
+    min_side_px: int
+    score: float = 1.0
+    depth: int = 1  # the parts are split again up to this many times in all (three neighbours in a row)
+    flatness: float = 2.0  # the step is at least this many times the top edge's spread within each side
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,11 +118,13 @@ class ObservationBuilder:
     def build_many(self, frame: FrameData, pixel_sets: Sequence[npt.NDArray[np.intp]], scores: Sequence[float], *,
                    masks: Sequence[Mask] | None = None, limit: int | None = None,
                    close_px: int = 0, trim_px: int = 0, stray_rows: int = 0,
-                   stray_max_px: int | None = None) -> list[Observation]:
+                   stray_max_px: int | None = None, split: SplitRule | None = None) -> list[Observation]:
         """Observations of several pixel sets (in the given order) that pass the geometric checks,
         at most ``limit``; masks are built from the pixels (closed by ``close_px``, outer columns
         beside the object in up to ``stray_rows`` rows in a row dropped, at most ``stray_max_px``
-        per side: ``trim_stray_rows``) when not given."""
+        per side: ``trim_stray_rows``) when not given. With ``split``, a built mask whose top edge
+        steps (two neighbours glued side by side: ``glued.top_step_column``) also gives the two
+        sides as observations, after the others (not counted in ``limit``)."""
         g = self.geometry
         ground = frame.ground
         sizes = np.array([len(p) for p in pixel_sets], np.int64)
@@ -123,7 +140,7 @@ class ObservationBuilder:
         else:
             heights = pts @ ground.normal + ground.offset                    # (P, K)
         stacked = np.concatenate([pts, heights[..., None]], axis=2)
-        lo, mid, hi = np.quantile(stacked, [0.02, 0.5, 0.98], axis=1)      # (P, 4) each
+        lo, mid, hi = sample_quantiles(stacked, (0.02, 0.5, 0.98))         # (P, 4) each
         positions = mid[:, :3]
         feet = ground.project(positions)
         centre_h = mid[:, 3]
@@ -135,6 +152,7 @@ class ObservationBuilder:
         chosen = np.flatnonzero(ok)[:limit] if limit is not None else np.flatnonzero(ok)
         covs = self.covariances(frame, positions[chosen])
         out: list[Observation] = []
+        parts: list[tuple[npt.NDArray[np.intp], float]] = []
         for c, j in enumerate(chosen):
             i = keep[j]
             pixels = pixel_sets[i]
@@ -143,12 +161,23 @@ class ObservationBuilder:
                                                                                      trim=trim_px)
             if masks is None and stray_rows > 0:
                 mask = trim_stray_rows(mask, stray_rows, stray_max_px)
+            glued = False
+            if split is not None and masks is None:
+                column = top_step_column(mask.crop, split.min_step, split.min_side_px, flatness=split.flatness)
+                if column is not None:
+                    glued = True
+                    parts.extend((part, float(scores[i]) * split.score) for part in
+                                 split_pixels(pixels, mask, column, frame.depth.shape[1]))
             extent = np.array([hi[j, 0] - lo[j, 0], max(float(hi[j, 3]), 0.0), hi[j, 2] - lo[j, 2]])
             out.append(Observation(
                 frame_index=frame.index, timestamp_ns=frame.timestamp_ns, mask=mask,
                 points=np.ascontiguousarray(np.take(flat_points, sub, axis=0), dtype=np.float32), position=positions[j].copy(),
                 footpoint=feet[j].copy(), covariance=covs[c], extent=extent,
-                score=float(np.clip(scores[i], 0.0, 1.0))))
+                score=float(np.clip(scores[i], 0.0, 1.0)), glued=glued))
+        if parts:
+            again = dataclasses.replace(split, depth=split.depth - 1) if split is not None and split.depth > 1 else None
+            out += self.build_many(frame, [p for p, _ in parts], [sc for _, sc in parts], close_px=close_px,
+                                   trim_px=trim_px, stray_rows=stray_rows, stray_max_px=stray_max_px, split=again)
         return out
 
 
@@ -181,13 +210,12 @@ def mask_from_pixels(pixels: npt.NDArray[np.intp], image_size: tuple[int, int], 
     if len(ys) == 0:
         return Mask(x0=0, y0=0, crop=np.zeros((0, 0), bool), image_size=(h, w))
     y0, x0 = int(ys.min()), int(xs.min())
-    crop = np.zeros((int(ys.max()) - y0 + 1, int(xs.max()) - x0 + 1), np.uint8)
-    crop.reshape(-1)[(ys - y0) * crop.shape[1] + (xs - x0)] = 1  # flat: faster than a 2D fancy assignment
+    pad = max(close, trim, 0)  # the closing's margin, zero: the pixels go straight into the padded crop
+    crop = np.zeros((int(ys.max()) - y0 + 1 + 2 * pad, int(xs.max()) - x0 + 1 + 2 * pad), np.uint8)
+    crop.reshape(-1)[(ys - (y0 - pad)) * crop.shape[1] + (xs - (x0 - pad))] = 1  # flat: faster than a 2D fancy assignment
     if close > 0 or trim > 0:
         import cv2
 
-        pad = max(close, trim)
-        crop = cv2.copyMakeBorder(crop, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
         if close > 0:
             kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * close + 1, 2 * close + 1))
             crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, kernel)
@@ -215,12 +243,9 @@ def trim_stray_rows(mask: Mask, radius: int, max_px: int | None = None) -> Mask:
     rows = np.flatnonzero(crop.any(axis=1))
     if len(rows) <= 2 * radius:
         return mask
-    lefts = crop[rows].argmax(axis=1)
-    rights = crop.shape[1] - 1 - crop[rows, ::-1].argmax(axis=1)
-    window = 2 * radius + 1
-    padded = np.pad(np.stack([lefts, rights]), ((0, 0), (radius, radius)), mode="edge")
-    windows = np.lib.stride_tricks.sliding_window_view(padded, window, axis=1)
-    smooth = np.partition(windows, radius, axis=2)[..., radius]  # the median of an odd window
+    lefts = crop.argmax(axis=1)[rows]  # argmax of every row, then the rows with pixels: no row copies
+    rights = crop.shape[1] - 1 - crop[:, ::-1].argmax(axis=1)[rows]
+    smooth = window_medians(np.stack([lefts, rights]), radius)
     a, b = int(smooth[0].min()), int(smooth[1].max())
     if max_px is not None:
         a, b = min(a, max_px), max(b, crop.shape[1] - 1 - max_px)
@@ -229,11 +254,51 @@ def trim_stray_rows(mask: Mask, radius: int, max_px: int | None = None) -> Mask:
     part = crop[:, a:b + 1]
     if not part.any():
         return mask
-    return _tight(part.astype(np.uint8), mask.x0 + a, mask.y0, mask.image_size)
+    return _tight(part, mask.x0 + a, mask.y0, mask.image_size)
 
 
-def _tight(crop: npt.NDArray[np.uint8], x0: int, y0: int, image_size: tuple[int, int]) -> Mask:
-    """A mask cropped to the bounding box of its set pixels."""
-    rows, cols = np.flatnonzero(crop.any(axis=1)), np.flatnonzero(crop.any(axis=0))
-    part = crop[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1].astype(bool)
-    return Mask(x0=x0 + int(cols[0]), y0=y0 + int(rows[0]), crop=part, image_size=image_size)
+def sample_quantiles(samples: FloatArray, quantiles: tuple[float, ...]) -> FloatArray:
+    """``np.quantile(samples, quantiles, axis=1)`` (its default linear method, NaN where a row of
+    samples holds one) of (P, K, C) samples -> (len(quantiles), P, C), the same values: the K
+    samples of each (P, C) are sorted once (a contiguous last axis) and the two order statistics
+    around each quantile blended with numpy's own arithmetic (``_lerp``: a + (b - a) t, or
+    b - (b - a)(1 - t) from t = 0.5 on). Only a zero's sign can differ where a row holds both -0.0
+    and 0.0 (sorting and ``np.partition`` may order equal values differently, as ``np.partition``'s
+    SIMD variants already do between CPUs). ``np.quantile``'s multi-pivot partition along a strided
+    axis cost ~3x this (4.1 -> 1.3 ms for 120 x 256 x 4 samples)."""
+    values = np.sort(samples.transpose(0, 2, 1), axis=-1)      # (P, C, K), NaN last
+    count = values.shape[-1]
+    virtual = (count - 1) * np.asarray(quantiles, dtype=np.float64)
+    below = np.floor(virtual)
+    above = below + 1
+    at_end = virtual >= count - 1
+    below[at_end], above[at_end] = -1, -1
+    below, above = below.astype(np.intp), above.astype(np.intp)
+    gamma = virtual - below
+    a, b = values[..., below], values[..., above]            # (P, C, Q)
+    diff = b - a
+    out = a + diff * gamma
+    np.subtract(b, diff * (1 - gamma), out=out, where=gamma >= 0.5)
+    out[np.isnan(values[..., -1])] = np.nan
+    return out.transpose(2, 0, 1)
+
+
+def window_medians(values: npt.NDArray[np.int64], radius: int) -> npt.NDArray[np.int64]:
+    """(k, n) -> (k, n): the median of each value's 2 ``radius`` + 1 neighbours along the last axis,
+    the first and last values repeated beyond the ends. The windows are gathered with one
+    clipped index array and sorted in place (~3x faster than ``np.pad`` + a sliding-window view +
+    ``np.partition`` on these short rows; the same values)."""
+    n = values.shape[-1]
+    index = np.clip(np.arange(n)[:, None] + np.arange(-radius, radius + 1), 0, n - 1)
+    windows = values[..., index]
+    windows.sort(axis=-1)
+    return windows[..., radius]
+
+
+def _tight(crop: npt.NDArray[np.uint8] | npt.NDArray[np.bool_], x0: int, y0: int, image_size: tuple[int, int]) -> Mask:
+    """A mask cropped to the bounding box of its set pixels (``crop``, 0/1 or bool, holds at least
+    one; its box from ``cv2.boundingRect``: one pass instead of two ``any`` reductions and two index scans)."""
+    import cv2
+
+    x, y, w, h = cv2.boundingRect(crop.view(np.uint8))
+    return Mask(x0=x0 + x, y0=y0 + y, crop=crop[y:y + h, x:x + w].astype(bool), image_size=image_size)

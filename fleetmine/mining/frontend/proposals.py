@@ -31,6 +31,7 @@ import dataclasses
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import cv2
@@ -40,7 +41,7 @@ import numpy.typing as npt
 from fleetmine.core.errors import MiningError
 from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.frontend.ground import ground_axes
-from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder
+from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder, SplitRule
 from fleetmine.mining.frontend.options import options_into
 from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
@@ -87,6 +88,13 @@ class ProposalConfig:
     stray_row_radius: int = 0  # fleetmine: trim mask columns held only by <= this many rows in a row (0 = off;
     stray_max_px: int = 5      # observations.trim_stray_rows), at most stray_max_px per side; both at KITTI focal
                                # length; stereo frames only (sensor-depth frames: not measured, left as they were)
+    split_step: float = 0.0    # fleetmine: a mask whose top edge steps by >= this fraction of its height between
+    split_min_px: int = 4      # two runs of >= split_min_px columns (at KITTI focal length; and >= 15 % of its width)
+    split_score: float = 1.0   # also gives its two sides as proposals scoring split_score x its score (glued
+                               # neighbours; frontend/glued.py); 0 = off; stereo frames only
+    split_depth: int = 1       # the sides are split again, up to this many splits in a row
+    split_flatness: float = 2.0  # the step must be >= this x the top edge's 10-90 % spread on each side (0: any)
+    split_max_focal_baseline: float = 0.0  # only on rigs with f b (px m) up to this (short baselines); 0 = any rig
 
     def __post_init__(self) -> None:
         for band in (self.height_band, self.indoor_height_band):
@@ -98,6 +106,12 @@ class ProposalConfig:
             raise MiningError(f"scales {self.scales} must be a non-empty list of positive factors.")
         if self.max_proposals < 1 or self.stride < 1:
             raise MiningError("max_proposals and stride must be at least 1.")
+        if not (0.0 <= self.split_step < 1.0 and self.split_min_px >= 1 and 0.0 < self.split_score <= 1.0
+                and self.split_depth >= 1 and self.split_flatness >= 0 and self.split_max_focal_baseline >= 0):
+            raise MiningError(f"split_step must be in [0, 1), split_min_px >= 1, split_score in (0, 1], split_depth >= 1, "
+                              f"split_flatness and split_max_focal_baseline >= 0, got {self.split_step}, "
+                              f"{self.split_min_px}, {self.split_score}, {self.split_depth}, {self.split_flatness}, "
+                              f"{self.split_max_focal_baseline}.")
         if self.stray_row_radius < 0 or self.stray_max_px < 0:
             raise MiningError(f"stray_row_radius and stray_max_px must be >= 0, got {self.stray_row_radius}, {self.stray_max_px}.")
 
@@ -118,6 +132,16 @@ class _Grid:
     cell_cmax: IntArray
     structure_free: npt.NDArray[np.float32] | None = None  # density with structure cells zeroed
 
+    @cached_property
+    def counts(self) -> IntArray:
+        """Points per cell (computed once per grid: every blur pass labels the same cells)."""
+        return np.diff(self.cell_start)
+
+    @cached_property
+    def occupied(self) -> IntArray:
+        """Flat indices of the cells with points and a density above the noise floor."""
+        return np.flatnonzero((self.counts > 0) & (self.density.reshape(-1) > 0))
+
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class _Clusters:
@@ -132,11 +156,15 @@ class _Clusters:
 def large_components(support: npt.NDArray[np.bool_], min_cells: float) -> npt.NDArray[np.int32]:
     """8-connected component labels of ``support`` with the components smaller than ``min_cells``
     (and the background) set to 0; the others keep their label."""
-    n_labels, comp = cv2.connectedComponents(support.astype(np.uint8), connectivity=8)
-    area = np.bincount(comp.reshape(-1), minlength=n_labels)  # = CC_STAT_AREA; the other stats cost ~2x the labelling
+    n_labels, comp = cv2.connectedComponents(support.view(np.uint8), connectivity=8)
+    inside = np.flatnonzero(support)  # labels are 0 off the support (~13 % of the cells): count and relabel only these
+    labels = comp.reshape(-1)[inside]
+    area = np.bincount(labels, minlength=n_labels)  # = CC_STAT_AREA; the other stats cost ~2x the labelling
     big = area >= min_cells
     big[0] = False
-    return np.where(big, np.arange(len(big), dtype=comp.dtype), 0).astype(comp.dtype)[comp]  # = where(big[comp], comp, 0)
+    out = np.zeros_like(comp)
+    out.reshape(-1)[inside] = np.where(big, np.arange(len(big), dtype=comp.dtype), 0).astype(comp.dtype)[labels]
+    return out  # = where(big[comp], comp, 0)
 
 
 class GroundGridProposals:
@@ -328,7 +356,20 @@ class GroundGridProposals:
                                        close_px=c.mask_closing_px * c.stride,
                                        trim_px=int(round(c.edge_trim_px * frame.calibration.fx / F_REF)),
                                        stray_rows=self._stray_rows(frame),
-                                       stray_max_px=int(round(c.stray_max_px * frame.calibration.fx / F_REF)))
+                                       stray_max_px=int(round(c.stray_max_px * frame.calibration.fx / F_REF)),
+                                       split=self._split_rule(frame))
+
+    def _split_rule(self, frame: FrameData) -> SplitRule | None:
+        """The glued-neighbour split at this camera's focal length; None when off, on sensor-depth frames
+        and on rigs whose f b exceeds ``split_max_focal_baseline`` (precise depth: fewer glued neighbours)."""
+        c = self.config
+        if c.split_step <= 0 or frame.baseline <= 0:
+            return None
+        if 0 < c.split_max_focal_baseline < frame.calibration.fx * frame.baseline:
+            return None
+        return SplitRule(min_step=c.split_step, min_side_px=max(1, int(round(c.split_min_px * frame.calibration.fx / F_REF))),
+                         score=c.split_score, depth=c.split_depth,
+                         flatness=c.split_flatness)
 
 
 def _upsample_labels(labels: IntArray, shape: tuple[int, int]) -> IntArray:
@@ -396,8 +437,7 @@ def _quickshift_modes(blurred: npt.NDArray[np.float32], support: npt.NDArray[np.
 
 def _clusters_from_labels(grid: _Grid, groups: list[IntArray], min_pts: int, min_density: float) -> _Clusters:
     """Clusters of occupied cells for each labelling in ``groups`` (0 = none); duplicates dropped."""
-    counts_all = np.diff(grid.cell_start)
-    occupied = np.flatnonzero((counts_all > 0) & (grid.density.reshape(-1) > 0))  # above the noise floor
+    counts_all, occupied = grid.counts, grid.occupied  # occupied: above the noise floor
     cols = grid.shape[1]
     cells_out: list[IntArray] = []
     bev_out, img_out, npts_out = [], [], []
