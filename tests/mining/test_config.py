@@ -26,7 +26,8 @@ def test_defaults_are_camot() -> None:
     assert config.frontend == {"depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
                                          "sensor_border_px": 40, "sensor_min_width_px": 10,
                                          "sensor_limit_width_px": 16, "sensor_limit_margin_m": 3.0},
-                               "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0, "ground_gap_m": 0.3},
+                               "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0, "ground_gap_m": 0.3,
+                                                 "refine_min_depth_m": 0.0},
                                "far_split": {"enabled": False, "min_depth_m": 30.0},
                                "proposals": PROPOSALS}  # the RGB-D hole fill: default.toml says what it measured
     assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
@@ -40,7 +41,7 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
     assert config.selection.e1 == 3.0 and config.selection.branching == (4, 2)
     assert config.selection.tau == 30.0
     assert config.frontend == {"proposals": PROPOSALS, "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0,
-                                                                          "ground_gap_m": 0.3},
+                                                                          "ground_gap_m": 0.3, "refine_min_depth_m": 0.0},
                                "far_split": {"enabled": False, "min_depth_m": 30.0},
                                "depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
                                          "sensor_border_px": 40, "sensor_min_width_px": 10,

@@ -109,6 +109,27 @@ def test_a_far_mask_grows_down_to_its_ground_row_and_no_further():
     assert extend_to_ground(frame, _observation(frame, low, [0.0, 0.8, z]), FarRefineConfig(max_gap_m=0.3)).mask is low
     with pytest.raises(MiningError):
         FarRefineConfig(max_gap_m=-1.0)
+    with pytest.raises(MiningError):
+        FarRefineConfig(min_depth_m=-1.0)
+
+
+def test_with_no_depth_bound_a_near_mask_grows_down_to_its_ground_row_too():
+    """The packaged configuration refines proposals at every depth (``refine_min_depth_m = 0``): a
+    traffic cone's base plate and a pedestrian's feet lie below the proposals' 0.1 m height band at
+    14 m as well. The gap is in metres at the object's depth, so it allows more rows near by."""
+    frame = _flat_frame()
+    z = 14.0
+    row = frame.calibration.cy + FX * 1.65 / z
+    crop = np.zeros((30, 12), bool)
+    crop[:, 3:9] = True
+    gap = 10  # rows: 10 / FX * 14 m = 0.19 m above the ground row
+    top = int(np.floor(row)) + 1 - 30 - gap
+    obs = _observation(frame, Mask(x0=50, y0=top, crop=crop, image_size=(200, 400)), [0.0, 1.5, z])
+    assert extend_to_ground(frame, obs, FarRefineConfig(max_gap_m=0.3)) is obs  # default: from 25 m on
+    grown = extend_to_ground(frame, obs, FarRefineConfig(min_depth_m=0.0, max_gap_m=0.3))
+    assert grown.box == (50.0, float(top), 62.0, float(np.floor(row)) + 1)
+    assert grown.mask.crop[30:, 3:9].all() and not grown.mask.crop[30:, :3].any()
+    assert extend_to_ground(frame, obs, FarRefineConfig(min_depth_m=0.0, max_gap_m=0.1)) is obs  # 0.19 m > 0.1 m
 
 
 def test_a_far_pedestrian_proposal_reaches_its_feet_only_with_the_ground_extension():
@@ -167,3 +188,15 @@ def test_the_colour_pass_needs_a_long_enough_focal_length_and_a_valid_tolerance(
         assert seen[-1] is expected
     with pytest.raises(MiningError):
         FarProposalConfig(colour_tol=300.0)
+
+
+@pytest.mark.slow
+def test_refining_near_proposals_too_recovers_an_unknown_object_on_a_kitti_tuning_drive(tmp_path) -> None:
+    """KITTI-like tuning seed 6 (20 full-size frames): with the ground extension at every depth
+    (``refine_min_depth_m = 0``, the packaged configuration) one more unknown object < 30 m is
+    recalled than with it from 25 m only (4 -> 5 of 6; default.toml says what it measured)."""
+    from tests.mining.drives import recall_on_and_off
+
+    recall = recall_on_and_off(tmp_path, kind="kitti", seed=6, frames=20,
+                               off_toml="[frontend.far_proposals]\nrefine_min_depth_m = 25.0\n", distance_split=30.0)
+    assert recall["off"]["unknown_near"] == (4, 6) and recall["on"]["unknown_near"] == (5, 6)

@@ -31,13 +31,13 @@ __all__ = ["FarRefineConfig", "extend_all_to_ground", "extend_to_ground", "groun
 class FarRefineConfig:
     """Far-range mask refinement (module docstring); lengths in metres."""
 
-    min_depth_m: float = 25.0     # observations at least this far (position z) are refined
+    min_depth_m: float = 25.0     # observations at least this far (position z) are refined; 0 = every observation
     max_gap_m: float = 0.0        # at most this far above the ground row a mask may end and still grow; 0 = off
     profile_rows: int = 2         # the mask's lowest rows whose columns are repeated downwards
 
     def __post_init__(self) -> None:
-        if self.min_depth_m <= 0 or self.max_gap_m < 0 or self.profile_rows < 1:
-            raise MiningError(f"far refinement needs min_depth_m > 0, max_gap_m >= 0 and profile_rows >= 1, got "
+        if self.min_depth_m < 0 or self.max_gap_m < 0 or self.profile_rows < 1:
+            raise MiningError(f"far refinement needs min_depth_m >= 0, max_gap_m >= 0 and profile_rows >= 1, got "
                               f"{self.min_depth_m}, {self.max_gap_m}, {self.profile_rows}.")
 
 
