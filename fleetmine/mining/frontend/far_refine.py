@@ -13,6 +13,11 @@ mask ends above the image row of its footpoint (the position moved along the gro
 the local ground) by at most ``max_gap_m`` (metres at its depth), the mask's lowest
 ``profile_rows`` rows (their union of columns) are repeated down to that row. Only the mask (and
 so the box) changes; points, position and covariance stay those of the pixels with depth.
+
+Near objects lose their bottom the same way (the ground grid keeps points from 0.1 m up: a traffic
+cone's flat base plate, a bollard's foot), so the packaged configuration refines every stereo
+proposal (``[frontend.far_proposals] refine_min_depth_m = 0``); the gap is in metres at the
+object's depth, so it allows more rows near by.
 """
 
 from __future__ import annotations
