@@ -84,6 +84,8 @@ class SelectionConfig:
     full_camot_branching: bool = False
     glued_fraction: float = 0.5  # fleetmine: a tracklet whose observations were split (glued neighbours) in more
     glued_unary: float = 0.7     # than this fraction of its window's inliers has its unary x glued_unary (1 = off)
+    components: bool = True      # fleetmine: search each connected component of the overlap graph on its own ...
+    components_max_focal_baseline: float = 300.0  # ... on rigs with f b (px m) up to this only (0 = any rig)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -199,6 +201,8 @@ def _validate(config: MiningConfig) -> None:
         (s.tau > 0, f"selection.tau must be positive, not {s.tau}"),
         (0.0 < s.glued_unary <= 1.0 and 0.0 <= s.glued_fraction < 1.0,
          f"selection.glued_unary must lie in (0, 1] and glued_fraction in [0, 1), not {s.glued_unary}, {s.glued_fraction}"),
+        (s.components_max_focal_baseline >= 0,
+         f"selection.components_max_focal_baseline must be >= 0, not {s.components_max_focal_baseline}"),
         (len(s.branching) >= 1 and all(b >= 1 for b in s.branching),
          f"selection.branching must be positive integers, not {s.branching}"),
         (0.0 <= m.gamma <= 1.0, f"merging.gamma must lie in [0, 1], not {m.gamma}"),

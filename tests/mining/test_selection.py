@@ -246,3 +246,100 @@ def test_two_sides_win_over_their_glued_tracklet() -> None:
     assert unary.tolist() == pytest.approx([3.5 * 0.7 - 2.0, 0.6, 0.6])
     chosen, _ = select_frame(candidates, 5, tracker, dataclasses.replace(shipped, glued_unary=1.0))
     assert [c.id for c in chosen] == [0]
+
+
+def _glued_car_and_van(unrelated: int = 12) -> np.ndarray:
+    """RobotCar tuning seed 9, frame 5: a glued car-and-van tracklet (0, unary 3.92) overlaps the van's
+    own (1, 3.23) and the car's (2, 1.03), which barely overlap each other; ``unrelated`` other
+    objects' tracklets (unary 4-5, no overlap) come first by gain."""
+    n = 3 + unrelated
+    q = np.zeros((n, n))
+    q[0, 1] = q[1, 0] = -1.85
+    q[0, 2] = q[2, 0] = -0.73
+    q[1, 2] = q[2, 1] = -0.01
+    q[np.diag_indices(n)] = [3.92, 3.23, 1.03, *np.linspace(4.0, 5.0, unrelated)]
+    return q
+
+
+def test_overlap_components_are_the_connected_sets() -> None:
+    from fleetmine.mining.backend.selection import overlap_components
+
+    q = _glued_car_and_van(2)
+    q[3, 4] = q[4, 3] = -0.5
+    assert [c.tolist() for c in overlap_components(q)] == [[0, 1, 2], [3, 4]]
+    assert [c.tolist() for c in overlap_components(np.diag([1.0, 2.0]))] == [[0], [1]]
+    assert overlap_components(np.zeros((0, 0))) == []
+
+
+def test_component_search_finds_the_two_objects_a_joint_search_misses() -> None:
+    """Searched together, the branching goes to the unrelated tracklets and the choice between the
+    glued tracklet and its sides is greedy (the glued one, 3.92); per component the two sides (4.24) win."""
+    from fleetmine.mining.backend.selection import component_search
+    from fleetmine.mining.config import SelectionConfig
+
+    q = _glued_car_and_van()
+    joint, joint_energy = multi_branch_search(q, (10, 5, 2))
+    assert joint[0] and not joint[1] and not joint[2]
+    m = component_search(q, SelectionConfig())
+    assert m[1] and m[2] and not m[0] and m[3:].all()
+    assert energy(q, m) == pytest.approx(joint_energy - 3.92 + 3.23 + 1.03 - 0.02)
+    assert energy(q, m) == pytest.approx(brute_force(q[:3, :3])[1] + q[np.arange(3, 15), np.arange(3, 15)].sum())
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_component_search_is_never_worse_than_the_joint_search(seed: int) -> None:
+    from fleetmine.mining.backend.selection import component_search
+    from fleetmine.mining.config import SelectionConfig
+
+    rng = np.random.default_rng(seed)
+    for _ in range(40):
+        n = int(rng.integers(1, 14))
+        q = random_problem(rng, n) * (rng.random((n, n)) < 0.3)  # sparser: several components
+        q = np.minimum(q, q.T)
+        q[np.diag_indices(n)] = rng.uniform(-2.0, 4.0, n)
+        sub = np.flatnonzero(np.diag(q) > 0)
+        q = q[np.ix_(sub, sub)]
+        m = component_search(q, SelectionConfig())
+        assert energy(q, m) >= multi_branch_search(q, (10, 5, 2))[1] - 1e-9
+        assert energy(q, m) <= brute_force(q)[1] + 1e-9
+
+
+def test_component_search_runs_only_on_the_gated_rigs() -> None:
+    """select_frame searches per component only when asked (the session's rig gate) and configured;
+    the session asks on rigs with f b <= components_max_focal_baseline (RobotCar 236, not KITTI 390)."""
+    import dataclasses
+    from types import SimpleNamespace as NS
+
+    from fleetmine.mining.backend.selection import select_frame
+    from fleetmine.mining.backend.session import MiningSession
+    from fleetmine.mining.config import MiningConfig, load_config
+
+    q = _glued_car_and_van()
+    frames = range(11)
+    candidates = [NS(id=k, frames={s: NS(obs=k) for s in frames}, u=q[k, k] + 2.0) for k in range(len(q))]
+    off = q.copy()
+    np.fill_diagonal(off, 0.0)
+    pair = -off / (0.5 * 0.5 * len(frames))  # pairwise_matrix: -0.5 e2 sum over the window's 11 frames
+    contexts = {s: NS(observations=[NS(glued=False)] * len(q), iou_submatrix=lambda sub: pair[np.ix_(sub, sub)])
+                for s in frames}
+    tracker = NS(contexts=contexts, unary=lambda c, t: c.u)
+    shipped = load_config().selection
+    assert shipped.components and shipped.components_max_focal_baseline == 300.0
+    ids = lambda chosen: sorted(c.id for c in chosen)  # noqa: E731
+    assert ids(select_frame(candidates, 5, tracker, shipped, components=True)[0]) == [1, 2, *range(3, 15)]
+    assert ids(select_frame(candidates, 5, tracker, shipped)[0]) == [0, *range(3, 15)]
+    assert ids(select_frame(candidates, 5, tracker, dataclasses.replace(shipped, components=False),
+                            components=True)[0]) == [0, *range(3, 15)]
+
+    def gate(fx: float, baseline: float, limit: float = 300.0) -> bool:
+        session = MiningSession(dataclasses.replace(MiningConfig(), selection=dataclasses.replace(
+            shipped, components_max_focal_baseline=limit)))
+        calibration = NS(fx=fx, width=1280, height=960)
+        frame = NS(index=0, timestamp_ns=0, camera="c", calibration=calibration, pose=np.eye(4), baseline=baseline,
+                   depth_border=(0, 0, 0, 0))
+        session.tracker.update = lambda frame, observations: []
+        session.update(frame, [])
+        return session._components_rig
+
+    assert gate(983.5, 0.24) and not gate(721.5, 0.54) and not gate(525.0, 0.0)
+    assert gate(721.5, 0.54, limit=0.0) and gate(525.0, 0.0, limit=0.0)

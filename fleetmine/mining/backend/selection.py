@@ -23,7 +23,7 @@ from fleetmine.core.errors import MiningError
 from fleetmine.mining.config import SelectionConfig
 from fleetmine.mining.backend.tracklets import Tracklet, TrackletTracker
 
-__all__ = ["brute_force", "camot_branching", "energy", "glued_factors", "multi_branch_search", "pairwise_matrix", "select_frame"]
+__all__ = ["brute_force", "camot_branching", "component_search", "energy", "glued_factors", "multi_branch_search", "overlap_components", "pairwise_matrix", "select_frame"]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -144,8 +144,10 @@ def glued_factors(candidates: Sequence[Tracklet], t: int, tracker: TrackletTrack
 
 
 def select_frame(candidates: Sequence[Tracklet], t: int, tracker: TrackletTracker,
-                 config: SelectionConfig) -> tuple[list[Tracklet], FloatArray]:
-    """The tracklets selected at frame t and the unary (with offset) of every candidate."""
+                 config: SelectionConfig, *, components: bool = False) -> tuple[list[Tracklet], FloatArray]:
+    """The tracklets selected at frame t and the unary (with offset) of every candidate; with
+    ``components`` (and ``config.components``), each connected component of the overlap graph is
+    searched on its own (``component_search``)."""
     if not candidates:
         return [], np.zeros(0)
     unary = np.array([tracker.unary(c, t) for c in candidates]) * glued_factors(candidates, t, tracker, config) - config.e1
@@ -155,6 +157,49 @@ def select_frame(candidates: Sequence[Tracklet], t: int, tracker: TrackletTracke
     if len(positive) == 0:
         return [], unary
     sub = q[np.ix_(positive, positive)]  # a negative unary never helps: pairwise terms are <= 0
-    branching = camot_branching(len(positive)) if config.full_camot_branching else config.branching
-    m, _ = multi_branch_search(sub, branching)
+    if components and config.components:
+        m = component_search(sub, config)
+    else:
+        branching = camot_branching(len(positive)) if config.full_camot_branching else config.branching
+        m, _ = multi_branch_search(sub, branching)
     return [candidates[i] for i in positive[m]], unary
+
+
+def overlap_components(q: FloatArray) -> list[npt.NDArray[np.intp]]:
+    """The index sets of the connected components of the graph with an edge where ``q[i, j] != 0`` (i != j)."""
+    n = q.shape[0]
+    label = np.full(n, -1, np.intp)
+    linked = q != 0
+    np.fill_diagonal(linked, False)
+    out = []
+    for start in range(n):
+        if label[start] >= 0:
+            continue
+        label[start] = len(out)
+        stack, members = [start], [start]
+        while stack:
+            for j in np.flatnonzero(linked[stack.pop()] & (label < 0)).tolist():
+                label[j] = len(out)
+                stack.append(j)
+                members.append(j)
+        out.append(np.sort(np.array(members, np.intp)))
+    return out
+
+
+def component_search(q: FloatArray, config: SelectionConfig) -> BoolArray:
+    """``multi_branch_search`` on each connected component of the overlap graph (``overlap_components``)
+    on its own. ``m^T Q m`` is the sum of the components' energies, so their maxima add up; searched
+    together, the branching (10, 5, 2, then 1) is spent on the first candidates by gain whatever
+    component they lie in, and a choice between two overlapping tracklets deeper down is greedy
+    (RobotCar: a glued car-and-van tracklet taken over the van's and the car's own, which together
+    score more)."""
+    m = np.zeros(q.shape[0], bool)
+    for members in overlap_components(q):
+        if len(members) == 1:
+            m[members] = q[members[0], members[0]] > 0
+            continue
+        sub = q[np.ix_(members, members)]
+        branching = camot_branching(len(members)) if config.full_camot_branching else config.branching
+        chosen, _ = multi_branch_search(sub, branching)
+        m[members[chosen]] = True
+    return m

@@ -87,6 +87,7 @@ class MiningSession:
         self._pool: dict[int, Tracklet] = {}
         self._selected: dict[int, SelectedTracklet] = {}
         self._next_select = 0
+        self._components_rig = False  # selection.components applies to this rig (set by update)
         self._finished = False
         self.seconds = {"tracklets": 0.0, "selection": 0.0, "merging": 0.0}
         self.cpu_seconds = dict.fromkeys(self.seconds, 0.0)  # CPU time of cpu_clock (robust to machine load)
@@ -103,6 +104,9 @@ class MiningSession:
         self._bands[frame.index] = BandFrame(timestamp_ns=frame.timestamp_ns, width=frame.calibration.width,
                                              height=frame.calibration.height, left=left, right=right)
         self._order.append(frame.index)
+        limit = self.config.selection.components_max_focal_baseline  # the rig gate of component search
+        fb = frame.calibration.fx * frame.baseline
+        self._components_rig = limit <= 0 or 0 < fb <= limit
         for tracklet in self.tracker.update(frame, observations):
             self._pool[tracklet.id] = tracklet
         self.seconds["tracklets"] += time.perf_counter() - start
@@ -115,7 +119,8 @@ class MiningSession:
     def _select(self, t: int) -> None:
         start, cpu = time.perf_counter(), self._cpu_clock()
         candidates = [tr for tr in (*self.tracker.active, *self._pool.values()) if t in tr.frames]
-        chosen, unary = select_frame(candidates, t, self.tracker, self.config.selection)
+        chosen, unary = select_frame(candidates, t, self.tracker, self.config.selection,
+                                     components=self._components_rig)
         by_id = {c.id: u for c, u in zip(candidates, unary, strict=True)}
         for tracklet in chosen:
             item = self._selected.get(tracklet.id)
