@@ -15,6 +15,7 @@ import pytest
 from fleetmine.core.check import validate
 from fleetmine.mining import evaluate_tracking, mine_frames, mine_recording
 from fleetmine.mining.oracle import oracle_from_ground_truth
+from tests.mining.floors import assert_consistent, assert_within
 
 FLOORS = json.loads((Path(__file__).with_name("quality_floors.json")).read_text())
 DRIVE = FLOORS["drive"]
@@ -33,11 +34,7 @@ def drive(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 def _check(report, entries: dict[str, dict[str, float]]) -> None:
     figures = {"HOTA": report.metrics["HOTA"], "AssA": report.metrics["AssA"],
                "recall_known_near": report.recall_of("known_near"), "recall_unknown_near": report.recall_of("unknown_near")}
-    low = {k: (round(figures[k], 3), e["floor"]) for k, e in entries.items() if not figures[k] >= e["floor"]}
-    assert not low, f"figures below their floor (now, floor): {low}\n{report}"
-    high = {k: (round(figures[k], 3), e["ceiling"]) for k, e in entries.items() if not figures[k] <= e["ceiling"]}
-    assert not high, (f"figures above their ceiling (now, ceiling): {high}; if the pipeline improved, re-measure "
-                      f"and raise the entries in quality_floors.json, else the evaluation inflates\n{report}")
+    assert_within(figures, entries, report, "quality_floors.json")
 
 
 @pytest.mark.parametrize("run", ["oracle", "pipeline"])
@@ -46,12 +43,7 @@ def test_the_floor_file_is_consistent(run: str) -> None:
     entries = FLOORS[run]
     assert set(entries) == {"HOTA", "AssA", "recall_known_near", "recall_unknown_near"}
     for name, e in entries.items():
-        assert 0 < e["margin"] <= 0.2, (name, e)
-        assert e["floor"] == pytest.approx(round(e["measured"] - e["margin"], 3), abs=1e-9), (name, e)
-        assert e["ceiling"] == pytest.approx(min(1.0, round(e["measured"] + e["margin"], 3)), abs=1e-9), (name, e)
-        if "count" in e:
-            hits, total = (int(v) for v in e["count"].split("/"))
-            assert e["measured"] == pytest.approx(hits / total, abs=5e-4), (name, e)
+        assert_consistent(name, e, max_margin=0.2)
 
 
 def test_oracle_back_end_quality(drive: tuple[Path, Path], tmp_path: Path) -> None:

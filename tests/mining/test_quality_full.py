@@ -15,6 +15,7 @@ import pytest
 
 from fleetmine.core.check import validate
 from fleetmine.mining import evaluate_tracking, mine_recording
+from tests.mining.floors import assert_consistent, assert_within
 
 FLOORS = json.loads((Path(__file__).with_name("quality_floors_full.json")).read_text())
 FIGURES = ("HOTA", "recall_known_near", "recall_unknown_near", "recall_known_far")
@@ -30,13 +31,9 @@ def test_the_full_size_floor_file_is_consistent(drive: dict) -> None:
     """floor = measured - margin, ceiling = min(1, measured + margin); recall margins are one object."""
     assert drive["size"] == "full" and set(drive["figures"]) == set(FIGURES)
     for name, e in drive["figures"].items():
-        assert 0 < e["margin"] <= 0.25, (name, e)  # one object of >= 4
-        assert e["floor"] == pytest.approx(round(e["measured"] - e["margin"], 3), abs=1e-9), (name, e)
-        assert e["ceiling"] == pytest.approx(min(1.0, round(e["measured"] + e["margin"], 3)), abs=1e-9), (name, e)
+        assert_consistent(name, e, max_margin=0.25)  # one object of >= 4
         if "count" in e:
-            hits, total = (int(v) for v in e["count"].split("/"))
-            assert e["measured"] == pytest.approx(hits / total, abs=5e-4), (name, e)
-            assert e["margin"] == pytest.approx(round(1 / total, 3), abs=1e-9), (name, e)
+            assert e["margin"] == pytest.approx(round(1 / int(e["count"].split("/")[1]), 3), abs=1e-9), (name, e)
 
 
 @pytest.mark.slow
@@ -51,10 +48,4 @@ def test_full_size_pipeline_quality(drive: dict, tmp_path: Path) -> None:
     assert validate(result.sidecar) == []
     assert result.statistics.frames == drive["frames"]
     report = evaluate_tracking(result.sidecar, gt)
-    figures = _figures(report)
-    entries = drive["figures"]
-    low = {k: (round(figures[k], 3), e["floor"]) for k, e in entries.items() if not figures[k] >= e["floor"]}
-    assert not low, f"figures below their floor (now, floor): {low}\n{report}"
-    high = {k: (round(figures[k], 3), e["ceiling"]) for k, e in entries.items() if not figures[k] <= e["ceiling"]}
-    assert not high, (f"figures above their ceiling (now, ceiling): {high}; if the pipeline improved, re-measure "
-                      f"and raise the entries in quality_floors_full.json, else the evaluation inflates\n{report}")
+    assert_within(_figures(report), drive["figures"], report, "quality_floors_full.json")

@@ -166,24 +166,16 @@ def select_frame(candidates: Sequence[Tracklet], t: int, tracker: TrackletTracke
 
 
 def overlap_components(q: FloatArray) -> list[npt.NDArray[np.intp]]:
-    """The index sets of the connected components of the graph with an edge where ``q[i, j] != 0`` (i != j)."""
-    n = q.shape[0]
-    label = np.full(n, -1, np.intp)
+    """The index sets of the connected components of the graph with an edge where ``q[i, j] != 0`` (i != j),
+    in order of their first member."""
+    from scipy.sparse.csgraph import connected_components
+
+    if q.shape[0] == 0:
+        return []
     linked = q != 0
     np.fill_diagonal(linked, False)
-    out = []
-    for start in range(n):
-        if label[start] >= 0:
-            continue
-        label[start] = len(out)
-        stack, members = [start], [start]
-        while stack:
-            for j in np.flatnonzero(linked[stack.pop()] & (label < 0)).tolist():
-                label[j] = len(out)
-                stack.append(j)
-                members.append(j)
-        out.append(np.sort(np.array(members, np.intp)))
-    return out
+    count, label = connected_components(linked, directed=False)
+    return [np.flatnonzero(label == k) for k in range(count)]
 
 
 def component_search(q: FloatArray, config: SelectionConfig) -> BoolArray:
