@@ -29,13 +29,10 @@ FAR_BAND = (30.0, 60.0)
 
 
 def box_iou(g: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """IoU of one (4,) box with (N, 4) boxes (x0, y0, x1, y1)."""
-    if len(boxes) == 0:
-        return np.zeros(0)
-    ix = np.clip(np.minimum(g[2], boxes[:, 2]) - np.maximum(g[0], boxes[:, 0]), 0, None)
-    iy = np.clip(np.minimum(g[3], boxes[:, 3]) - np.maximum(g[1], boxes[:, 1]), 0, None)
-    inter = ix * iy
-    return inter / ((g[2] - g[0]) * (g[3] - g[1]) + (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]) - inter)
+    """IoU of one (4,) box with (N, 4) boxes (x0, y0, x1, y1): ``core.geometry.box_iou_matrix``'s row."""
+    from fleetmine.core.geometry import box_iou_matrix
+
+    return box_iou_matrix(g[None], boxes)[0]
 
 
 def shape(g: np.ndarray, b: np.ndarray | None, iou: float) -> str:
