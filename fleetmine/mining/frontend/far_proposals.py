@@ -41,6 +41,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
+from fleetmine.mining.frontend.far_head import FarHead, FarHeadConfig
 from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_all_to_ground
 from fleetmine.mining.frontend.far_split import FarSplitConfig, split_far
 from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder
@@ -295,10 +296,12 @@ class WithFarProposals:
     that none of them covers (stereo frames only), by objectness, at most ``limit`` in all."""
 
     def __init__(self, base: ProposalGenerator, config: FarProposalConfig, *, geometry: GeometryFilter | None = None,
-                 seed: int = 0, limit: int | None = None, split: FarSplitConfig | None = None) -> None:
+                 seed: int = 0, limit: int | None = None, split: FarSplitConfig | None = None,
+                 head: FarHeadConfig | None = None) -> None:
         self.base = base
         self.config = config
         self.split = split  # far_split.py: pieces of far proposals, on top of the limit (off unless enabled)
+        self.head = FarHead(head) if head is not None and head.enabled else None  # far_head.py: learned far boxes
         self.limit = limit  # at most this many proposals in all (the base generator's own limit)
         self.name = f"{base.name}+far"
         self.builder = ObservationBuilder(geometry, seed=seed)
@@ -324,9 +327,13 @@ class WithFarProposals:
                                        limit=c.max_proposals, close_px=c.mask_closing_px)
 
     def prepare(self, frame: FrameData) -> dict[str, Any]:
-        """The base generator's work ahead of ``propose`` (``ProposalGenerator``), if it has any."""
+        """The base generator's work ahead of ``propose`` (``ProposalGenerator``), if it has any, and
+        the far head's boxes (stereo frames), with the head configuration they were found with."""
         prepare = getattr(self.base, "prepare", None)
-        return prepare(frame) if prepare is not None else {}
+        out = prepare(frame) if prepare is not None else {}
+        if self.head is not None and frame.baseline > 0:
+            out["far_head"] = (self.head.config, self.head.boxes(frame))
+        return out
 
     def propose(self, frame: FrameData) -> list[Observation]:
         out = self._merged(frame)
@@ -334,7 +341,28 @@ class WithFarProposals:
             pieces = split_far(frame, out, self.split, self.builder)
             if pieces:  # by objectness, on top of the limit (at most split.max_per_frame of them): cut to the
                 out = _by_score(out + pieces, None)  # limit, KITTI-like tuning seed 3 lost two far known objects
+        if self.head is not None and frame.baseline > 0:
+            learned = self.learned(frame, out)
+            if learned:  # on top of the limit too (at most far_head.max_per_frame)
+                out = _by_score(out + learned, None)
         return out
+
+    def learned(self, frame: FrameData, existing: list[Observation]) -> list[Observation]:
+        """The far head's observations (``far_head.py``) that no existing proposal covers."""
+        assert self.head is not None
+        c = self.head.config
+        ahead = frame.prepared.get("far_head")
+        boxes, scores = ahead[1] if ahead is not None and ahead[0] == c else self.head.boxes(frame)
+        if len(boxes) == 0:
+            return []
+        pixel_sets, masks, kept = self.head.pixel_sets(frame, boxes)
+        if not kept:
+            return []
+        built = self.builder.build_many(frame, pixel_sets, [float(scores[i]) * c.score_scale for i in kept],
+                                        masks=None if c.mask == "depth" else masks, close_px=c.close_px)
+        if self.refine.max_gap_m > 0 and built:
+            built = extend_all_to_ground(frame, built, self.refine)
+        return _uncovered(built, existing, c.dedupe_iou)
 
     def _merged(self, frame: FrameData) -> list[Observation]:
         """The base generator's proposals and the far regions none of them covers, by objectness."""
@@ -346,14 +374,19 @@ class WithFarProposals:
             return base
         if self.refine.max_gap_m > 0:
             extra = extend_all_to_ground(frame, extra, self.refine)
-        boxes = np.array([o.box for o in base]).reshape(-1, 4)
-        kept: list[Observation] = []
-        for obs in extra:
-            x0, y0, x1, y1 = obs.box
-            near = np.flatnonzero((boxes[:, 0] < x1) & (boxes[:, 2] > x0) & (boxes[:, 1] < y1) & (boxes[:, 3] > y0))
-            if all(obs.mask.iou(base[j].mask) <= self.config.dedupe_iou for j in near):
-                kept.append(obs)
-        return _by_score(base + kept, self.limit)
+        return _by_score(base + _uncovered(extra, base, self.config.dedupe_iou), self.limit)
+
+
+def _uncovered(extra: list[Observation], base: list[Observation], dedupe_iou: float) -> list[Observation]:
+    """The observations of ``extra`` whose mask overlaps none of ``base``'s by mask IoU > ``dedupe_iou``."""
+    boxes = np.array([o.box for o in base]).reshape(-1, 4)
+    kept: list[Observation] = []
+    for obs in extra:
+        x0, y0, x1, y1 = obs.box
+        near = np.flatnonzero((boxes[:, 0] < x1) & (boxes[:, 2] > x0) & (boxes[:, 1] < y1) & (boxes[:, 3] > y0))
+        if all(obs.mask.iou(base[j].mask) <= dedupe_iou for j in near):
+            kept.append(obs)
+    return kept
 
 
 def _by_score(observations: list[Observation], limit: int | None) -> list[Observation]:

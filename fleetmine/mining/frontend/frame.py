@@ -28,6 +28,7 @@ from fleetmine.mining.frontend.classify import DEFAULT_WEIGHTS, UniformClassifie
 from fleetmine.mining.frontend.depth import (DepthConfig, StereoDepth, decode_pixels, depth_from_rgbd, fill_holes, median_depth,
                                               point_cloud, to_grey)
 from fleetmine.mining.frontend.egomotion import OdometryConfig, PoseSource, VisualOdometry
+from fleetmine.mining.frontend.far_head import FarHeadConfig
 from fleetmine.mining.frontend.far_proposals import FarProposalConfig, WithFarProposals
 from fleetmine.mining.frontend.far_split import FarSplitConfig
 from fleetmine.mining.frontend.ground import GroundConfig, GroundEstimator, local_ground_map, vdisparity_pitch_height
@@ -71,6 +72,7 @@ class FrontEndConfig:
     proposals: ProposalConfig = field(default_factory=ProposalConfig)
     far_proposals: FarProposalConfig = field(default_factory=FarProposalConfig)
     far_split: FarSplitConfig = field(default_factory=FarSplitConfig)
+    far_head: FarHeadConfig = field(default_factory=FarHeadConfig)
     geometry: GeometryFilter = field(default_factory=GeometryFilter)
     proposal_generator: str = "ground_grid"
     proposal_options: tuple[tuple[str, Any], ...] = ()
@@ -107,10 +109,11 @@ class FrontEndConfig:
             [geometry]    max_depth_m = 40.0             # GeometryFilter fields
             [far_proposals] enabled = true               # FarProposalConfig fields (stereo, far range)
             [far_split]   enabled = true                 # FarSplitConfig fields (pieces of far proposals)
+            [far_head]    enabled = true                 # FarHeadConfig fields (learned far proposals)
             [classifier]  name = "crop_cnn"   weights = "my.pt"   top_k = 100   # + the classifier's options
             [egomotion]   source = "auto"                # + OdometryConfig fields
         """
-        known = {"depth", "ground", "proposals", "far_proposals", "far_split", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
+        known = {"depth", "ground", "proposals", "far_proposals", "far_split", "far_head", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
                  "overlap", "overlap_observe", "prefetch_frames", "blas_threads", "opencv_threads"}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -125,6 +128,7 @@ class FrontEndConfig:
             proposals=options_into(ProposalConfig, props, "[proposals]") if generator == "ground_grid" else ProposalConfig(),
             far_proposals=options_into(FarProposalConfig, data.get("far_proposals", {}), "[far_proposals]"),
             far_split=options_into(FarSplitConfig, data.get("far_split", {}), "[far_split]"),
+            far_head=options_into(FarHeadConfig, data.get("far_head", {}), "[far_head]"),
             proposal_options=() if generator == "ground_grid" else tuple(sorted(props.items())),
             geometry=options_into(GeometryFilter, data.get("geometry", {}), "[geometry]"),
             proposal_generator=generator,
@@ -170,7 +174,7 @@ def _make_generator(config: FrontEndConfig) -> ProposalGenerator:
     if config.far_proposals.enabled:
         limit = config.proposals.max_proposals if config.proposal_generator == "ground_grid" else None
         return WithFarProposals(base, config.far_proposals, geometry=config.geometry, seed=config.seed, limit=limit,
-                                split=config.far_split)
+                                split=config.far_split, head=config.far_head)
     return base
 
 
