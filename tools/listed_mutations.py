@@ -31,6 +31,7 @@ class Mutation:
 
 
 M = "fleetmine/mining/"
+FAR_HEAD_TESTS = "tests/mining/test_front_far_head.py"
 B = M + "backend/"
 LISTED = (
     Mutation("selection: pairwise penalty deleted", B + "selection.py",
@@ -72,6 +73,26 @@ LISTED = (
              "start, end = min(p.log_time_ns for p in pending), max(p.log_time_ns for p in pending)",
              "start = end = min(p.log_time_ns for p in pending)",
              ("tests/core/test_mcapchunks.py", "tests/ingest/test_check_integrity.py")),
+    Mutation("far head: decoded centres without the sub-cell offset", M + "frontend/far_head.py",
+             "cx, cy = (xs + 0.5 + output[3, ys, xs]) * STRIDE, (ys + 0.5 + output[4, ys, xs]) * STRIDE",
+             "cx, cy = (xs + 0.5) * STRIDE, (ys + 0.5) * STRIDE", (FAR_HEAD_TESTS,)),
+    Mutation("far head: peaks without the local-maximum test", M + "frontend/far_head.py",
+             "peaks = (heat >= min_score) & (heat >= cv2.dilate(heat, np.ones((3, 3), np.uint8)))",
+             "peaks = heat >= min_score", (FAR_HEAD_TESTS,)),
+    Mutation("far head: box pixels at any depth", M + "frontend/far_head.py",
+             "near = np.isfinite(depth) & (np.abs(depth - z) <= c.depth_tol * z)", "near = np.isfinite(depth)",
+             (FAR_HEAD_TESTS,)),
+    Mutation("far head: the depth range not checked", M + "frontend/far_head.py",
+             "            if not c.min_depth_m <= z <= c.max_depth_m:\n                continue\n", "",
+             (FAR_HEAD_TESTS,)),
+    Mutation("far head training: ignored boxes in the loss", M + "train_far_head.py",
+             "        weight[r0:r1, c0:c1] = 0.0\n", "", (FAR_HEAD_TESTS,)),
+    Mutation("far head training: flipped crops keep their boxes", M + "train_far_head.py",
+             "            b[:, [0, 2]] = width - b[:, [2, 0]]", "            pass", (FAR_HEAD_TESTS,)),
+    Mutation("far head: learned boxes not deduplicated", M + "frontend/far_proposals.py",
+             "        return _uncovered(built, existing, c.dedupe_iou)", "        return built", (FAR_HEAD_TESTS,)),
+    Mutation("far head: the horizon ignores the plane's tilt", M + "frontend/far_head.py",
+             "    return float(c.cy - n[2] * c.fy / n[1])", "    return float(c.cy)", (FAR_HEAD_TESTS,)),
 )
 
 

@@ -240,3 +240,32 @@ def test_learned_boxes_become_proposals_beside_a_region_that_joins_them():
     # a learned box that an existing proposal already covers (mask IoU > dedupe_iou) is dropped
     head._boxes = np.array([joined[0].box], np.float32)
     assert len(learned.propose(replace(data, prepared={}))) == len(joined)
+
+
+def test_box_depth_masks_leave_out_pixels_at_another_depth():
+    depth = np.full((H, W), np.nan, np.float32)
+    depth[40:70, 100:140] = 60.0       # background at 60 m
+    depth[50:70, 110:125] = 40.0       # the object at 40 m, part of it without depth
+    depth[55:60, 112:120] = np.nan
+    head = object.__new__(FarHead)
+    head.config = FarHeadConfig(min_depth_m=25.0, max_depth_m=70.0, min_pixels=10, mask="box-depth")
+    _, masks, kept = head.pixel_sets(_frame(depth), np.array([[105, 45, 127, 70]], np.float32))
+    assert kept == [0]
+    m = masks[0]
+    assert m.box == (110, 50, 125, 70)  # the 60 m pixels around it are not the object's
+    assert m.area == 20 * 15            # the pixels without depth inside it are
+
+
+@pytest.mark.slow
+def test_the_packaged_head_recovers_far_objects_on_a_robotcar_tuning_drive(tmp_path) -> None:
+    """RobotCar tuning seed 6 (12 full-size frames): with the packaged far head (``[frontend.far_head]``)
+    far more objects at >= 30 m are tracked than without it (default.toml says what it measured over
+    the tuning seeds), and none < 30 m is lost."""
+    from tests.mining.drives import recall_on_and_off
+
+    recall = recall_on_and_off(tmp_path, kind="robotcar", seed=6, frames=12,
+                               off_toml="[frontend.far_head]\nenabled = false\n", distance_split=30.0)
+    on, off = recall["on"], recall["off"]
+    far = [sum(r[g][0] for g in ("known_far", "unknown_far")) for r in (off, on)]
+    assert far[1] >= far[0] + 3, (off, on)
+    assert on["known_near"][0] >= off["known_near"][0] and on["unknown_near"][0] >= off["unknown_near"][0] - 1

@@ -15,8 +15,9 @@ band of rows around the horizon:
 3. local maxima with score >= ``min_score`` are boxes (``decode``); at most ``max_per_frame``;
 4. a box becomes a proposal from its pixels with depth: those within ``depth_tol`` (relative) of
    the box's central median depth; the box must lie at ``min_depth_m`` .. ``max_depth_m`` and keep
-   >= ``min_pixels`` such pixels; its mask is those pixels closed by ``close_px``, or the box itself
-   (``mask = "box"``) where SGBM leaves most of a far object without depth;
+   >= ``min_pixels`` such pixels; its mask is those pixels closed by ``close_px``, the box itself
+   (``mask = "box"``: SGBM leaves most of a far object without depth) or the box without its pixels
+   at another depth (``mask = "box-depth"``);
 5. the observations go through the same geometric checks (``ObservationBuilder``); those whose mask
    overlaps an existing proposal's by mask IoU > ``dedupe_iou`` are dropped, and the rest get the
    head's score scaled by ``score_scale`` as objectness.
@@ -44,6 +45,7 @@ __all__ = ["DEFAULT_FAR_HEAD", "FarHead", "FarHeadConfig", "IN_CHANNELS", "STRID
 DEFAULT_FAR_HEAD = Path(__file__).parent.parent / "weights" / "far_head.pt"
 IN_CHANNELS = 6  # R, G, B, inverse depth, height above ground, depth valid
 STRIDE = 4
+MASKS = ("depth", "box", "box-depth")
 FloatArray = npt.NDArray[np.float32]
 
 
@@ -61,15 +63,16 @@ class FarHeadConfig:
     max_depth_m: float = 70.0
     depth_tol: float = 0.12             # pixels within this fraction of the box's median depth belong to it
     min_pixels: int = 12
-    mask: str = "depth"                 # "depth": the box's pixels at its depth; "box": the whole box
+    mask: str = "depth"                 # "depth": the box's pixels at its depth; "box": the whole box; "box-depth":
+                                        # the box without its pixels at another depth (background, neighbours)
     close_px: int = 2
     dedupe_iou: float = 0.5             # against the proposals already made
     score_scale: float = 1.0            # objectness = head score x this
     threads: int = 1
 
     def __post_init__(self) -> None:
-        if self.mask not in ("depth", "box"):
-            raise MiningError(f"[frontend.far_head] mask must be 'depth' or 'box', not {self.mask!r}.")
+        if self.mask not in MASKS:
+            raise MiningError(f"[frontend.far_head] mask must be one of {MASKS}, not {self.mask!r}.")
         if not 0 < self.min_score < 1:
             raise MiningError(f"[frontend.far_head] min_score must lie in (0, 1), not {self.min_score}.")
         if self.band_above <= 0 or self.band_below <= 0:
@@ -237,12 +240,20 @@ class FarHead:
                 continue
             ys, xs = np.nonzero(near)
             pixel_sets.append(((ys + b0) * width + xs + a0).astype(np.intp))
-            if c.mask == "box":
-                masks.append(Mask(x0=a0, y0=b0, crop=np.ones((b1 - b0, a1 - a0), bool), image_size=(height, width)))
-            else:
+            if c.mask == "depth":
                 masks.append(None)
+            else:
+                crop = np.ones((b1 - b0, a1 - a0), bool) if c.mask == "box" else ~(np.isfinite(depth) & ~near)
+                masks.append(_tight(crop, a0, b0, (height, width)))
             kept.append(i)
         return pixel_sets, masks, kept
+
+
+def _tight(crop: npt.NDArray[np.bool_], x0: int, y0: int, size: tuple[int, int]) -> Mask:
+    """The mask of ``crop`` placed at (x0, y0), cut to its bounding box."""
+    rows, cols = np.flatnonzero(crop.any(axis=1)), np.flatnonzero(crop.any(axis=0))
+    return Mask(x0=x0 + int(cols[0]), y0=y0 + int(rows[0]), crop=crop[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1].copy(),
+                image_size=size)
 
 
 def load_far_head(config: FarHeadConfig) -> FarHead | None:
