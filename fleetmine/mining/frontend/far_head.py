@@ -236,7 +236,7 @@ class FarHead:
             if not c.min_depth_m <= z <= c.max_depth_m:
                 continue
             near = np.isfinite(depth) & (np.abs(depth - z) <= c.depth_tol * z)
-            if np.count_nonzero(near) < c.min_pixels:
+            if np.count_nonzero(near) < max(c.min_pixels, 1):
                 continue
             ys, xs = np.nonzero(near)
             pixel_sets.append(((ys + b0) * width + xs + a0).astype(np.intp))
@@ -254,9 +254,4 @@ def _tight(crop: npt.NDArray[np.bool_], x0: int, y0: int, size: tuple[int, int])
     rows, cols = np.flatnonzero(crop.any(axis=1)), np.flatnonzero(crop.any(axis=0))
     return Mask(x0=x0 + int(cols[0]), y0=y0 + int(rows[0]), crop=crop[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1].copy(),
                 image_size=size)
-
-
-def load_far_head(config: FarHeadConfig) -> FarHead | None:
-    """The head of an enabled configuration (None when disabled)."""
-    return FarHead(config) if config.enabled else None
 
