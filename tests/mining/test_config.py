@@ -29,7 +29,8 @@ def test_defaults_are_camot() -> None:
                                "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0, "ground_gap_m": 0.3,
                                                  "refine_min_depth_m": 0.0},
                                "far_split": {"enabled": False, "min_depth_m": 30.0},
-                               "far_head": {"enabled": True, "mask": "box-depth", "min_depth_m": 30.0, "dedupe_iou": 0.7},
+                               "far_head": {"enabled": True, "mask": "box-depth", "min_depth_m": 30.0, "dedupe_iou": 0.7,
+                                            "max_per_frame": 48},
                                "proposals": PROPOSALS}  # the RGB-D hole fill: default.toml says what it measured
     assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
     assert s.branching == (10, 5, 2)
@@ -44,7 +45,8 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
     assert config.frontend == {"proposals": PROPOSALS, "far_proposals": {"enabled": True, "min_depth_m": 20.0, "colour_tol": 45.0,
                                                                           "ground_gap_m": 0.3, "refine_min_depth_m": 0.0},
                                "far_split": {"enabled": False, "min_depth_m": 30.0},
-                               "far_head": {"enabled": True, "mask": "box-depth", "min_depth_m": 30.0, "dedupe_iou": 0.7},
+                               "far_head": {"enabled": True, "mask": "box-depth", "min_depth_m": 30.0, "dedupe_iou": 0.7,
+                                            "max_per_frame": 48},
                                "depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
                                          "sensor_border_px": 40, "sensor_min_width_px": 10,
                                          "sensor_limit_width_px": 16, "sensor_limit_margin_m": 3.0, "half_resolution": True}}
