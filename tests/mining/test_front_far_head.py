@@ -259,13 +259,13 @@ def test_box_depth_masks_leave_out_pixels_at_another_depth():
 @pytest.mark.slow
 def test_the_packaged_head_recovers_far_objects_on_a_robotcar_tuning_drive(tmp_path) -> None:
     """RobotCar tuning seed 6 (12 full-size frames): with the packaged far head (``[frontend.far_head]``)
-    far more objects at >= 30 m are tracked than without it (default.toml says what it measured over
-    the tuning seeds), and none < 30 m is lost."""
+    far more objects at >= 30 m are tracked than without it (measured 2 -> 7 of 20: known 2 -> 5 / 14,
+    unknown 0 -> 2 / 6; the test allows one object less), and none < 30 m is lost (3 / 4, 3 / 3)."""
     from tests.mining.drives import recall_on_and_off
 
     recall = recall_on_and_off(tmp_path, kind="robotcar", seed=6, frames=12,
                                off_toml="[frontend.far_head]\nenabled = false\n", distance_split=30.0)
     on, off = recall["on"], recall["off"]
     far = [sum(r[g][0] for g in ("known_far", "unknown_far")) for r in (off, on)]
-    assert far[1] >= far[0] + 3, (off, on)
-    assert on["known_near"][0] >= off["known_near"][0] and on["unknown_near"][0] >= off["unknown_near"][0] - 1
+    assert far[1] >= far[0] + 4, (off, on)
+    assert on["known_near"][0] >= off["known_near"][0] and on["unknown_near"][0] >= off["unknown_near"][0]
