@@ -124,7 +124,7 @@ def test_pixel_sets_keep_the_box_depth_and_the_range():
     assert kept == [0, 2]              # the second box has no depth
     ys, xs = np.divmod(pixels[0], W)
     assert (depth[ys, xs] == 40.0).all() and len(pixels[0]) == 20 * 15
-    assert masks[0] is None
+    assert masks is None                # "depth": the masks are built from the pixels
     head.config = replace(head.config, mask="box", max_depth_m=50.0)
     pixels, masks, kept = head.pixel_sets(frame, boxes)
     assert kept == [0] and masks[0].box == (108, 48, 127, 70)  # 60 m is beyond max_depth_m

@@ -10,7 +10,7 @@ band of rows around the horizon:
 1. input (``head_input``): RGB, inverse depth (10 / z, 0 where invalid), height above the (local)
    ground and a depth-valid flag, on the rows from ``band_above`` x fy above the horizon (the
    ground plane's vanishing row) to ``band_below`` x fy below it;
-2. the head (``build_far_head``, ~8 k parameters) gives at a stride of 4 an object-centre heat
+2. the head (``build_far_head``, 9.9 k parameters at width 32) gives at a stride of 4 an object-centre heat
    map, the box's log width and height and the centre's sub-cell offset;
 3. local maxima with score >= ``min_score`` are boxes (``decode``); at most ``max_per_frame``;
 4. a box becomes a proposal from its pixels with depth: those within ``depth_tol`` (relative) of
@@ -37,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
+from fleetmine.mining.frontend.ground import heights_above_ground
 from fleetmine.mining.types import FrameData, Mask
 
 __all__ = ["DEFAULT_FAR_HEAD", "FarHead", "FarHeadConfig", "IN_CHANNELS", "STRIDE", "band_rows", "build_far_head",
@@ -51,7 +52,8 @@ FloatArray = npt.NDArray[np.float32]
 
 @dataclass(frozen=True, kw_only=True)
 class FarHeadConfig:
-    """Learned far-range proposals (module docstring); lengths in metres."""
+    """Learned far-range proposals (module docstring); lengths in metres. The head runs inside the far
+    proposals (``WithFarProposals``), so it needs ``[frontend.far_proposals] enabled`` too."""
 
     enabled: bool = False
     weights: str = ""                   # checkpoint path; "" = the packaged weights/far_head.pt
@@ -126,17 +128,6 @@ def band_rows(frame: FrameData, config: FarHeadConfig) -> tuple[int, int]:
     return r0, r1
 
 
-def _heights(frame: FrameData, r0: int, r1: int) -> FloatArray:
-    pts = frame.points[r0:r1].reshape(-1, 3)
-    if frame.ground is None:
-        return np.zeros((r1 - r0, frame.depth.shape[1]), np.float32)
-    if frame.ground_map is not None:
-        h = frame.ground_map.heights(np.nan_to_num(pts))
-    else:
-        h = pts @ frame.ground.normal + frame.ground.offset
-    return np.asarray(h, np.float32).reshape(r1 - r0, -1)
-
-
 def head_input(frame: FrameData, rows: tuple[int, int]) -> FloatArray:
     """(IN_CHANNELS, r1 - r0, W) float32 input of the rows ``rows``, columns cut to a multiple of STRIDE."""
     r0, r1 = rows
@@ -147,7 +138,11 @@ def head_input(frame: FrameData, rows: tuple[int, int]) -> FloatArray:
     depth = frame.depth[r0:r1, :w]
     valid = np.isfinite(depth) & (depth > 0)
     inv = np.where(valid, 10.0 / np.where(valid, depth, 1.0), 0.0).clip(0, 2)
-    height = np.where(valid, _heights(frame, r0, r1)[:, :w], 0.0).clip(-1, 5) / 2.0
+    height = np.zeros(depth.shape, np.float32)
+    if frame.ground is not None:
+        pts = frame.points[r0:r1, :w].reshape(-1, 3)
+        height = heights_above_ground(pts, frame.ground, frame.ground_map).reshape(depth.shape)
+    height = np.where(valid, height, 0.0).clip(-1, 5) / 2.0
     x = np.empty((IN_CHANNELS, r1 - r0, w), np.float32)
     x[:3] = image.transpose(2, 0, 1) / 127.5 - 1.0
     x[3], x[4], x[5] = inv, height, valid
@@ -215,9 +210,9 @@ class FarHead:
         return boxes, scores
 
     def pixel_sets(self, frame: FrameData, boxes: FloatArray
-                   ) -> tuple[list[npt.NDArray[np.intp]], list[Mask | None], list[int]]:
+                   ) -> tuple[list[npt.NDArray[np.intp]], list[Mask] | None, list[int]]:
         """Per kept box (their indices, third): flat pixel indices with depth at the box's depth
-        and the mask (None = built from the pixels)."""
+        and its mask; no masks (None) with ``mask = "depth"``, where they are built from the pixels."""
         c = self.config
         height, width = frame.depth.shape
         pixel_sets, masks, kept = [], [], []
@@ -240,13 +235,11 @@ class FarHead:
                 continue
             ys, xs = np.nonzero(near)
             pixel_sets.append(((ys + b0) * width + xs + a0).astype(np.intp))
-            if c.mask == "depth":
-                masks.append(None)
-            else:
+            if c.mask != "depth":
                 crop = np.ones((b1 - b0, a1 - a0), bool) if c.mask == "box" else ~(np.isfinite(depth) & ~near)
                 masks.append(_tight(crop, a0, b0, (height, width)))
             kept.append(i)
-        return pixel_sets, masks, kept
+        return pixel_sets, None if c.mask == "depth" else masks, kept
 
 
 def _tight(crop: npt.NDArray[np.bool_], x0: int, y0: int, size: tuple[int, int]) -> Mask:

@@ -44,6 +44,7 @@ from fleetmine.core.errors import MiningError
 from fleetmine.mining.frontend.far_head import FarHead, FarHeadConfig
 from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_all_to_ground
 from fleetmine.mining.frontend.far_split import FarSplitConfig, split_far
+from fleetmine.mining.frontend.ground import heights_above_ground
 from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
@@ -278,11 +279,7 @@ def candidate_pixels(frame: FrameData, config: FarProposalConfig, rows: tuple[in
     idx = np.flatnonzero(sub)
     if len(idx) == 0 or frame.ground is None:
         return disparity, np.zeros(z.shape, bool)
-    pts = frame.points[r0:r1:k, ::k].reshape(-1, 3)[idx]
-    if frame.ground_map is not None:
-        height = frame.ground_map.heights(pts)
-    else:
-        height = pts @ frame.ground.normal.astype(np.float32) + np.float32(frame.ground.offset)
+    height = heights_above_ground(frame.points[r0:r1:k, ::k].reshape(-1, 3)[idx], frame.ground, frame.ground_map)
     good = np.zeros(sub.shape, bool)
     with np.errstate(invalid="ignore"):
         good.reshape(-1)[idx] = (height > c.height_band[0]) & (height < c.height_band[1])
@@ -359,7 +356,7 @@ class WithFarProposals:
         if not kept:
             return []
         built = self.builder.build_many(frame, pixel_sets, [float(scores[i]) * c.score_scale for i in kept],
-                                        masks=None if c.mask == "depth" else masks, close_px=c.close_px)
+                                        masks=masks, close_px=c.close_px)
         if self.refine.max_gap_m > 0 and built:
             built = extend_all_to_ground(frame, built, self.refine)
         return _uncovered(built, existing, c.dedupe_iou)

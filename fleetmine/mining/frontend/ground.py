@@ -217,6 +217,15 @@ class GroundMap:
         return height - self.lookup(pts @ lateral_axis.astype(np.float32), pts @ forward_axis.astype(np.float32))
 
 
+def heights_above_ground(points: npt.ArrayLike, plane: GroundPlane, ground_map: GroundMap | None) -> npt.NDArray[np.float32]:
+    """Height of (N, 3) camera-frame points above the local ground (``ground_map``, non-planar streets)
+    or, without one, above ``plane``; float32 (NaN where a point is)."""
+    if ground_map is not None:
+        return ground_map.heights(points)
+    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    return pts @ plane.normal.astype(np.float32) + np.float32(plane.offset)
+
+
 def local_ground_map(points: npt.NDArray[np.float32], plane: GroundPlane, config: GroundConfig, *,
                      first_row: int = 0) -> GroundMap:
     """The ``GroundMap`` of one frame's (H, W, 3) cloud over its fitted ``plane`` (module docstring),
