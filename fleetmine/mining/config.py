@@ -130,6 +130,20 @@ def _packaged_frontend() -> dict[str, Any]:
     return dict(tomllib.loads(text).get("frontend", {}))
 
 
+def _file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes ("missing" when it is not there), cached by path, size and mtime."""
+    try:
+        stat = path.stat()
+    except OSError:
+        return "missing"
+    return _sha256_of(str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=32)
+def _sha256_of(path: str, size: int, mtime_ns: int) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 @dataclass(frozen=True, kw_only=True)
 class MiningConfig:
     """The whole mining configuration; ``frontend`` is handed to ``FrontEndConfig.from_mapping``."""
@@ -149,8 +163,14 @@ class MiningConfig:
         return out
 
     def digest(self) -> str:
-        """SHA-256 (first 16 hex digits) of the canonical JSON of the config."""
-        text = json.dumps(self.to_mapping(), sort_keys=True, default=str)
+        """SHA-256 (first 16 hex digits) of the canonical JSON of the config and of the contents of
+        the weights files the front end loads (``FrontEndConfig.weight_files``; a missing file
+        counts as missing): two runs with one digest ran the same settings and the same weights."""
+        from fleetmine.mining.frontend.frame import FrontEndConfig
+
+        weights = {role: _file_sha256(path) for role, path in
+                   FrontEndConfig.from_mapping(self.frontend).weight_files().items()}
+        text = json.dumps({"config": self.to_mapping(), "weights": weights}, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     @classmethod

@@ -54,6 +54,36 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
     assert config.digest() == load_config(path).digest()
 
 
+
+def test_digest_covers_weights_files(tmp_path: Path) -> None:
+    """A retrained weights file under the same name changes the digest as a changed setting does;
+    the same bytes give the same digest again, and a file the front end does not load does not count."""
+    from fleetmine.mining.frontend.far_head import DEFAULT_FAR_HEAD
+
+    packaged = DEFAULT_FAR_HEAD.read_bytes()
+    head, overlay = tmp_path / "head.pt", tmp_path / "head.toml"
+    head.write_bytes(packaged)
+    overlay.write_text(f"[frontend.far_head]\nweights = {str(head)!r}\n")
+    first = load_config(overlay).digest()
+    head.write_bytes(packaged + b"\0")  # retrained: other bytes, same name
+    retrained = load_config(overlay).digest()
+    head.write_bytes(packaged)
+    assert retrained != first and load_config(overlay).digest() == first
+    head.unlink()
+    assert load_config(overlay).digest() not in (first, retrained)
+
+    overlay.write_text(f"[frontend.classifier]\nweights = {str(head)!r}\n")
+    head.write_bytes(b"one")
+    one = load_config(overlay).digest()
+    head.write_bytes(b"second")
+    assert load_config(overlay).digest() != one
+
+    overlay.write_text(f"[frontend.far_head]\nenabled = false\nweights = {str(head)!r}\n")
+    off = load_config(overlay).digest()
+    head.write_bytes(b"three")
+    assert load_config(overlay).digest() == off  # a head that does not run: its file does not count
+
+
 @pytest.mark.parametrize("text, match", [
     ("[selection]\nee1 = 3\n", "unknown key 'ee1'"),
     ("[selektion]\ne1 = 3\n", "unknown config section"),

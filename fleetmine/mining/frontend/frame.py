@@ -28,7 +28,7 @@ from fleetmine.mining.frontend.classify import DEFAULT_WEIGHTS, UniformClassifie
 from fleetmine.mining.frontend.depth import (DepthConfig, StereoDepth, decode_pixels, depth_from_rgbd, fill_holes, median_depth,
                                               point_cloud, to_grey)
 from fleetmine.mining.frontend.egomotion import OdometryConfig, PoseSource, VisualOdometry
-from fleetmine.mining.frontend.far_head import FarHeadConfig
+from fleetmine.mining.frontend.far_head import DEFAULT_FAR_HEAD, FarHeadConfig
 from fleetmine.mining.frontend.far_proposals import FarProposalConfig, WithFarProposals
 from fleetmine.mining.frontend.far_split import FarSplitConfig
 from fleetmine.mining.frontend.ground import GroundConfig, GroundEstimator, local_ground_map, vdisparity_pitch_height
@@ -145,6 +145,23 @@ class FrontEndConfig:
             blas_threads=int(data.get("blas_threads", 1)),
             opencv_threads=int(data.get("opencv_threads", 1)),
         )
+
+    def weight_files(self) -> dict[str, Path]:
+        """The weights files this front end loads, by role: the classifier's checkpoint (the packaged
+        crop_cnn weights unless another is named), the far head's when it runs, and a proposal
+        plug-in's ``weights`` option. ``MiningConfig.digest`` hashes their contents, so a retrained
+        file changes the digest as a changed setting does."""
+        files: dict[str, Path] = {}
+        if self.classifier_weights is not None:
+            files["classifier"] = Path(self.classifier_weights)
+        elif self.classifier == "crop_cnn":
+            files["classifier"] = DEFAULT_WEIGHTS
+        if self.far_proposals.enabled and self.far_head.enabled:
+            files["far_head"] = Path(self.far_head.weights) if self.far_head.weights else DEFAULT_FAR_HEAD
+        plugin = dict(self.proposal_options).get("weights")
+        if plugin:
+            files["proposals"] = Path(str(plugin))
+        return files
 
 
 def _as_rgb(image: np.ndarray) -> np.ndarray:
