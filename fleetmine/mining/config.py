@@ -49,6 +49,9 @@ class TrackletConfig:
     gate_mask_iou: float = 0.25  # CAMOT: 0.5; see default.toml
     min_association_score: float = 0.02
     likelihood_max_det: float = 8.0  # m^4: the motion likelihood's normaliser uses min(det, this); CAMOT: 0 (off)
+    likelihood_cap_disparity_px: float = 10.5  # > 0, stereo frames: the cap comes down to the det of an observation
+    # straight ahead at this disparity on the frame's rig (f b / this metres away) where that is smaller; 0: off
+    likelihood_cap_min_det: float = 3.4  # m^4: with likelihood_cap_disparity_px, the cap is at least this
     closing_kernel: int = 4
     adaptive_closing: bool = True
     mask_outlier_mahalanobis: float = 10.0

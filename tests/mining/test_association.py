@@ -560,3 +560,36 @@ def test_near_observations_are_unchanged_by_the_cap() -> None:
     (got,) = gate_many(np.array([BOX], float), np.array([(0.0, 10.0)]), np.array([BOX], float), ctx, CONFIG)
     (ref,) = gate_many(np.array([BOX], float), np.array([(0.0, 10.0)]), np.array([BOX], float), ctx, UNCAPPED)
     assert got.likelihood[0] == pytest.approx(ref.likelihood[0]) == pytest.approx(1.0 / (2 * math.pi * 0.5))
+
+
+def test_likelihood_cap_at_a_disparity_follows_the_rig() -> None:
+    """``likelihood_cap_disparity_px``: the normaliser's cap is the determinant of the front end's
+    covariance (+ prior) of a point straight ahead at that disparity, so a narrower rig (smaller
+    f b) reaches it nearer; sensor-depth frames and the setting 0 keep ``likelihood_max_det``."""
+    import dataclasses
+
+    from fleetmine.mining.backend.association import likelihood_cap
+    from fleetmine.mining.frontend.observations import stereo_covariances
+
+    config = TrackletConfig(likelihood_cap_disparity_px=10.5, likelihood_cap_min_det=0.0)
+    frame = dataclasses.replace(empty_frame(), baseline=0.5, disparity_sigma_px=0.5)
+    ctx = FrameContext(frame=frame, observations=[], cov_prior=0.2)
+    z = frame.calibration.fx * 0.5 / 10.5
+    cov = stereo_covariances(np.array([[0.0, 0.0, z]]), frame.calibration, 0.5, pixel_variance=0.5)[0]
+    expected = float(np.linalg.det(cov[[0, 2]][:, [0, 2]] + 0.2 * np.eye(2)))
+    assert likelihood_cap(ctx, config) == pytest.approx(expected)
+    narrow = FrameContext(frame=dataclasses.replace(frame, baseline=0.3), observations=[], cov_prior=0.2)
+    assert likelihood_cap(narrow, config) < expected  # nearer, so less noise at the cap
+    assert likelihood_cap(ctx, TrackletConfig(likelihood_cap_disparity_px=0.0)) == CONFIG.likelihood_max_det  # setting 0
+    sensor = FrameContext(frame=empty_frame(), observations=[], cov_prior=0.2)  # baseline 0: RGB-D
+    assert likelihood_cap(sensor, config) == CONFIG.likelihood_max_det
+    # the gate's likelihood uses it: an observation noisier than the cap is scored at the cap
+    obs = _with_cov(observation(), [[4.0, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 40.0]])
+    ctx = FrameContext(frame=frame, observations=[obs], cov_prior=0.2)
+    out = gate(ctx, config=config)
+    assert out.likelihood[0] == pytest.approx(1.0 / (2 * math.pi * math.sqrt(expected)))
+    fresh = lambda: FrameContext(frame=frame, observations=[], cov_prior=0.2)  # noqa: E731 (the cap is cached per frame)
+    floored = TrackletConfig(likelihood_cap_disparity_px=10.5, likelihood_cap_min_det=2 * expected, likelihood_max_det=0.0)
+    assert likelihood_cap(fresh(), floored) == 2 * expected  # never below likelihood_cap_min_det ...
+    bounded = TrackletConfig(likelihood_cap_disparity_px=10.5, likelihood_cap_min_det=0.0, likelihood_max_det=expected / 2)
+    assert likelihood_cap(fresh(), bounded) == expected / 2  # ... nor above likelihood_max_det

@@ -22,6 +22,7 @@ def test_defaults_are_camot() -> None:
     assert (t.gate_mahalanobis, t.gate_box_iou, t.gate_size_similarity) == (5.0, 0.3, 0.6)
     # documented deviations from CAMOT (default.toml says why and what they measured)
     assert t.likelihood_max_det == 8.0  # range-aware motion likelihood
+    assert (t.likelihood_cap_disparity_px, t.likelihood_cap_min_det) == (10.5, 3.4)  # ... at one disparity on stereo rigs
     assert t.gate_mask_iou == 0.25 and config.merging.overlap == "tracklet" and config.merging.link_gap == 12 and config.merging.link_static
     assert config.frontend == {"depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
                                          "sensor_border_px": 40, "sensor_min_width_px": 10,

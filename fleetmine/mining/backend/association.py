@@ -65,6 +65,7 @@ class FrameContext:
     _overlap: dict[tuple[int, int], float] = field(init=False, default_factory=dict)
     _points_world: dict[int, FloatArray] = field(init=False, default_factory=dict)
     _spacing: dict[int, PointSpacing] = field(init=False, default_factory=dict)
+    _cap_det: float | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         obs, pose = self.observations, np.asarray(self.frame.pose, dtype=np.float64)
@@ -241,8 +242,9 @@ def gate_many(boxes: FloatArray, ground_xz: FloatArray, prev_boxes: FloatArray, 
         det = sxx * szz - sxz * sxz
         d2 = (szz * dx * dx - 2.0 * sxz * dx * dz + sxx * dz * dz) / det
         norm = 1.0 / (2.0 * math.pi * np.sqrt(det))
-    if config.likelihood_max_det > 0:  # range-aware: far stereo observations are not penalised for their noise
-        norm = np.maximum(norm, 1.0 / (2.0 * math.pi * math.sqrt(config.likelihood_max_det)))
+    max_det = likelihood_cap(context, config)
+    if max_det > 0:  # range-aware: far stereo observations are not penalised for their noise
+        norm = np.maximum(norm, 1.0 / (2.0 * math.pi * math.sqrt(max_det)))
     with np.errstate(under="ignore"):
         lik = np.exp(-0.5 * d2) * norm
     b = context.boxes
@@ -260,6 +262,30 @@ def gate_many(boxes: FloatArray, ground_xz: FloatArray, prev_boxes: FloatArray, 
         idx = np.flatnonzero(ok[row])
         out.append(Candidates(index=idx, mahalanobis_sq=d2[row, idx], likelihood=lik[row, idx]))
     return out
+
+
+def likelihood_cap(context: FrameContext, config: TrackletConfig) -> float:
+    """The largest ground-plane covariance determinant (m^4) the motion likelihood's normaliser
+    uses; 0 = none. ``likelihood_max_det``; with ``likelihood_cap_disparity_px`` > 0 on a stereo
+    frame, the determinant of the covariance (+ prior) the front end gives a point straight ahead at
+    that disparity where that is smaller. Depth noise grows with z^2 / (f b), so the one cap in m^4
+    is reached at 37 m on KITTI (f b = 390 px m) but at 28 m on RobotCar (236); a disparity is the
+    same point of the noise curve on every rig. It is at least ``likelihood_cap_min_det``: a
+    low-resolution rig would reach it within a few metres. Computed once per frame."""
+    if config.likelihood_cap_disparity_px <= 0 or context.frame.baseline <= 0:
+        return config.likelihood_max_det
+    if context._cap_det is None:
+        from fleetmine.mining.frontend.observations import stereo_covariances
+
+        calib, baseline = context.frame.calibration, context.frame.baseline
+        z = calib.fx * baseline / config.likelihood_cap_disparity_px
+        cov = stereo_covariances(np.array([[0.0, 0.0, z]]), calib, baseline,
+                                 pixel_variance=max(context.frame.disparity_sigma_px, 1e-3))[0]
+        det = float(np.linalg.det(cov[[0, 2]][:, [0, 2]] + context.cov_prior * np.eye(2)))
+        context._cap_det = max(det, config.likelihood_cap_min_det)
+        if config.likelihood_max_det > 0:
+            context._cap_det = min(context._cap_det, config.likelihood_max_det)
+    return context._cap_det
 
 
 @dataclass(frozen=True, kw_only=True)
