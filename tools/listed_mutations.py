@@ -32,6 +32,7 @@ class Mutation:
 
 M = "fleetmine/mining/"
 FAR_HEAD_TESTS = "tests/mining/test_front_far_head.py"
+ASSOCIATION_TESTS = "tests/mining/test_association.py"
 B = M + "backend/"
 LISTED = (
     Mutation("selection: pairwise penalty deleted", B + "selection.py",
@@ -93,6 +94,18 @@ LISTED = (
              "        return _uncovered(built, existing, c.dedupe_iou)", "        return built", (FAR_HEAD_TESTS,)),
     Mutation("far head: the horizon ignores the plane's tilt", M + "frontend/far_head.py",
              "    return float(c.cy - n[2] * c.fy / n[1])", "    return float(c.cy)", (FAR_HEAD_TESTS,)),
+    Mutation("likelihood cap: the disparity setting ignored", B + "association.py",
+             "    if config.likelihood_cap_disparity_px <= 0 or context.frame.baseline <= 0:", "    if True:",
+             (ASSOCIATION_TESTS,)),
+    Mutation("likelihood cap: the prior left out of the reference", B + "association.py",
+             "np.linalg.det(cov[[0, 2]][:, [0, 2]] + context.cov_prior * np.eye(2))", "np.linalg.det(cov[[0, 2]][:, [0, 2]])",
+             (ASSOCIATION_TESTS,)),
+    Mutation("likelihood cap: no lower bound", B + "association.py",
+             "        context._cap_det = max(det, config.likelihood_cap_min_det)", "        context._cap_det = det",
+             (ASSOCIATION_TESTS,)),
+    Mutation("likelihood cap: no upper bound", B + "association.py",
+             "            context._cap_det = min(context._cap_det, config.likelihood_max_det)", "            pass",
+             (ASSOCIATION_TESTS,)),
 )
 
 
