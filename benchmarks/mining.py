@@ -217,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--held-out", default=None,
                         help="--per-kind: held-out seeds, comma-separated, ranges allowed: 11-20,25 (default 11-20; RGB-D also 21-35; none: tuning only)")
     parser.add_argument("--held-out-only", action="store_true", help="--per-kind: skip the tuning seeds")
+    parser.add_argument("--tuning", default=None,
+                        help="--per-kind: tuning seeds instead of 1-10, e.g. 1-10,31-50 (the extra tuning seeds of "
+                             "session 21; never the held-out 11-30 / 11-35)")
     parser.add_argument("--depth-sensor", default="xtion-pro-live",
                         help="RGB-D drives' depth sensor model: xtion-pro-live (default) or ideal (exact, 10 m)")
     parser.add_argument("--world", default="default", help="street profile of the drives: default or real-calibrated")

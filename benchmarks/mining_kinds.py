@@ -221,7 +221,8 @@ def run_per_kind(args, console: Console) -> list[SeedResult]:
             held = parse_seeds(args.held_out)
         else:
             held = HELD_OUT + HELD_OUT_EXTRA.get(kind, ())
-        tuning = () if getattr(args, "held_out_only", False) else TUNING[kind]
+        chosen = getattr(args, "tuning", None)
+        tuning = () if getattr(args, "held_out_only", False) else (parse_seeds(chosen) if chosen else TUNING[kind])
         for seed in tuning:
             results.append(run_seed(kind, seed, True, args, console))
         for seed in held:

@@ -4,8 +4,9 @@
 
 Reads ``<work>/<kind>_full_<frames>f_s<seed>/{mined/drive.tracks.mcap,gt}`` as ``benchmarks/mining.py
 --per-kind`` leaves them (one work folder per code version: mine the same drives into both, e.g.
-with symlinked ``drive.mcap`` / ``gt``) and prints, per kind and seed group (tuning 1-10, held-out
-11-20, held-out 21-30 or 21-35 for RGB-D, and all held-out seeds together), the mean over seeds of
+with symlinked ``drive.mcap`` / ``gt``) and prints, per kind and seed group (tuning 1-10, the extra
+stereo tuning seeds 31-50 of ``--tuning 31-50``, held-out 11-20, held-out 21-30 or 21-35 for RGB-D,
+and all held-out seeds together), the mean over seeds of
 each recall (pooled hits / eligible), the worst seed and the mean HOTA (``mining_kinds.evaluate``).
 With ``--before`` each cell reads ``before -> after``. Seeds without a mined sidecar are skipped, and
 each row says how many seeds it covers.
@@ -25,10 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mining_kinds import COLUMNS, FRAMES, SeedResult, _summary, evaluate
 
 GROUPS = {
-    "kitti": {"tuning 1-10": range(1, 11), "held-out 11-20": range(11, 21), "held-out 21-30": range(21, 31),
-              "held-out 11-30": range(11, 31)},
-    "robotcar": {"tuning 1-10": range(1, 11), "held-out 11-20": range(11, 21), "held-out 21-30": range(21, 31),
-                 "held-out 11-30": range(11, 31)},
+    "kitti": {"tuning 1-10": range(1, 11), "tuning 31-50": range(31, 51), "held-out 11-20": range(11, 21),
+              "held-out 21-30": range(21, 31), "held-out 11-30": range(11, 31)},
+    "robotcar": {"tuning 1-10": range(1, 11), "tuning 31-50": range(31, 51), "held-out 11-20": range(11, 21),
+                 "held-out 21-30": range(21, 31), "held-out 11-30": range(11, 31)},
     "rgbd": {"tuning 1-10": range(1, 11), "held-out 11-25": range(11, 26), "held-out 26-35": range(26, 36),
              "held-out 11-35": range(11, 36)},
 }
@@ -42,7 +43,7 @@ def load(work: Path, kind: str) -> dict[int, SeedResult]:
         root = work / f"{kind}_full_{FRAMES[kind]}f_s{seed}"
         sidecar = root / "mined" / "drive.tracks.mcap"
         if sidecar.is_file():
-            results[seed] = evaluate(kind, seed, seed <= 10, sidecar, root / "gt", 0.0)
+            results[seed] = evaluate(kind, seed, seed <= 10 or (kind != "rgbd" and seed > 30), sidecar, root / "gt", 0.0)
     return results
 
 
