@@ -2,7 +2,9 @@
 
 The ledger row is the single pointer to a job's result. If a worker died between its ledger
 commit and renaming its attempt to the final key, the attempt is renamed here; attempts of done
-jobs that lost (fenced, killed, or frozen workers) are deleted.
+jobs that lost (fenced, killed, or frozen workers) are deleted, and so are the attempts of failed
+jobs up to the epoch they failed in (a worker killed on a bad log leaves its hidden temp files; a
+requeued job's new attempts have a higher epoch and are kept).
 """
 
 from __future__ import annotations
@@ -39,6 +41,19 @@ def repair_results(ledger: Ledger, store: BlobStore, *, processor: Processor, na
             if store.exists(parent):  # also a tree of only a killed worker's hidden temp files
                 store.delete_tree(parent)
                 repairs += 1
+        except OSError as err:
+            log.warning("store housekeeping for %s failed: %s", job.log_id[:12], err)
+            break
+    for job in ledger.jobs(JobState.FAILED, limit=limit):
+        if job.processor != (name or processor.name):
+            continue
+        parent = attempt_key(job.log_id, processor, 0, "-").rsplit("/", 1)[0]
+        try:
+            for folder in store.folders(parent):
+                epoch, _, _ = folder.partition("-")
+                if epoch.isdigit() and int(epoch) <= job.epoch:
+                    store.delete_tree(f"{parent}/{folder}")
+                    repairs += 1
         except OSError as err:
             log.warning("store housekeeping for %s failed: %s", job.log_id[:12], err)
             break

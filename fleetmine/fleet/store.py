@@ -61,6 +61,11 @@ class BlobStore(Protocol):
         """Keys of the files below ``prefix`` (sorted)."""
         ...
 
+    def folders(self, prefix: str) -> list[str]:
+        """Names of the folders directly below ``prefix`` (sorted), also those that hold only
+        hidden temp files (which ``list`` leaves out)."""
+        ...
+
 
 def _check_key(key: str) -> str:
     parts = key.split("/")
@@ -161,6 +166,10 @@ class DirectoryStore:
         return sorted(p.relative_to(self.root).as_posix() for p in base.rglob("*")
                       if p.is_file() and not p.name.startswith("."))
 
+    def folders(self, prefix: str) -> list[str]:
+        base = self._path(prefix)
+        return sorted(p.name for p in base.iterdir() if p.is_dir()) if base.is_dir() else []
+
 
 class FsspecStore:
     """Any fsspec filesystem (``s3://bucket/fleet``, ``memory://fleet``, ...).
@@ -232,6 +241,13 @@ class FsspecStore:
         found = self.fs.find(base)
         keys = (str(p).lstrip("/")[len(self.root.lstrip("/")) + 1:] for p in found)
         return sorted(k for k in keys if not k.rsplit("/", 1)[-1].startswith("."))
+
+    def folders(self, prefix: str) -> list[str]:
+        base = self._path(prefix)
+        if not self.fs.exists(base):
+            return []
+        return sorted(str(e["name"]).rstrip("/").rsplit("/", 1)[-1] for e in self.fs.ls(base, detail=True)
+                      if e.get("type") == "directory")
 
 
 StoreFactory = Callable[[str], BlobStore]

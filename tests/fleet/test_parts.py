@@ -155,6 +155,54 @@ def test_announcement_round_trip_and_bad_payload() -> None:
         Announcement.decode(b'{"x": 1}')
 
 
+def test_the_janitor_removes_a_failed_jobs_attempts_up_to_its_epoch(tmp_path: Path) -> None:
+    """A worker killed on a bad log leaves hidden temp files; the job then fails on another worker.
+    The janitor deletes the attempts of epochs up to the one it failed in, and keeps the attempt of
+    the job requeued after that (a higher epoch)."""
+    from fleetmine.fleet.attempt import attempt_key
+    from fleetmine.fleet.janitor import repair_results
+    from fleetmine.fleet.ledger import open_ledger
+    from fleetmine.fleet.model import Announcement
+    from fleetmine.fleet.processors import NoopProcessor
+    from fleetmine.fleet.store import DirectoryStore
+
+    root = tmp_path / "store"
+    store, proc = DirectoryStore(str(root)), NoopProcessor()
+    ledger = open_ledger(f"sqlite://{tmp_path / 'ledger.db'}")
+    sha = "cd" * 32
+    ledger.add_job(Announcement(log_id=sha, uri=f"/logs/{sha}.mcap", sha256=sha, vehicle="veh1", size=1,
+                                processor=proc.name))
+    killed = root / attempt_key(sha, proc, 1, "w-1")  # a worker name with a dash
+    killed.mkdir(parents=True)
+    (killed / ".out.json.tmp-123-abcd").write_text("partial")
+    claim = ledger.claim(sha, "w2", 30.0)
+    assert ledger.fail(claim, "truncated: nothing could be recovered")
+    assert store.list("attempts") == [] and store.folders(attempt_key(sha, proc, 0, "x").rsplit("/", 1)[0]) == ["1-w-1"]
+    assert repair_results(ledger, store, processor=proc) == 1
+    assert not (root / "attempts").exists() or not any((root / "attempts").iterdir())
+    # the janitor read the failed job, then it was requeued and claimed again (a higher epoch) before the
+    # janitor got to its folders: the new attempt is not the janitor's to delete
+    from fleetmine.fleet.model import JobState
+
+    seen = ledger.jobs(JobState.FAILED)
+    stale = root / attempt_key(sha, proc, claim.epoch, "w2")
+    stale.mkdir(parents=True)
+    (stale / ".x.tmp-1-2").write_text("")
+    assert ledger.requeue(sha)
+    again = ledger.claim(sha, "w3", 30.0)
+    live = root / attempt_key(sha, proc, again.epoch, "w3")
+    live.mkdir(parents=True)
+    (live / "out.json").write_text("{}")
+
+    class _Seen:
+        def jobs(self, state, limit=100):  # type: ignore[no-untyped-def]
+            return seen if state is JobState.FAILED else []
+
+    assert again.epoch > claim.epoch and repair_results(_Seen(), store, processor=proc) == 1  # type: ignore[arg-type]
+    assert not stale.exists() and store.list("attempts") == [f"{attempt_key(sha, proc, again.epoch, 'w3')}/out.json"]
+    ledger.close()
+
+
 def test_the_janitor_removes_a_done_jobs_stale_attempts_even_of_hidden_temp_files(tmp_path: Path) -> None:
     from fleetmine.fleet.attempt import attempt_key, result_key
     from fleetmine.fleet.janitor import repair_results
