@@ -25,7 +25,7 @@ from fleetmine.fleet.processors import Fenced, JobInput, PermanentJobError, Proc
 from fleetmine.fleet.store import BlobStore
 from fleetmine.fleet.transport import Transport
 
-__all__ = ["AttemptOutcome", "AttemptSettings", "attempt_key", "describe", "result_key", "run_attempt"]
+__all__ = ["AttemptOutcome", "AttemptSettings", "attempt_key", "attempts_prefix", "describe", "result_key", "run_attempt"]
 
 log = logging.getLogger(__name__)
 
@@ -60,8 +60,13 @@ def result_key(log_id: str, processor: Processor) -> str:
     return f"results/{log_id}/{processor.name.replace(':', '.')}-{processor.version}"
 
 
+def attempts_prefix(log_id: str, processor: Processor) -> str:
+    """The folder of every attempt of one job: one ``<epoch>-<worker>`` folder each (``attempt_key``)."""
+    return f"attempts/{log_id}/{processor.name.replace(':', '.')}-{processor.version}"
+
+
 def attempt_key(log_id: str, processor: Processor, epoch: int, worker: str) -> str:
-    return f"attempts/{log_id}/{processor.name.replace(':', '.')}-{processor.version}/{epoch}-{worker}"
+    return f"{attempts_prefix(log_id, processor)}/{epoch}-{worker}"
 
 
 class _Beats:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 
-from fleetmine.fleet.attempt import attempt_key, result_key
+from fleetmine.fleet.attempt import attempt_key, attempts_prefix, result_key
 from fleetmine.fleet.ledger import Ledger
 from fleetmine.fleet.model import JobState
 from fleetmine.fleet.processors import Processor
@@ -37,7 +37,7 @@ def repair_results(ledger: Ledger, store: BlobStore, *, processor: Processor, na
                 store.move_tree(winner, final)
                 repairs += 1
                 log.info("promoted the committed attempt %s to %s", winner, final)
-            parent = winner.rsplit("/", 1)[0]
+            parent = attempts_prefix(job.log_id, processor)
             if store.exists(parent):  # also a tree of only a killed worker's hidden temp files
                 store.delete_tree(parent)
                 repairs += 1
@@ -47,7 +47,7 @@ def repair_results(ledger: Ledger, store: BlobStore, *, processor: Processor, na
     for job in ledger.jobs(JobState.FAILED, limit=limit):
         if job.processor != (name or processor.name):
             continue
-        parent = attempt_key(job.log_id, processor, 0, "-").rsplit("/", 1)[0]
+        parent = attempts_prefix(job.log_id, processor)
         try:
             for folder in store.folders(parent):
                 epoch, _, _ = folder.partition("-")

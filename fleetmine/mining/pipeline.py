@@ -251,8 +251,9 @@ def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording
     stats = Statistics(frames=len(result.frames), proposals=sum(result.proposals_per_frame.values()),
                        tracklets=result.tracklets, selected=result.selected, tracks=len(result.tracks),
                        known=known, unknown=len(result.tracks) - known)
+    digest = config.digest()  # hashes the weights files too: once per run
     write_sidecar(sidecar, result, records, source=source, config=config.output, overwrite=overwrite,
-                  metadata={"config_digest": config.digest(), "recording": recording, "classes": ",".join(classes)})
+                  metadata={"config_digest": digest, "recording": recording, "classes": ",".join(classes)})
     collection = out / "collection"
     write_collection(collection, recording, result, records, stats)
     end, cpu_end = time.perf_counter(), time.process_time()
@@ -262,7 +263,7 @@ def _write_outputs(result: SessionResult, out: Path, sidecar: Path, *, recording
         table["backend"] = sum(v for k, v in table.items() if not k.startswith("frontend."))
         table["total"] = total
     return MiningResult(sidecar=sidecar, collection=collection, recording=recording, statistics=stats,
-                        seconds=seconds, config_digest=config.digest(), classes=classes, proposal_boxes=proposal_boxes,
+                        seconds=seconds, config_digest=digest, classes=classes, proposal_boxes=proposal_boxes,
                         cpu_seconds=cpu, overlapped=overlapped)
 
 

@@ -70,6 +70,11 @@ def test_store_contract(tmp_path: Path, make) -> None:  # type: ignore[no-untype
     assert store.list("results/1") == ["results/1/g.txt", "results/1/sub/f.txt"]
     store.delete_tree("attempts/2")
     assert store.list("attempts/2") == []
+    (tmp_path / "store" / "attempts" / "3" / "1-w").mkdir(parents=True)  # only a hidden temp file inside
+    (tmp_path / "store" / "attempts" / "3" / "1-w" / ".f.tmp-1-2").write_text("")
+    store.put_tree("attempts/3/2-w", tree)
+    assert store.list("attempts/3/1-w") == [] and store.folders("attempts/3") == ["1-w", "2-w"]
+    assert store.folders("attempts/3/2-w") == ["sub"] and store.folders("attempts/none") == []
     with pytest.raises(FleetError, match="not a relative"):
         store.put_file("../evil", src)
 
@@ -159,7 +164,7 @@ def test_the_janitor_removes_a_failed_jobs_attempts_up_to_its_epoch(tmp_path: Pa
     """A worker killed on a bad log leaves hidden temp files; the job then fails on another worker.
     The janitor deletes the attempts of epochs up to the one it failed in, and keeps the attempt of
     the job requeued after that (a higher epoch)."""
-    from fleetmine.fleet.attempt import attempt_key
+    from fleetmine.fleet.attempt import attempt_key, attempts_prefix
     from fleetmine.fleet.janitor import repair_results
     from fleetmine.fleet.ledger import open_ledger
     from fleetmine.fleet.model import Announcement
@@ -177,7 +182,7 @@ def test_the_janitor_removes_a_failed_jobs_attempts_up_to_its_epoch(tmp_path: Pa
     (killed / ".out.json.tmp-123-abcd").write_text("partial")
     claim = ledger.claim(sha, "w2", 30.0)
     assert ledger.fail(claim, "truncated: nothing could be recovered")
-    assert store.list("attempts") == [] and store.folders(attempt_key(sha, proc, 0, "x").rsplit("/", 1)[0]) == ["1-w-1"]
+    assert store.list("attempts") == [] and store.folders(attempts_prefix(sha, proc)) == ["1-w-1"]
     assert repair_results(ledger, store, processor=proc) == 1
     assert not (root / "attempts").exists() or not any((root / "attempts").iterdir())
     # the janitor read the failed job, then it was requeued and claimed again (a higher epoch) before the
