@@ -33,6 +33,7 @@ class Mutation:
 M = "fleetmine/mining/"
 FAR_HEAD_TESTS = "tests/mining/test_front_far_head.py"
 ASSOCIATION_TESTS = "tests/mining/test_association.py"
+DETACHED_TESTS = "tests/mining/test_detached_rows.py"
 B = M + "backend/"
 LISTED = (
     Mutation("selection: pairwise penalty deleted", B + "selection.py",
@@ -117,6 +118,19 @@ LISTED = (
     Mutation("likelihood cap: no upper bound", B + "association.py",
              "            context._cap_det = min(context._cap_det, config.likelihood_max_det)", "            pass",
              (ASSOCIATION_TESTS,)),
+    Mutation("detached rows: runs below the main part dropped too", M + "frontend/observations.py",
+             "    return _tight(crop[top:], mask.x0, mask.y0 + top, mask.image_size)",
+             "    return _tight(crop[top:int(rows[ends[main]]) + 1], mask.x0, mask.y0 + top, mask.image_size)",
+             (DETACHED_TESTS,)),
+    Mutation("detached rows: a dense run dropped", M + "frontend/observations.py",
+             "                            and mass[run] < max_fill * width * (ends[run] - starts[run] + 1)):",
+             "                            ):", (DETACHED_TESTS,)),
+    Mutation("detached rows: a large share dropped", M + "frontend/observations.py",
+             "    while run >= 0 and not (mass[run] < max_share * mass.sum()\n",
+             "    while run >= 0 and not (True\n", (DETACHED_TESTS,)),
+    Mutation("detached rows: the gap not scaled by the focal length", M + "frontend/proposals.py",
+             "return max(1, int(round(c.detached_gap_px * frame.calibration.fx / F_REF)))",
+             "return max(1, c.detached_gap_px)", (DETACHED_TESTS,)),
 )
 
 

@@ -118,7 +118,8 @@ class ObservationBuilder:
     def build_many(self, frame: FrameData, pixel_sets: Sequence[npt.NDArray[np.intp]], scores: Sequence[float], *,
                    masks: Sequence[Mask] | None = None, limit: int | None = None,
                    close_px: int = 0, trim_px: int = 0, stray_rows: int = 0,
-                   stray_max_px: int | None = None, split: SplitRule | None = None) -> list[Observation]:
+                   stray_max_px: int | None = None, split: SplitRule | None = None,
+                   detached: tuple[int, float, float] | None = None) -> list[Observation]:
         """Observations of several pixel sets (in the given order) that pass the geometric checks,
         at most ``limit``; masks are built from the pixels (closed by ``close_px``, outer columns
         beside the object in up to ``stray_rows`` rows in a row dropped, at most ``stray_max_px``
@@ -161,6 +162,8 @@ class ObservationBuilder:
                                                                                      trim=trim_px)
             if masks is None and stray_rows > 0:
                 mask = trim_stray_rows(mask, stray_rows, stray_max_px)
+            if masks is None and detached is not None:
+                mask = trim_detached_rows(mask, *detached)
             glued = False
             if split is not None and masks is None:
                 column = top_step_column(mask.crop, split.min_step, split.min_side_px, flatness=split.flatness)
@@ -177,7 +180,8 @@ class ObservationBuilder:
         if parts:
             again = dataclasses.replace(split, depth=split.depth - 1) if split is not None and split.depth > 1 else None
             out += self.build_many(frame, [p for p, _ in parts], [sc for _, sc in parts], close_px=close_px,
-                                   trim_px=trim_px, stray_rows=stray_rows, stray_max_px=stray_max_px, split=again)
+                                   trim_px=trim_px, stray_rows=stray_rows, stray_max_px=stray_max_px, split=again,
+                                   detached=detached)
         return out
 
 
@@ -255,6 +259,36 @@ def trim_stray_rows(mask: Mask, radius: int, max_px: int | None = None) -> Mask:
     if not part.any():
         return mask
     return _tight(part, mask.x0 + a, mask.y0, mask.image_size)
+
+
+def trim_detached_rows(mask: Mask, gap: int, max_share: float, max_fill: float) -> Mask:
+    """``mask`` without the sparse runs of rows detached above its main part. Its rows with pixels
+    fall into runs separated by more than ``gap`` empty rows; the main run holds the most pixels.
+    Going up from it, the first run that holds less than ``max_share`` of the mask's pixels and
+    less than ``max_fill`` x the main run's median pixels per row on average is dropped, with
+    everything above it. Stereo proposals pick up sparse matches of the same depth well above the
+    object (a cloudy sky over a bus, foliage), which can double the box's height; runs below the
+    main part are kept (the feet beyond a gap in a pedestrian's depth)."""
+    crop = mask.crop
+    if gap <= 0 or crop.size == 0:
+        return mask
+    counts = crop.sum(axis=1)
+    rows = np.flatnonzero(counts)
+    breaks = np.flatnonzero(np.diff(rows) > gap + 1)
+    if len(breaks) == 0:
+        return mask
+    starts, ends = np.r_[0, breaks + 1], np.r_[breaks, len(rows) - 1]
+    mass = np.add.reduceat(counts[rows], starts)
+    main = int(np.argmax(mass))
+    width = float(np.median(counts[rows[starts[main]:ends[main] + 1]]))
+    run = main - 1
+    while run >= 0 and not (mass[run] < max_share * mass.sum()
+                            and mass[run] < max_fill * width * (ends[run] - starts[run] + 1)):
+        run -= 1
+    if run < 0:
+        return mask
+    top = int(rows[starts[run + 1]])
+    return _tight(crop[top:], mask.x0, mask.y0 + top, mask.image_size)
 
 
 def sample_quantiles(samples: FloatArray, quantiles: tuple[float, ...]) -> FloatArray:

@@ -88,6 +88,10 @@ class ProposalConfig:
     stray_row_radius: int = 0  # fleetmine: trim mask columns held only by <= this many rows in a row (0 = off;
     stray_max_px: int = 5      # observations.trim_stray_rows), at most stray_max_px per side; both at KITTI focal
                                # length; stereo frames only (sensor-depth frames: not measured, left as they were)
+    detached_gap_px: int = 0   # fleetmine: drop the sparse runs of mask rows detached by > this many empty rows above
+    detached_max_share: float = 0.1  # the mask's main part: < this share of its pixels and < detached_max_fill x the
+    detached_max_fill: float = 0.2   # main part's median row width per row (observations.trim_detached_rows; 0 = off;
+                               # the gap at KITTI focal length; stereo frames only)
     split_step: float = 0.0    # fleetmine: a mask whose top edge steps by >= this fraction of its height between
     split_min_px: int = 4      # two runs of >= split_min_px columns (at KITTI focal length; and >= 15 % of its width)
     split_score: float = 1.0   # also gives its two sides as proposals scoring split_score x its score (glued
@@ -114,6 +118,9 @@ class ProposalConfig:
                               f"{self.split_max_focal_baseline}.")
         if self.stray_row_radius < 0 or self.stray_max_px < 0:
             raise MiningError(f"stray_row_radius and stray_max_px must be >= 0, got {self.stray_row_radius}, {self.stray_max_px}.")
+        if self.detached_gap_px < 0 or not 0.0 <= self.detached_max_share <= 1.0 or self.detached_max_fill < 0:
+            raise MiningError(f"detached_gap_px must be >= 0, detached_max_share in [0, 1] and detached_max_fill >= 0, "
+                              f"got {self.detached_gap_px}, {self.detached_max_share}, {self.detached_max_fill}.")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -357,7 +364,14 @@ class GroundGridProposals:
                                        trim_px=int(round(c.edge_trim_px * frame.calibration.fx / F_REF)),
                                        stray_rows=self._stray_rows(frame),
                                        stray_max_px=int(round(c.stray_max_px * frame.calibration.fx / F_REF)),
-                                       split=self._split_rule(frame))
+                                       split=self._split_rule(frame), detached=self._detached(frame))
+
+    def _detached(self, frame: FrameData) -> tuple[int, float, float] | None:
+        """``detached_gap_px`` at this camera's focal length with its share; None when off and on sensor-depth frames."""
+        c = self.config
+        if c.detached_gap_px <= 0 or frame.baseline <= 0:
+            return None
+        return max(1, int(round(c.detached_gap_px * frame.calibration.fx / F_REF))), c.detached_max_share, c.detached_max_fill
 
     def _split_rule(self, frame: FrameData) -> SplitRule | None:
         """The glued-neighbour split at this camera's focal length; None when off, on sensor-depth frames
