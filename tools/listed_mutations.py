@@ -131,6 +131,14 @@ LISTED = (
     Mutation("detached rows: the gap not scaled by the focal length", M + "frontend/proposals.py",
              "return max(1, int(round(c.detached_gap_px * frame.calibration.fx / F_REF)))",
              "return max(1, c.detached_gap_px)", (DETACHED_TESTS,)),
+    Mutation("detached columns: only the left side cut", M + "frontend/observations.py",
+             "    while hi < len(mass) - 1 and not sparse(hi + 1):\n        hi += 1\n",
+             "    hi = len(mass) - 1\n", (DETACHED_TESTS,)),
+    Mutation("detached columns: dense runs cut", M + "frontend/observations.py",
+             "        return bool(mass[run] < max_share * mass.sum() and mass[run] < max_fill * height * (ends[run] - starts[run] + 1))",
+             "        return bool(mass[run] < max_share * mass.sum())", (DETACHED_TESTS,)),
+    Mutation("detached columns: the setting ignored", M + "frontend/observations.py",
+             "                if detached_sides:\n", "                if False:\n", (DETACHED_TESTS,)),
 )
 
 

@@ -11,7 +11,7 @@ from fleetmine.mining import MiningConfig, load_config
 
 PROPOSALS = {"max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "structure_height_m": 2.0,
              "structure_fraction": 0.05, "structure_scales": [0.25], "edge_trim_px": 1, "stray_row_radius": 3,
-             "stray_max_px": 5, "detached_gap_px": 8, "split_step": 0.3, "split_max_focal_baseline": 300.0}
+             "stray_max_px": 5, "detached_gap_px": 8, "detached_sides": True, "split_step": 0.3, "split_max_focal_baseline": 300.0}
 
 
 def test_defaults_are_camot() -> None:

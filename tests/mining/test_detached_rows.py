@@ -16,7 +16,7 @@ from front_scene import (  # registered by tests/conftest.py
 from fleetmine.core.camera import CameraCalibration
 from fleetmine.mining.config import load_config
 from fleetmine.mining.frontend.frame import FrontEndConfig
-from fleetmine.mining.frontend.observations import trim_detached_rows
+from fleetmine.mining.frontend.observations import trim_detached_columns, trim_detached_rows
 from fleetmine.mining.types import Mask
 
 W, H, F, CAM_H = 1280, 960, 983.0, 1.5
@@ -92,7 +92,38 @@ def test_each_condition_is_needed() -> None:
     assert trim_detached_rows(_mask(crop), 11, 0.1, 1.5).box == _mask(crop).box    # not a small share
 
 
-def _bus_scene() -> tuple[object, np.ndarray]:
+def test_sparse_columns_detached_beside_are_dropped_on_either_side() -> None:
+    """A 20 px wide pedestrian (60 rows) with 3 columns of 2-4 stray pixels 15 columns to its left
+    and a 2-column sliver of 5 pixels 12 columns to its right: both go, the body stays."""
+    crop = np.zeros((60, 56), bool)
+    crop[10:14, 0] = True
+    crop[30:32, 1] = True
+    crop[50:53, 2] = True
+    crop[:, 18:38] = True
+    crop[20:25, 51] = True
+    crop[40:45, 52] = True
+    out = trim_detached_columns(_mask(crop), 11, 0.1, 0.2)
+    assert out.box == (118.0, 50.0, 138.0, 110.0)
+    assert out.crop.all()
+
+
+def test_dense_columns_beside_are_kept() -> None:
+    """A cyclist's wheel beyond a gap in its depth: 4 columns of 30 px beside a 20 x 60 body, a small
+    share (9 %) but not sparse (0.5x the body's column height), stays; a sparse sliver goes, unless
+    the gap or the share is 0 (off)."""
+    crop = np.zeros((60, 50), bool)
+    crop[:, :20] = True
+    crop[30:, 38:42] = True
+    assert trim_detached_columns(_mask(crop), 11, 0.1, 0.2).box == _mask(crop).box
+    sparse = np.zeros((60, 50), bool)
+    sparse[:, :20] = True
+    sparse[30:33, 45] = True
+    assert trim_detached_columns(_mask(sparse), 11, 0.1, 0.2).box == (100.0, 50.0, 120.0, 110.0)
+    assert trim_detached_columns(_mask(sparse), 0, 0.1, 0.2).box == _mask(sparse).box
+    assert trim_detached_columns(_mask(sparse), 11, 0.0, 0.2).box == _mask(sparse).box  # share 0: nothing is small
+
+
+def _bus_scene(beside: bool = False) -> tuple[object, np.ndarray]:
     """A 2.5 m wide, 3 m tall bus back at 18 m, and 150 scattered sky pixels of its depth 100-115
     rows above its roof (a cloudy sky matched at the bus's disparity, RobotCar seed 38)."""
     rng = np.random.default_rng(1)
@@ -111,6 +142,11 @@ def _bus_scene() -> tuple[object, np.ndarray]:
         v, u = int(rng.integers(v_top - 115, v_top - 100)), int(rng.integers(u0, u1 + 1))
         zz = z + 0.5 * int(rng.integers(0, 3))  # matched at the bus's own disparities
         cloud[v, u] = ((u - CALIB.cx) * zz / F, (v - CALIB.cy) * zz / F, zz)
+    if beside:  # 120 stray matches of its depth 25-45 columns left of its side
+        for _ in range(120):
+            v, u = int(rng.integers(v_top, v_foot - 20)), int(rng.integers(u0 - 45, u0 - 25))
+            zz = z + 0.5 * int(rng.integers(0, 3))
+            cloud[v, u] = ((u - CALIB.cx) * zz / F, (v - CALIB.cy) * zz / F, zz)
     box = np.array([[u0, v_top, u1 + 1, v_foot + 1]], float)
     return cloud_frame(cloud, CALIB, CAM_H), box
 
@@ -118,10 +154,19 @@ def _bus_scene() -> tuple[object, np.ndarray]:
 def test_the_shipped_proposals_recall_a_bus_under_a_matched_sky() -> None:
     shipped = FrontEndConfig.from_mapping(load_config().frontend).proposals
     assert (shipped.detached_gap_px, shipped.detached_max_share, shipped.detached_max_fill) == (8, 0.1, 0.2)
+    assert shipped.detached_sides
     frame, box = _bus_scene()
     without = best_proposal_iou(frame, box, dataclasses.replace(shipped, detached_gap_px=0))
     with_trim = best_proposal_iou(frame, box, shipped)
     assert without < 0.6 and with_trim > 0.9, (without, with_trim)
+
+
+def test_the_shipped_proposals_drop_stray_matches_beside_a_bus() -> None:
+    shipped = FrontEndConfig.from_mapping(load_config().frontend).proposals
+    frame, box = _bus_scene(beside=True)
+    without = best_proposal_iou(frame, box, dataclasses.replace(shipped, detached_sides=False))
+    with_trim = best_proposal_iou(frame, box, shipped)
+    assert without < 0.85 and with_trim > 0.9, (without, with_trim)
 
 
 def test_sensor_depth_frames_are_left_as_they_were() -> None:

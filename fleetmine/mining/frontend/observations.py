@@ -119,7 +119,7 @@ class ObservationBuilder:
                    masks: Sequence[Mask] | None = None, limit: int | None = None,
                    close_px: int = 0, trim_px: int = 0, stray_rows: int = 0,
                    stray_max_px: int | None = None, split: SplitRule | None = None,
-                   detached: tuple[int, float, float] | None = None) -> list[Observation]:
+                   detached: tuple[int, float, float] | None = None, detached_sides: bool = False) -> list[Observation]:
         """Observations of several pixel sets (in the given order) that pass the geometric checks,
         at most ``limit``; masks are built from the pixels (closed by ``close_px``, outer columns
         beside the object in up to ``stray_rows`` rows in a row dropped, at most ``stray_max_px``
@@ -164,6 +164,8 @@ class ObservationBuilder:
                 mask = trim_stray_rows(mask, stray_rows, stray_max_px)
             if masks is None and detached is not None:
                 mask = trim_detached_rows(mask, *detached)
+                if detached_sides:
+                    mask = trim_detached_columns(mask, *detached)
             glued = False
             if split is not None and masks is None:
                 column = top_step_column(mask.crop, split.min_step, split.min_side_px, flatness=split.flatness)
@@ -181,7 +183,7 @@ class ObservationBuilder:
             again = dataclasses.replace(split, depth=split.depth - 1) if split is not None and split.depth > 1 else None
             out += self.build_many(frame, [p for p, _ in parts], [sc for _, sc in parts], close_px=close_px,
                                    trim_px=trim_px, stray_rows=stray_rows, stray_max_px=stray_max_px, split=again,
-                                   detached=detached)
+                                   detached=detached, detached_sides=detached_sides)
         return out
 
 
@@ -289,6 +291,39 @@ def trim_detached_rows(mask: Mask, gap: int, max_share: float, max_fill: float) 
         return mask
     top = int(rows[starts[run + 1]])
     return _tight(crop[top:], mask.x0, mask.y0 + top, mask.image_size)
+
+
+def trim_detached_columns(mask: Mask, gap: int, max_share: float, max_fill: float) -> Mask:
+    """``mask`` without the sparse runs of columns detached beside its main part: its columns with
+    pixels fall into runs separated by more than ``gap`` empty columns, the main run holds the most
+    pixels, and on each side the first run holding < ``max_share`` of the pixels and < ``max_fill``
+    x the main run's median column height per column is dropped with everything beyond it."""
+    crop = mask.crop
+    if gap <= 0 or crop.size == 0:
+        return mask
+    counts = crop.sum(axis=0)
+    cols = np.flatnonzero(counts)
+    breaks = np.flatnonzero(np.diff(cols) > gap + 1)
+    if len(breaks) == 0:
+        return mask
+    starts, ends = np.r_[0, breaks + 1], np.r_[breaks, len(cols) - 1]
+    mass = np.add.reduceat(counts[cols], starts)
+    main = int(np.argmax(mass))
+    height = float(np.median(counts[cols[starts[main]:ends[main] + 1]]))
+
+    def sparse(run: int) -> bool:
+        return bool(mass[run] < max_share * mass.sum() and mass[run] < max_fill * height * (ends[run] - starts[run] + 1))
+
+    lo = main
+    while lo > 0 and not sparse(lo - 1):
+        lo -= 1
+    hi = main
+    while hi < len(mass) - 1 and not sparse(hi + 1):
+        hi += 1
+    a, b = int(cols[starts[lo]]), int(cols[ends[hi]])
+    if a == cols[0] and b == cols[-1]:
+        return mask
+    return _tight(crop[:, a:b + 1], mask.x0 + a, mask.y0, mask.image_size)
 
 
 def sample_quantiles(samples: FloatArray, quantiles: tuple[float, ...]) -> FloatArray:

@@ -92,6 +92,8 @@ class ProposalConfig:
     detached_max_share: float = 0.1  # the mask's main part: < this share of its pixels and < detached_max_fill x the
     detached_max_fill: float = 0.2   # main part's median row width per row (observations.trim_detached_rows; 0 = off;
                                # the gap at KITTI focal length; stereo frames only)
+    detached_sides: bool = False  # with detached_gap_px: the same for runs of columns on either side (per column,
+                                  # the main part's median column height; observations.trim_detached_columns)
     split_step: float = 0.0    # fleetmine: a mask whose top edge steps by >= this fraction of its height between
     split_min_px: int = 4      # two runs of >= split_min_px columns (at KITTI focal length; and >= 15 % of its width)
     split_score: float = 1.0   # also gives its two sides as proposals scoring split_score x its score (glued
@@ -364,7 +366,8 @@ class GroundGridProposals:
                                        trim_px=int(round(c.edge_trim_px * frame.calibration.fx / F_REF)),
                                        stray_rows=self._stray_rows(frame),
                                        stray_max_px=int(round(c.stray_max_px * frame.calibration.fx / F_REF)),
-                                       split=self._split_rule(frame), detached=self._detached(frame))
+                                       split=self._split_rule(frame), detached=self._detached(frame),
+                                       detached_sides=c.detached_sides)
 
     def _detached(self, frame: FrameData) -> tuple[int, float, float] | None:
         """``detached_gap_px`` at this camera's focal length with its share; None when off and on sensor-depth frames."""
