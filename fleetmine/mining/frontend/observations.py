@@ -263,6 +263,42 @@ def trim_stray_rows(mask: Mask, radius: int, max_px: int | None = None) -> Mask:
     return _tight(part, mask.x0 + a, mask.y0, mask.image_size)
 
 
+@dataclass(frozen=True, eq=False)
+class _Runs:
+    """The runs of a mask's rows (or columns) with pixels, separated by more than a gap of empty ones."""
+
+    lines: npt.NDArray[np.intp]   # the rows (columns) with pixels
+    starts: npt.NDArray[np.intp]  # per run, the index into ``lines`` of its first and last line
+    ends: npt.NDArray[np.intp]
+    mass: npt.NDArray[np.int64]   # pixels per run
+    main: int                     # the run with the most pixels
+    typical: float                # the main run's median pixels per line
+
+    @classmethod
+    def of(cls, counts: npt.NDArray[np.int64], gap: int) -> _Runs | None:
+        """The runs of lines with pixels in ``counts`` (pixels per line); None when there is only one."""
+        lines = np.flatnonzero(counts)
+        breaks = np.flatnonzero(np.diff(lines) > gap + 1)
+        if len(breaks) == 0:
+            return None
+        starts, ends = np.r_[0, breaks + 1], np.r_[breaks, len(lines) - 1]
+        mass = np.add.reduceat(counts[lines], starts)
+        main = int(np.argmax(mass))
+        return cls(lines=lines, starts=starts, ends=ends, mass=mass, main=main,
+                   typical=float(np.median(counts[lines[starts[main]:ends[main] + 1]])))
+
+    def sparse(self, run: int, max_share: float, max_fill: float) -> bool:
+        """< ``max_share`` of the mask's pixels, and < ``max_fill`` x the main run's median per line."""
+        return bool(self.mass[run] < max_share * self.mass.sum()
+                    and self.mass[run] < max_fill * self.typical * (self.ends[run] - self.starts[run] + 1))
+
+    def first(self, run: int) -> int:
+        return int(self.lines[self.starts[run]])
+
+    def last(self, run: int) -> int:
+        return int(self.lines[self.ends[run]])
+
+
 def trim_detached_rows(mask: Mask, gap: int, max_share: float, max_fill: float) -> Mask:
     """``mask`` without the sparse runs of rows detached above its main part. Its rows with pixels
     fall into runs separated by more than ``gap`` empty rows; the main run holds the most pixels.
@@ -272,24 +308,15 @@ def trim_detached_rows(mask: Mask, gap: int, max_share: float, max_fill: float) 
     object (a cloudy sky over a bus, foliage), which can double the box's height; runs below the
     main part are kept (the feet beyond a gap in a pedestrian's depth)."""
     crop = mask.crop
-    if gap <= 0 or crop.size == 0:
+    runs = _Runs.of(crop.sum(axis=1), gap) if gap > 0 and crop.size else None
+    if runs is None:
         return mask
-    counts = crop.sum(axis=1)
-    rows = np.flatnonzero(counts)
-    breaks = np.flatnonzero(np.diff(rows) > gap + 1)
-    if len(breaks) == 0:
-        return mask
-    starts, ends = np.r_[0, breaks + 1], np.r_[breaks, len(rows) - 1]
-    mass = np.add.reduceat(counts[rows], starts)
-    main = int(np.argmax(mass))
-    width = float(np.median(counts[rows[starts[main]:ends[main] + 1]]))
-    run = main - 1
-    while run >= 0 and not (mass[run] < max_share * mass.sum()
-                            and mass[run] < max_fill * width * (ends[run] - starts[run] + 1)):
+    run = runs.main - 1
+    while run >= 0 and not runs.sparse(run, max_share, max_fill):
         run -= 1
     if run < 0:
         return mask
-    top = int(rows[starts[run + 1]])
+    top = runs.first(run + 1)
     return _tight(crop[top:], mask.x0, mask.y0 + top, mask.image_size)
 
 
@@ -299,29 +326,16 @@ def trim_detached_columns(mask: Mask, gap: int, max_share: float, max_fill: floa
     pixels, and on each side the first run holding < ``max_share`` of the pixels and < ``max_fill``
     x the main run's median column height per column is dropped with everything beyond it."""
     crop = mask.crop
-    if gap <= 0 or crop.size == 0:
+    runs = _Runs.of(crop.sum(axis=0), gap) if gap > 0 and crop.size else None
+    if runs is None:
         return mask
-    counts = crop.sum(axis=0)
-    cols = np.flatnonzero(counts)
-    breaks = np.flatnonzero(np.diff(cols) > gap + 1)
-    if len(breaks) == 0:
-        return mask
-    starts, ends = np.r_[0, breaks + 1], np.r_[breaks, len(cols) - 1]
-    mass = np.add.reduceat(counts[cols], starts)
-    main = int(np.argmax(mass))
-    height = float(np.median(counts[cols[starts[main]:ends[main] + 1]]))
-
-    def sparse(run: int) -> bool:
-        return bool(mass[run] < max_share * mass.sum() and mass[run] < max_fill * height * (ends[run] - starts[run] + 1))
-
-    lo = main
-    while lo > 0 and not sparse(lo - 1):
+    lo = hi = runs.main
+    while lo > 0 and not runs.sparse(lo - 1, max_share, max_fill):
         lo -= 1
-    hi = main
-    while hi < len(mass) - 1 and not sparse(hi + 1):
+    while hi < len(runs.mass) - 1 and not runs.sparse(hi + 1, max_share, max_fill):
         hi += 1
-    a, b = int(cols[starts[lo]]), int(cols[ends[hi]])
-    if a == cols[0] and b == cols[-1]:
+    a, b = runs.first(lo), runs.last(hi)
+    if a == runs.lines[0] and b == runs.lines[-1]:
         return mask
     return _tight(crop[:, a:b + 1], mask.x0 + a, mask.y0, mask.image_size)
 
