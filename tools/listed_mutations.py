@@ -129,13 +129,13 @@ LISTED = (
              "        return bool(self.mass[run] < max_share * self.mass.sum()\n", "        return bool(True\n",
              (DETACHED_TESTS,)),
     Mutation("detached rows: the gap not scaled by the focal length", M + "frontend/proposals.py",
-             "return max(1, int(round(c.detached_gap_px * frame.calibration.fx / F_REF)))",
-             "return max(1, c.detached_gap_px)", (DETACHED_TESTS,)),
+             "gap=max(1, int(round(c.detached_gap_px * frame.calibration.fx / F_REF)))",
+             "gap=max(1, c.detached_gap_px)", (DETACHED_TESTS,)),
     Mutation("detached columns: only the left side cut", M + "frontend/observations.py",
              "    while hi < len(runs.mass) - 1 and not runs.sparse(hi + 1, max_share, max_fill):\n        hi += 1\n",
              "    hi = len(runs.mass) - 1\n", (DETACHED_TESTS,)),
     Mutation("detached columns: the setting ignored", M + "frontend/observations.py",
-             "                if detached_sides:\n", "                if False:\n", (DETACHED_TESTS,)),
+             " if self.sides else mask", " if False else mask", (DETACHED_TESTS,)),
 )
 
 

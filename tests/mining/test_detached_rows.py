@@ -16,7 +16,7 @@ from front_scene import (  # registered by tests/conftest.py
 from fleetmine.core.camera import CameraCalibration
 from fleetmine.mining.config import load_config
 from fleetmine.mining.frontend.frame import FrontEndConfig
-from fleetmine.mining.frontend.observations import trim_detached_columns, trim_detached_rows
+from fleetmine.mining.frontend.observations import DetachedRule, trim_detached_columns, trim_detached_rows
 from fleetmine.mining.types import Mask
 
 W, H, F, CAM_H = 1280, 960, 983.0, 1.5
@@ -75,10 +75,10 @@ def test_the_gap_scales_with_the_focal_length() -> None:
 
     frame, _ = _bus_scene()
     proposals = GroundGridProposals(ProposalConfig(detached_gap_px=8))
-    assert proposals._detached(frame) == (11, 0.1, 0.2)
+    assert proposals._detached(frame) == DetachedRule(gap=11, max_share=0.1, max_fill=0.2)
     kitti = dataclasses.replace(frame, calibration=CameraCalibration.pinhole(
         frame_id="cam_left", width=1242, height=375, fx=721.5, cx=621.0, cy=172.5))
-    assert proposals._detached(kitti) == (8, 0.1, 0.2)
+    assert proposals._detached(kitti) == DetachedRule(gap=8, max_share=0.1, max_fill=0.2)
     assert GroundGridProposals(ProposalConfig())._detached(frame) is None
 
 

@@ -20,7 +20,7 @@ from fleetmine.core.camera import CameraCalibration
 from fleetmine.mining.frontend.glued import split_pixels, top_step_column
 from fleetmine.mining.types import FrameData, GroundPlane, Mask, Observation
 
-__all__ = ["GeometryFilter", "ObservationBuilder", "SplitRule", "rgbd_covariance", "stereo_covariance"]
+__all__ = ["DetachedRule", "GeometryFilter", "ObservationBuilder", "SplitRule", "rgbd_covariance", "stereo_covariance"]
 
 FloatArray = npt.NDArray[np.float64]
 MAX_POINTS = 2000
@@ -73,6 +73,22 @@ class SplitRule:
 
 
 @dataclass(frozen=True, kw_only=True)
+class DetachedRule:
+    """Which sparse runs a proposal mask loses (``trim_detached_rows``, with ``sides`` also
+    ``trim_detached_columns``): runs beyond more than ``gap`` empty lines (pixels at this camera's
+    focal length) holding < ``max_share`` of the pixels and < ``max_fill`` x the main run's median."""
+
+    gap: int
+    max_share: float
+    max_fill: float
+    sides: bool = False
+
+    def apply(self, mask: Mask) -> Mask:
+        mask = trim_detached_rows(mask, self.gap, self.max_share, self.max_fill)
+        return trim_detached_columns(mask, self.gap, self.max_share, self.max_fill) if self.sides else mask
+
+
+@dataclass(frozen=True, kw_only=True)
 class GeometryFilter:
     """CAMOT's geometric checks (tracking.md 2.2 step 4 / 3 step 6), metres."""
 
@@ -119,7 +135,7 @@ class ObservationBuilder:
                    masks: Sequence[Mask] | None = None, limit: int | None = None,
                    close_px: int = 0, trim_px: int = 0, stray_rows: int = 0,
                    stray_max_px: int | None = None, split: SplitRule | None = None,
-                   detached: tuple[int, float, float] | None = None, detached_sides: bool = False) -> list[Observation]:
+                   detached: DetachedRule | None = None) -> list[Observation]:
         """Observations of several pixel sets (in the given order) that pass the geometric checks,
         at most ``limit``; masks are built from the pixels (closed by ``close_px``, outer columns
         beside the object in up to ``stray_rows`` rows in a row dropped, at most ``stray_max_px``
@@ -163,9 +179,7 @@ class ObservationBuilder:
             if masks is None and stray_rows > 0:
                 mask = trim_stray_rows(mask, stray_rows, stray_max_px)
             if masks is None and detached is not None:
-                mask = trim_detached_rows(mask, *detached)
-                if detached_sides:
-                    mask = trim_detached_columns(mask, *detached)
+                mask = detached.apply(mask)
             glued = False
             if split is not None and masks is None:
                 column = top_step_column(mask.crop, split.min_step, split.min_side_px, flatness=split.flatness)
@@ -183,7 +197,7 @@ class ObservationBuilder:
             again = dataclasses.replace(split, depth=split.depth - 1) if split is not None and split.depth > 1 else None
             out += self.build_many(frame, [p for p, _ in parts], [sc for _, sc in parts], close_px=close_px,
                                    trim_px=trim_px, stray_rows=stray_rows, stray_max_px=stray_max_px, split=again,
-                                   detached=detached, detached_sides=detached_sides)
+                                   detached=detached)
         return out
 
 

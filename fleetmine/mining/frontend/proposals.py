@@ -41,7 +41,7 @@ import numpy.typing as npt
 from fleetmine.core.errors import MiningError
 from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.frontend.ground import ground_axes
-from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder, SplitRule
+from fleetmine.mining.frontend.observations import DetachedRule, GeometryFilter, ObservationBuilder, SplitRule
 from fleetmine.mining.frontend.options import options_into
 from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
@@ -366,15 +366,15 @@ class GroundGridProposals:
                                        trim_px=int(round(c.edge_trim_px * frame.calibration.fx / F_REF)),
                                        stray_rows=self._stray_rows(frame),
                                        stray_max_px=int(round(c.stray_max_px * frame.calibration.fx / F_REF)),
-                                       split=self._split_rule(frame), detached=self._detached(frame),
-                                       detached_sides=c.detached_sides)
+                                       split=self._split_rule(frame), detached=self._detached(frame))
 
-    def _detached(self, frame: FrameData) -> tuple[int, float, float] | None:
-        """``detached_gap_px`` at this camera's focal length with its share; None when off and on sensor-depth frames."""
+    def _detached(self, frame: FrameData) -> DetachedRule | None:
+        """The detached-run cut at this camera's focal length; None when off and on sensor-depth frames."""
         c = self.config
         if c.detached_gap_px <= 0 or frame.baseline <= 0:
             return None
-        return max(1, int(round(c.detached_gap_px * frame.calibration.fx / F_REF))), c.detached_max_share, c.detached_max_fill
+        return DetachedRule(gap=max(1, int(round(c.detached_gap_px * frame.calibration.fx / F_REF))),
+                            max_share=c.detached_max_share, max_fill=c.detached_max_fill, sides=c.detached_sides)
 
     def _split_rule(self, frame: FrameData) -> SplitRule | None:
         """The glued-neighbour split at this camera's focal length; None when off, on sensor-depth frames
