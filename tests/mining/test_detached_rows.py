@@ -46,14 +46,15 @@ def test_sparse_rows_detached_above_are_dropped() -> None:
 
 def test_runs_below_and_dense_runs_above_are_kept() -> None:
     """The feet beyond a gap in a pedestrian's depth stay; so does a road sign's plate above a gap
-    in its pole (its rows are as wide as the pole's, not sparse); gap 0 turns the trim off."""
+    in its pole (the pole is the main run; the plate is no small share, and its rows are wider than
+    the pole's); gap 0 turns the trim off."""
     legs = np.zeros((120, 30), bool)
     legs[:80, 5:25] = True
     legs[100:, 8:12] = True  # sparse rows below the body: kept
     assert trim_detached_rows(_mask(legs), 11, 0.1, 0.2).box == _mask(legs).box
-    sign = np.zeros((160, 30), bool)
+    sign = np.zeros((225, 30), bool)
     sign[:25, :] = True       # the plate, 750 px, 30 px per row
-    sign[45:, 13:18] = True   # the pole, 575 px, 5 px per row: the main run, less wide than the plate
+    sign[45:, 13:18] = True   # the pole, 900 px, 5 px per row: the main run
     assert trim_detached_rows(_mask(sign), 11, 0.1, 0.2).box == _mask(sign).box
     bus = _mask(_bus_crop())
     assert trim_detached_rows(bus, 0, 0.1, 0.2) is bus
