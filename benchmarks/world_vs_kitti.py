@@ -21,8 +21,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fleetmine.samples import generate
-from fleetmine.samples.statistics import (
+from fleetmine.samples import generate  # noqa: E402 - after the sys.path entry above
+from fleetmine.samples.statistics import (  # noqa: E402
     GROUPS,
     SceneStatistics,
     distance_gap,

@@ -42,8 +42,10 @@ def adapt_command(
     collection: Path | None = typer.Option(None, "--collection", help="Track collection folder (fleetmine mine -o DIR -> DIR/collection)."),
     labelled: list[str] = typer.Option([], "--labelled", help="Labelled data for joint training: REC.mcap:GT_DIR, COCO ANN.json[:IMAGES] or a KITTI folder."),
     evaluation: list[str] = typer.Option([], "--eval", help="Labelled data for the AP curve: REC.mcap:GT_DIR, COCO ANN.json[:IMAGES] or a KITTI folder."),
-    new_classes_from: Path | None = typer.Option(None, "--new-classes-from", help="Discovery folder (fleetmine discover -o DIR): learn new classes from its clusters."),
-    cluster: list[str] = typer.Option([], "--cluster", help="ID=NAME: cluster ID of --new-classes-from becomes class NAME (repeatable; clusters may share a name)."),
+    new_classes_from: Path | None = typer.Option(None, "--new-classes-from",
+                                                 help="Discovery folder (fleetmine discover -o DIR): learn new classes from its clusters."),
+    cluster: list[str] = typer.Option([], "--cluster",
+                                      help="ID=NAME: cluster ID of --new-classes-from becomes class NAME (repeatable; clusters may share a name)."),
     keep_known: bool = typer.Option(False, "--keep-known", help="New classes: keep the known classes' outputs too."),
     coco_class_map: str | None = typer.Option(None, "--coco-class-map", help="COCO labelled data: CATEGORY=CLASS,... (default person, car, bicycle)."),
     weights: Path | None = typer.Option(None, "--weights", help="Detector checkpoint to start from (default: a fresh tiny detector)."),
@@ -134,7 +136,9 @@ def eval_detection(
         table.add_row(c, _fmt(coco[c]), *(_fmt(kitti[c][d]) for d in ("easy", "moderate", "hard")), str(n))
     console.print(table)
     if json_out is not None:
-        clean = lambda v: None if math.isnan(v) else v
+        def clean(v: float) -> float | None:
+            return None if math.isnan(v) else v
+
         json_out.write_text(json.dumps({"images": len(samples), "ap": {c: clean(v) for c, v in coco.items()},
                                         "kitti_r40": {c: {d: clean(v) for d, v in k.items()} for c, k in kitti.items()}},
                                        indent=2) + "\n")

@@ -33,7 +33,7 @@ ANN_MIN = 20_000
 
 def faiss_available() -> bool:
     try:
-        import faiss
+        import faiss  # noqa: F401 - whether it imports is the question
     except ImportError:
         return False
     return True

@@ -254,7 +254,10 @@ class Transport:
             self._handles.append(session.declare_subscriber(key, _sample_callback(callback)))
         if self._on_liveliness is not None:
             on_live = self._on_liveliness
-            handler = lambda s: on_live(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)
+
+            def handler(s) -> None:
+                on_live(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)
+
             self._handles.append(session.liveliness().declare_subscriber(self.keys.workers, handler, history=True))
         if self._token_key is not None:
             self._handles.append(session.liveliness().declare_token(self._token_key))

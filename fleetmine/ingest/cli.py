@@ -122,7 +122,8 @@ def summary_table(summary: IngestSummary) -> Table:
 
 @ingest_app.command(_AUTO, hidden=True)
 def auto(
-    path: Path = typer.Argument(..., exists=True, help="A KITTI Raw drive or Tracking/Odometry/Object folder, RobotCar session, ROS bag (or folder of bags) or EuRoC mav0."),
+    path: Path = typer.Argument(..., exists=True,
+                                help="A KITTI Raw drive or Tracking/Odometry/Object folder, RobotCar session, ROS bag (or folder of bags) or EuRoC mav0."),
     output: Path | None = OutputOpt, vehicle: str = VehicleOpt, sequence: str | None = SequenceOpt,
     strict: bool = StrictOpt, overwrite: bool = OverwriteOpt,
     no_lidar: bool = typer.Option(False, "--no-lidar", help="Skip lidar scans."),

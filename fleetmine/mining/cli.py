@@ -200,7 +200,9 @@ def report_tables(report: Any) -> list[Table]:
 
 
 def eval_tracking(pred: Path = typer.Argument(..., help="Tracks sidecar MCAP or track collection directory."),
-                  gt: Path = typer.Argument(..., help="Synthetic ground-truth directory, KITTI tracking label_02 file, or a recording ingested with kitti-tracking / kitti-object."),
+                  gt: Path = typer.Argument(...,
+                                            help="Synthetic ground-truth directory, KITTI tracking label_02 file, or a recording ingested "
+                                                 "with kitti-tracking / kitti-object."),
                   recording: str | None = typer.Option(None, "--recording", help="Recording id inside a collection.")
                   ) -> None:
     """Evaluate mined tracks: HOTA, DetA, AssA, DetRe, OWTA, MOTA, IDF1, track recall (known/unknown, near/far)."""

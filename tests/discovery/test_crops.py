@@ -14,7 +14,6 @@ import pytest
 import fleetmine.discovery.crops as crops_module
 from fleetmine.core.collection import read_table
 from fleetmine.core.errors import DiscoveryError
-from fleetmine.core.mcapio import RecordingReader
 from fleetmine.discovery.crops import CropConfig, load_track_crops
 
 

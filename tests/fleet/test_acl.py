@@ -105,7 +105,7 @@ def test_pool_runs_its_router_with_the_access_table(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{fh.free_port()}"
     files = fh.zenoh_files(tmp_path, endpoint)
     files.update(_vehicle_files(tmp_path, endpoint))
-    worker_lines = [l for l in files["worker"].read_text().splitlines() if l.startswith(("user", "password_file"))]
+    worker_lines = [line for line in files["worker"].read_text().splitlines() if line.startswith(("user", "password_file"))]
     pool_cfg = tmp_path / "pool.toml"
     pool_cfg.write_text(files["router"].read_text() + "\n".join(worker_lines) + "\n\n[access]\n"
                         'vehicles = ["car7", "car8"]\nworkers = ["worker"]\nmonitors = ["monitor"]\n')

@@ -20,8 +20,8 @@ def _pool_settings(tmp: Path) -> tuple[Path, Path, str]:
     files = fh.zenoh_files(tmp, endpoint)
     worker = files["worker"].read_text().split("\n", 1)[1]
     pool = tmp / "pool.toml"  # the router's dictionary plus the credentials its workers use
-    pool.write_text(files["router"].read_text() + "".join(l + "\n" for l in worker.splitlines()
-                                                            if l.startswith(("user", "password_file"))))
+    pool.write_text(files["router"].read_text() + "".join(line + "\n" for line in worker.splitlines()
+                                                            if line.startswith(("user", "password_file"))))
     return pool, files["uploader"], endpoint
 
 

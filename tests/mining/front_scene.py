@@ -22,7 +22,7 @@ class Box:
     z: float       # centre, depth
     w: float       # size x
     h: float       # height
-    l: float       # size z
+    l: float  # noqa: E741 - size z (KITTI's h, w, l)
 
 
 def _texture(a: np.ndarray, b: np.ndarray, seed: int, cell: float) -> np.ndarray:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -16,8 +14,7 @@ from fleetmine.mining.frontend.classify_detector import posteriors_from_detectio
 from fleetmine.mining.frontend.frame import FrontEnd, FrontEndConfig  # noqa: E402
 from fleetmine.mining.frontend.proposals import make_proposal_generator  # noqa: E402
 
-
-import front_scene as fs  # registered by tests/conftest.py
+import front_scene as fs  # noqa: E402 - registered by tests/conftest.py
 
 
 @pytest.fixture(scope="module")

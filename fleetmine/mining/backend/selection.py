@@ -23,7 +23,8 @@ from fleetmine.core.errors import MiningError
 from fleetmine.mining.config import SelectionConfig
 from fleetmine.mining.backend.tracklets import Tracklet, TrackletTracker
 
-__all__ = ["brute_force", "camot_branching", "component_search", "energy", "glued_factors", "multi_branch_search", "overlap_components", "pairwise_matrix", "select_frame"]
+__all__ = ["brute_force", "camot_branching", "component_search", "energy", "glued_factors", "multi_branch_search", "overlap_components",
+           "pairwise_matrix", "select_frame"]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from fleetmine.core.camera import CameraCalibration
 from fleetmine.mining.frontend.glued import split_pixels, top_step_column
-from fleetmine.mining.types import FrameData, GroundPlane, Mask, Observation
+from fleetmine.mining.types import FrameData, Mask, Observation
 
 __all__ = ["DetachedRule", "GeometryFilter", "ObservationBuilder", "SplitRule", "rgbd_covariance", "stereo_covariance"]
 
