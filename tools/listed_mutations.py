@@ -34,6 +34,7 @@ M = "fleetmine/mining/"
 FAR_HEAD_TESTS = "tests/mining/test_front_far_head.py"
 ASSOCIATION_TESTS = "tests/mining/test_association.py"
 DETACHED_TESTS = "tests/mining/test_detached_rows.py"
+NEAR_TESTS = "tests/mining/test_near_boxes.py"
 B = M + "backend/"
 LISTED = (
     Mutation("selection: pairwise penalty deleted", B + "selection.py",
@@ -136,6 +137,16 @@ LISTED = (
              "    hi = len(runs.mass) - 1\n", (DETACHED_TESTS,)),
     Mutation("detached columns: the setting ignored", M + "frontend/observations.py",
              " if self.sides else mask", " if False else mask", (DETACHED_TESTS,)),
+    Mutation("near boxes: the confirmed-proposal rule removed", M + "frontend/far_proposals.py",
+             "        kept = [o for o in kept if not _inside_any(o.box, confirmed)]\n", "", (NEAR_TESTS,)),
+    Mutation("near boxes: the far range's dedupe used", M + "frontend/far_proposals.py",
+             "return _uncovered(kept, existing, c.near_dedupe_iou)", "return _uncovered(kept, existing, c.dedupe_iou)", (NEAR_TESTS,)),
+    Mutation("near boxes: the width limit ignored", M + "frontend/far_proposals.py",
+             "(c.near_max_width_m <= 0 or", "(True or", (NEAR_TESTS,)),
+    Mutation("near boxes: the score limit ignored", M + "frontend/far_proposals.py",
+             "if o.score >= c.near_min_score", "if True", (NEAR_TESTS,)),
+    Mutation("near boxes: pixel sets keep the far range only", M + "frontend/far_head.py",
+             "if not (c.near_min_depth_m or c.min_depth_m) <= z", "if not c.min_depth_m <= z", (NEAR_TESTS,)),
 )
 
 

@@ -22,6 +22,15 @@ band of rows around the horizon:
    overlaps an existing proposal's by mask IoU > ``dedupe_iou`` are dropped, and the rest get the
    head's score scaled by ``score_scale`` as objectness.
 
+Near boxes (``near_min_depth_m`` > 0): a box whose depth lies from ``near_min_depth_m`` up to
+``min_depth_m`` is a proposal too, for objects glued to a neighbour at their own depth (a pedestrian
+beside a wall or a car, a cone or a hydrant at a truck's side), where the ground grid's proposal
+holds both and depth cannot split them. Such an observation (``near_boxes``) must score >=
+``near_min_score``, be <= ``near_max_width_m`` wide at its depth (when > 0), lie with half its box
+or more in no existing proposal that a head box matches (box IoU >= ``near_confirm_iou``: the head
+sees that proposal as one object, so a smaller box inside it is a part), and overlap every existing
+proposal by mask IoU <= ``near_dedupe_iou``.
+
 The packaged weights (``weights/far_head.pt``) are trained on the project's own synthetic drives
 (``fleetmine.mining.train_far_head``; seeds 200-223, none that a benchmark or test evaluates on),
 category-agnostic: every visible object is a positive, whatever its class. Stereo frames only.
@@ -71,6 +80,11 @@ class FarHeadConfig:
     dedupe_iou: float = 0.5             # against the proposals already made
     score_scale: float = 1.0            # objectness = head score x this
     threads: int = 1
+    near_min_depth_m: float = 0.0       # > 0: boxes from this depth up to min_depth_m too (module docstring) ...
+    near_min_score: float = 0.0         # ... with at least this objectness,
+    near_max_width_m: float = 0.0       # ... at most this wide at their depth (0: any width),
+    near_confirm_iou: float = 0.0       # ... in no proposal that a head box matches by box IoU >= this (0: off)
+    near_dedupe_iou: float = 0.4        # ... and overlapping every existing proposal by mask IoU <= this
 
     def __post_init__(self) -> None:
         if self.mask not in MASKS:
@@ -79,6 +93,12 @@ class FarHeadConfig:
             raise MiningError(f"[frontend.far_head] min_score must lie in (0, 1), not {self.min_score}.")
         if self.band_above <= 0 or self.band_below <= 0:
             raise MiningError("[frontend.far_head] band_above and band_below must be > 0.")
+        if not 0 <= self.near_min_depth_m <= self.min_depth_m:
+            raise MiningError(f"[frontend.far_head] near_min_depth_m must lie in [0, min_depth_m = {self.min_depth_m}] "
+                              f"(0 = no near boxes), not {self.near_min_depth_m}.")
+        if self.near_max_width_m < 0 or not 0 <= self.near_confirm_iou <= 1 or not 0 <= self.near_dedupe_iou <= 1:
+            raise MiningError("[frontend.far_head] near_max_width_m must be >= 0, near_confirm_iou and near_dedupe_iou "
+                              f"in [0, 1]; got {self.near_max_width_m}, {self.near_confirm_iou}, {self.near_dedupe_iou}.")
 
 
 def build_far_head(width: int = 32):
@@ -228,7 +248,7 @@ class FarHead:
             if len(centre) < 3:
                 continue
             z = float(np.median(centre))
-            if not c.min_depth_m <= z <= c.max_depth_m:
+            if not (c.near_min_depth_m or c.min_depth_m) <= z <= c.max_depth_m:
                 continue
             near = np.isfinite(depth) & (np.abs(depth - z) <= c.depth_tol * z)
             if np.count_nonzero(near) < max(c.min_pixels, 1):

@@ -41,6 +41,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
+from fleetmine.core.geometry import box_iou_matrix
 from fleetmine.mining.frontend.far_head import FarHead, FarHeadConfig
 from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_all_to_ground
 from fleetmine.mining.frontend.far_split import FarSplitConfig, split_far
@@ -48,7 +49,7 @@ from fleetmine.mining.frontend.ground import heights_above_ground
 from fleetmine.mining.frontend.observations import GeometryFilter, ObservationBuilder
 from fleetmine.mining.types import FrameData, Observation, ProposalGenerator
 
-__all__ = ["FarProposalConfig", "FarRegions", "WithFarProposals", "candidate_pixels", "colour_edges", "far_regions",
+__all__ = ["FarProposalConfig", "FarRegions", "WithFarProposals", "candidate_pixels", "colour_edges", "far_regions", "near_boxes",
            "row_band"]
 
 F_REF = 721.5377  # KITTI focal length min_pixels is given at
@@ -359,7 +360,11 @@ class WithFarProposals:
                                         masks=masks, close_px=c.close_px)
         if self.refine.max_gap_m > 0 and built:
             built = extend_all_to_ground(frame, built, self.refine)
-        return _uncovered(built, existing, c.dedupe_iou)
+        if c.near_min_depth_m <= 0:
+            return _uncovered(built, existing, c.dedupe_iou)
+        far = [o for o in built if o.position[2] >= c.min_depth_m]
+        near = [o for o in built if o.position[2] < c.min_depth_m]
+        return _uncovered(far, existing, c.dedupe_iou) + near_boxes(frame, near, existing, boxes, c)
 
     def _merged(self, frame: FrameData) -> list[Observation]:
         """The base generator's proposals and the far regions none of them covers, by objectness."""
@@ -372,6 +377,30 @@ class WithFarProposals:
         if self.refine.max_gap_m > 0:
             extra = extend_all_to_ground(frame, extra, self.refine)
         return _by_score(base + _uncovered(extra, base, self.config.dedupe_iou), self.limit)
+
+
+def near_boxes(frame: FrameData, near: list[Observation], existing: list[Observation], head_boxes: npt.NDArray[np.floating],
+               config: FarHeadConfig) -> list[Observation]:
+    """The head's observations nearer than ``min_depth_m`` that may be objects glued to a neighbour
+    (``far_head.py``, near boxes): objectness >= ``near_min_score``, at most ``near_max_width_m`` wide,
+    not inside a proposal that a head box confirms, and not covered (mask IoU > ``near_dedupe_iou``)."""
+    c, fx = config, frame.calibration.fx
+    kept = [o for o in near if o.score >= c.near_min_score
+            and (c.near_max_width_m <= 0 or (o.box[2] - o.box[0]) * float(o.position[2]) / fx <= c.near_max_width_m)]
+    if c.near_confirm_iou > 0 and kept and existing:
+        ex = np.array([o.box for o in existing], np.float64).reshape(-1, 4)
+        confirmed = ex[box_iou_matrix(ex, np.asarray(head_boxes, np.float64).reshape(-1, 4)).max(axis=1, initial=0.0)
+                       >= c.near_confirm_iou]
+        kept = [o for o in kept if not _inside_any(o.box, confirmed)]
+    return _uncovered(kept, existing, c.near_dedupe_iou)
+
+
+def _inside_any(box: tuple[float, float, float, float], boxes: npt.NDArray[np.float64], share: float = 0.5) -> bool:
+    """Whether ``share`` of ``box``'s area or more lies inside one of ``boxes``."""
+    x0, y0, x1, y1 = box
+    iw = np.clip(np.minimum(boxes[:, 2], x1) - np.maximum(boxes[:, 0], x0), 0, None)
+    ih = np.clip(np.minimum(boxes[:, 3], y1) - np.maximum(boxes[:, 1], y0), 0, None)
+    return bool((iw * ih >= share * max((x1 - x0) * (y1 - y0), 1.0)).any())
 
 
 def _uncovered(extra: list[Observation], base: list[Observation], dedupe_iou: float) -> list[Observation]:
