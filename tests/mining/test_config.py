@@ -14,6 +14,10 @@ PROPOSALS = {"max_proposals": 100, "quickshift": False, "scales": [0.25, 1.0], "
              "stray_max_px": 5, "detached_gap_px": 8, "detached_sides": True, "split_step": 0.3, "split_max_focal_baseline": 300.0}
 
 
+NEAR_BOXES = {"near_min_depth_m": 8.0, "near_min_score": 0.4, "near_max_width_m": 1.2, "near_confirm_iou": 0.5,
+              "near_dedupe_iou": 0.4}  # the far head's near boxes (session 23)
+
+
 def test_defaults_are_camot() -> None:
     config = load_config()
     assert config == MiningConfig()  # default.toml and the dataclass defaults agree
@@ -31,7 +35,7 @@ def test_defaults_are_camot() -> None:
                                                  "refine_min_depth_m": 0.0},
                                "far_split": {"enabled": False, "min_depth_m": 30.0},
                                "far_head": {"enabled": True, "mask": "box-depth", "min_depth_m": 30.0, "dedupe_iou": 0.7,
-                                            "max_per_frame": 48},
+                                            "max_per_frame": 48, **NEAR_BOXES},
                                "proposals": PROPOSALS}  # the RGB-D hole fill: default.toml says what it measured
     assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
     assert s.branching == (10, 5, 2)
@@ -47,7 +51,7 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
                                                                           "ground_gap_m": 0.3, "refine_min_depth_m": 0.0},
                                "far_split": {"enabled": False, "min_depth_m": 30.0},
                                "far_head": {"enabled": True, "mask": "box-depth", "min_depth_m": 30.0, "dedupe_iou": 0.7,
-                                            "max_per_frame": 48},
+                                            "max_per_frame": 48, **NEAR_BOXES},
                                "depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
                                          "sensor_border_px": 40, "sensor_min_width_px": 10,
                                          "sensor_limit_width_px": 16, "sensor_limit_margin_m": 3.0, "half_resolution": True}}
