@@ -145,7 +145,7 @@ def _mined(config: ExperimentConfig, world: ExperimentWorld, work: Path
 
 def _f1_threshold(detector, samples: Sequence[DetectionSample]) -> float:
     """The confidence with the best F1 (greedy IoU matching per class) on labelled ``samples``."""
-    from fleetmine.adaptation.metrics import _iou
+    from fleetmine.core.geometry import box_iou_matrix
 
     dets = detect(detector, [s.image for s in samples], score_threshold=0.05)
     best, best_f1 = 0.5, -1.0
@@ -157,7 +157,7 @@ def _f1_threshold(detector, samples: Sequence[DetectionSample]) -> float:
             boxes, classes = d.boxes[keep], [c for c, k in zip(d.classes, keep) if k]
             used = np.zeros(len(s.boxes), bool)
             for box, cls in zip(boxes, classes):
-                ious = _iou(box[None].astype(float), s.boxes.astype(float))[0] if len(s.boxes) else np.zeros(0)
+                ious = box_iou_matrix(box[None], s.boxes)[0] if len(s.boxes) else np.zeros(0)
                 ok = [i for i in np.argsort(-ious) if not used[i] and s.classes[i] == cls and ious[i] >= iou_for(cls)]
                 if ok:
                     used[ok[0]] = True

@@ -19,6 +19,7 @@ import numpy.typing as npt
 from fleetmine.adaptation.data import DetectionSample
 from fleetmine.adaptation.engine import Detections
 from fleetmine.core.errors import AdaptationError
+from fleetmine.core.geometry import box_ioa_matrix, box_iou_matrix
 
 __all__ = ["DIFFICULTIES", "KittiDifficulty", "coco_ap", "iou_for", "kitti_ap"]
 
@@ -105,18 +106,6 @@ DIFFICULTIES = (KittiDifficulty(name="easy", min_height=40, max_occlusion=0, max
                 KittiDifficulty(name="hard", min_height=25, max_occlusion=2, max_truncation=0.50))
 
 
-def _iou(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64], *, ioa: bool = False) -> npt.NDArray[np.float64]:
-    """(len(a), len(b)) IoU, or intersection / area(a) with ``ioa``."""
-    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = ix * iy
-    area_a = ((a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]))[:, None]
-    if ioa:
-        return np.divide(inter, area_a, out=np.zeros_like(inter), where=area_a > 0)
-    union = area_a + ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]))[None, :] - inter
-    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
-
-
 @dataclass(frozen=True, kw_only=True, eq=False)
 class _Image:
     gt: npt.NDArray[np.float64]          # boxes of the class
@@ -142,7 +131,7 @@ def _prepare(sample: DetectionSample, det: Detections, cls: str, diff: KittiDiff
 
 def _statistics(im: _Image, thr: float, min_overlap: float, *, compute_fp: bool) -> tuple[int, int, int, list[float]]:
     """(tp, fp, fn, scores of the TPs) of one image at score threshold ``thr`` (devkit semantics)."""
-    overlaps = _iou(im.det, im.gt) if len(im.det) and len(im.gt) else np.zeros((len(im.det), len(im.gt)))
+    overlaps = box_iou_matrix(im.det, im.gt) if len(im.det) and len(im.gt) else np.zeros((len(im.det), len(im.gt)))
     below = im.scores < thr
     assigned = np.zeros(len(im.det), bool)
     tp = fn = 0
@@ -171,7 +160,7 @@ def _statistics(im: _Image, thr: float, min_overlap: float, *, compute_fp: bool)
     if compute_fp:
         free = ~(assigned | im.det_ignored | below)
         if len(im.dontcare) and free.any():
-            inside = (_iou(im.det, im.dontcare, ioa=True) > min_overlap).any(axis=1)
+            inside = (box_ioa_matrix(im.det, im.dontcare) > min_overlap).any(axis=1)
             free &= ~inside
         fp = int(free.sum())
     return tp, fp, fn, tp_scores

@@ -11,20 +11,31 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Transform", "box_iou_matrix", "matrix_to_quaternion", "quaternion_to_matrix"]
+__all__ = ["Transform", "box_ioa_matrix", "box_iou_matrix", "matrix_to_quaternion", "quaternion_to_matrix"]
 
 
-def box_iou_matrix(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    """(len(a), len(b)) intersection over union of (x1, y1, x2, y2) pixel boxes (0 where a union is empty)."""
+def _intersections(a: npt.ArrayLike, b: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], ...]:
+    """(len(a), len(b)) intersection areas of (x1, y1, x2, y2) boxes, and the areas of a and of b."""
     a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
     ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
     iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = ix * iy
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    return ix * iy, (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]), (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+
+
+def box_iou_matrix(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """(len(a), len(b)) intersection over union of (x1, y1, x2, y2) pixel boxes (0 where a union is empty)."""
+    inter, area_a, area_b = _intersections(a, b)
     union = area_a[:, None] + area_b[None, :] - inter
     return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+
+
+def box_ioa_matrix(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """(len(a), len(b)) intersection over the area of a's box: how much of each box of a lies in each
+    box of b (0 where a box of a is empty)."""
+    inter, area_a, _ = _intersections(a, b)
+    area = np.broadcast_to(area_a[:, None], inter.shape)
+    return np.divide(inter, area, out=np.zeros_like(inter), where=area > 0)
 
 
 def quaternion_to_matrix(q: npt.ArrayLike) -> npt.NDArray[np.float64]:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from fleetmine.core.geometry import box_ioa_matrix
 from fleetmine.mining.backend.association import box_iou_matrix
 
 __all__ = ["FrameBoxes", "GroundTruthTrack", "Sequence", "TrackingReport", "clear_hota_identity",
@@ -101,10 +102,7 @@ def _drop_ignored(seq: Sequence, gt_frames: list[FrameBoxes], ignore: list[Float
             out.append(pred)
             continue
         p = pred.boxes
-        ix = np.clip(np.minimum(p[:, None, 2], regions[None, :, 2]) - np.maximum(p[:, None, 0], regions[None, :, 0]), 0, None)
-        iy = np.clip(np.minimum(p[:, None, 3], regions[None, :, 3]) - np.maximum(p[:, None, 1], regions[None, :, 1]), 0, None)
-        area = np.maximum((p[:, 2] - p[:, 0]) * (p[:, 3] - p[:, 1]), 1e-9)
-        inside = ((ix * iy) / area[:, None]).max(axis=1) > 0.5
+        inside = box_ioa_matrix(p, regions).max(axis=1) > 0.5
         matched = box_iou_matrix(p, gt_frames[t].boxes).max(axis=1, initial=0.0) >= 0.5
         keep = ~inside | matched
         out.append(FrameBoxes(ids=pred.ids[keep], boxes=pred.boxes[keep]))

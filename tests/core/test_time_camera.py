@@ -94,3 +94,13 @@ def test_box_iou_matrix_exact_values() -> None:
     b = [[5, 0, 15, 10], [20, 20, 30, 30], [0, 0, 10, 10]]
     np.testing.assert_allclose(box_iou_matrix(a, b), [[50 / 150, 0.0, 1.0], [0.0, 0.0, 0.0]])
     assert box_iou_matrix(np.zeros((0, 4)), b).shape == (0, 3)
+
+
+def test_box_ioa_matrix_is_the_share_of_the_first_box_inside_the_second() -> None:
+    from fleetmine.core.geometry import box_ioa_matrix
+
+    a = [[0, 0, 10, 10], [0, 0, 0, 0]]
+    b = [[5, 0, 15, 10], [-5, -5, 20, 20], [20, 20, 30, 30]]
+    np.testing.assert_allclose(box_ioa_matrix(a, b), [[0.5, 1.0, 0.0], [0.0, 0.0, 0.0]])  # not symmetric: a's area
+    np.testing.assert_allclose(box_ioa_matrix(b[1:2], a[:1]), [[100 / 625]])  # the big box is 16 % inside the small one
+    assert box_ioa_matrix(a, np.zeros((0, 4))).shape == (2, 0)

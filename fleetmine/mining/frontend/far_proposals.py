@@ -41,7 +41,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
-from fleetmine.core.geometry import box_iou_matrix
+from fleetmine.core.geometry import box_ioa_matrix, box_iou_matrix
 from fleetmine.mining.frontend.far_head import FarHead, FarHeadConfig
 from fleetmine.mining.frontend.far_refine import FarRefineConfig, extend_all_to_ground
 from fleetmine.mining.frontend.far_split import FarSplitConfig, split_far
@@ -391,16 +391,9 @@ def near_boxes(frame: FrameData, near: list[Observation], existing: list[Observa
         ex = np.array([o.box for o in existing], np.float64).reshape(-1, 4)
         confirmed = ex[box_iou_matrix(ex, np.asarray(head_boxes, np.float64).reshape(-1, 4)).max(axis=1, initial=0.0)
                        >= c.near_confirm_iou]
-        kept = [o for o in kept if not _inside_any(o.box, confirmed)]
+        inside = box_ioa_matrix(np.array([o.box for o in kept]), confirmed).max(axis=1, initial=0.0) >= 0.5
+        kept = [o for o, part in zip(kept, inside, strict=True) if not part]
     return _uncovered(kept, existing, c.near_dedupe_iou)
-
-
-def _inside_any(box: tuple[float, float, float, float], boxes: npt.NDArray[np.float64], share: float = 0.5) -> bool:
-    """Whether ``share`` of ``box``'s area or more lies inside one of ``boxes``."""
-    x0, y0, x1, y1 = box
-    iw = np.clip(np.minimum(boxes[:, 2], x1) - np.maximum(boxes[:, 0], x0), 0, None)
-    ih = np.clip(np.minimum(boxes[:, 3], y1) - np.maximum(boxes[:, 1], y0), 0, None)
-    return bool((iw * ih >= share * max((x1 - x0) * (y1 - y0), 1.0)).any())
 
 
 def _uncovered(extra: list[Observation], base: list[Observation], dedupe_iou: float) -> list[Observation]:
