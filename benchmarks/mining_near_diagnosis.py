@@ -1,4 +1,4 @@
-"""Where each missed < 30 m object is lost: proposals -> tracklets -> selection -> merged tracks (issue 12).
+"""Where each missed < 30 m (or, with --far, 30-60 m) object is lost: proposals -> tracklets -> selection -> merged tracks (issue 12).
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/mining_near_diagnosis.py --work W --kinds kitti,robotcar --seeds 1-10
 
@@ -97,13 +97,14 @@ def _stage(cover: dict[str, Coverage], loose: Coverage, need: float) -> str:
     return "other"
 
 
-def diagnose(seq, proposals, tracklets, session) -> list[dict]:
-    """One row per eligible < 30 m GT object: class, known, frames, recalled, stage lost."""
+def diagnose(seq, proposals, tracklets, session, band: tuple[float, float | None] = (30.0, None)) -> list[dict]:
+    """One row per GT object eligible in the distance band ``(hi, lo)`` (default: < 30 m): class, known,
+    frames, recalled, stage lost."""
     prop_boxes = proposal_boxes_by_frame(proposals)
     sources = {"proposal": prop_boxes, "tracklet": tracklet_boxes_by_frame(tracklets),
                "selection": selected_boxes_by_frame(session), "track": predicted_boxes_by_frame(seq)}
     rows = []
-    for tid, frames in eligible_frames(seq, 30.0).items():
+    for tid, frames in eligible_frames(seq, band[0], band[1]).items():
         need = 0.5 * len(frames)
         cov = {name: coverage(src, seq, frames) for name, src in sources.items()}
         track = seq.gt_tracks.get(tid)
@@ -118,13 +119,14 @@ def diagnose(seq, proposals, tracklets, session) -> list[dict]:
     return rows
 
 
-def run(root: Path, kind: str, seed: int, config_path: str | None) -> tuple[list[dict], object]:
+def run(root: Path, kind: str, seed: int, config_path: str | None,
+        band: tuple[float, float | None] = (30.0, None)) -> tuple[list[dict], object]:
     from fleetmine.mining.evaluation_io import load_sequence
     from mining_kinds import evaluate
 
     result, seen, seconds = mine_captured(root / "drive.mcap", config_path)
     seq = load_sequence(result.sidecar, root / "gt")
-    rows = diagnose(seq, result.proposal_boxes, list(seen.hypotheses.values()), seen.session)
+    rows = diagnose(seq, result.proposal_boxes, list(seen.hypotheses.values()), seen.session, band)
     return rows, evaluate(kind, seed, True, result.sidecar, root / "gt", seconds)
 
 
@@ -135,13 +137,15 @@ def main() -> None:
     p.add_argument("--seeds", default="1-10")
     p.add_argument("--config", default=None)
     p.add_argument("--json", default=None, help="write rows and per-seed results here")
+    p.add_argument("--far", action="store_true", help="diagnose the 30-60 m objects instead of the < 30 m ones")
     args = p.parse_args()
+    band = (60.0, 30.0) if args.far else (30.0, None)
     frames = {"kitti": 20, "robotcar": 12}
     out = {"rows": [], "seeds": []}
     for kind in args.kinds.split(","):
         for seed in parse_seeds(args.seeds):
             root = Path(args.work) / f"{kind}_full_{frames[kind]}f_s{seed}"
-            rows, res = run(root, kind, seed, args.config)
+            rows, res = run(root, kind, seed, args.config, band)
             for r in rows:
                 r.update(kind=kind, seed=seed)
             out["rows"] += rows

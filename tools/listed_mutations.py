@@ -34,6 +34,7 @@ M = "fleetmine/mining/"
 FAR_HEAD_TESTS = "tests/mining/test_front_far_head.py"
 ASSOCIATION_TESTS = "tests/mining/test_association.py"
 DETACHED_TESTS = "tests/mining/test_detached_rows.py"
+THIN_TESTS = "tests/mining/test_thin.py"
 NEAR_TESTS = "tests/mining/test_near_boxes.py"
 B = M + "backend/"
 LISTED = (
@@ -147,6 +148,22 @@ LISTED = (
              "if o.score >= c.near_min_score", "if True", (NEAR_TESTS,)),
     Mutation("near boxes: pixel sets keep the far range only", M + "frontend/far_head.py",
              "if not (c.near_min_depth_m or c.min_depth_m) <= z", "if not c.min_depth_m <= z", (NEAR_TESTS,)),
+    Mutation("thin: the halves rule ignored", M + "frontend/thin.py",
+             "if halves and len(per_row) >= 4:", "if False:", (THIN_TESTS,)),
+    Mutation("thin: the gain over the whole box not required", M + "frontend/thin.py",
+             "and contrast >= config.min_gain * whole", "", (THIN_TESTS,)),
+    Mutation("thin: no texture check", M + "frontend/thin.py",
+             "and contrast >= config.min_texture_ratio * texture", "", (THIN_TESTS,)),
+    Mutation("thin: no padding", M + "frontend/thin.py",
+             "a, b = max(a - config.pad_px, x0), min(b + config.pad_px, x1)", "pass", (THIN_TESTS,)),
+    Mutation("thin: the points outside the band kept", M + "frontend/thin.py",
+             "return replace(obs, mask=mask, points=points)", "return replace(obs, mask=mask)", (THIN_TESTS,)),
+    Mutation("thin: sensor depth narrowed too", M + "frontend/thin.py",
+             "if not config.enabled or frame.baseline <= 0:", "if not config.enabled:", (THIN_TESTS,)),
+    Mutation("thin: the near range narrowed too", M + "frontend/thin.py",
+             "and z >= config.min_depth_m", "", (THIN_TESTS,)),
+    Mutation("thin: the front end does not apply it", M + "frontend/frame.py",
+             "observations = narrow_thin(observations, data, self.config.thin)", "pass", (THIN_TESTS,)),
 )
 
 

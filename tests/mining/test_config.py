@@ -36,6 +36,7 @@ def test_defaults_are_camot() -> None:
                                "far_split": {"enabled": False, "min_depth_m": 30.0},
                                "far_head": {"enabled": True, "mask": "box-depth", "min_depth_m": 30.0, "dedupe_iou": 0.7,
                                             "max_per_frame": 48, **NEAR_BOXES},
+                               "thin": {"enabled": True},  # thin upright proposals narrowed (session 24)
                                "proposals": PROPOSALS}  # the RGB-D hole fill: default.toml says what it measured
     assert (config.merging.gamma, config.merging.lambda_min) == (0.5, 0.5)
     assert s.branching == (10, 5, 2)
@@ -52,6 +53,7 @@ def test_overlay_and_digest(tmp_path: Path) -> None:
                                "far_split": {"enabled": False, "min_depth_m": 30.0},
                                "far_head": {"enabled": True, "mask": "box-depth", "min_depth_m": 30.0, "dedupe_iou": 0.7,
                                             "max_per_frame": 48, **NEAR_BOXES},
+                               "thin": {"enabled": True},
                                "depth": {"block_size": 3, "sensor_fill_px": 40, "sensor_fill_colour": 30.0,
                                          "sensor_border_px": 40, "sensor_min_width_px": 10,
                                          "sensor_limit_width_px": 16, "sensor_limit_margin_m": 3.0, "half_resolution": True}}

@@ -34,6 +34,7 @@ from fleetmine.mining.frontend.far_split import FarSplitConfig
 from fleetmine.mining.frontend.ground import GroundConfig, GroundEstimator, local_ground_map, vdisparity_pitch_height
 from fleetmine.mining.frontend.observations import GeometryFilter
 from fleetmine.mining.frontend.proposals import ProposalConfig, make_proposal_generator, options_into
+from fleetmine.mining.frontend.thin import ThinConfig, narrow_thin
 from fleetmine.mining.types import Classifier, FrameData, Observation, ProposalGenerator
 
 __all__ = ["EGOMOTION_SOURCES", "Background", "FrontEnd", "FrontEndConfig", "blas_threads"]
@@ -73,6 +74,7 @@ class FrontEndConfig:
     far_proposals: FarProposalConfig = field(default_factory=FarProposalConfig)
     far_split: FarSplitConfig = field(default_factory=FarSplitConfig)
     far_head: FarHeadConfig = field(default_factory=FarHeadConfig)
+    thin: ThinConfig = field(default_factory=ThinConfig)
     geometry: GeometryFilter = field(default_factory=GeometryFilter)
     proposal_generator: str = "ground_grid"
     proposal_options: tuple[tuple[str, Any], ...] = ()
@@ -110,10 +112,11 @@ class FrontEndConfig:
             [far_proposals] enabled = true               # FarProposalConfig fields (stereo, far range)
             [far_split]   enabled = true                 # FarSplitConfig fields (pieces of far proposals)
             [far_head]    enabled = true                 # FarHeadConfig fields (learned far proposals)
+            [thin]        enabled = true                 # ThinConfig fields (thin upright proposals narrowed)
             [classifier]  name = "crop_cnn"   weights = "my.pt"   top_k = 100   # + the classifier's options
             [egomotion]   source = "auto"                # + OdometryConfig fields
         """
-        known = {"depth", "ground", "proposals", "far_proposals", "far_split", "far_head", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
+        known = {"depth", "ground", "proposals", "far_proposals", "far_split", "far_head", "thin", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
                  "overlap", "overlap_observe", "prefetch_frames", "blas_threads", "opencv_threads"}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -129,6 +132,7 @@ class FrontEndConfig:
             far_proposals=options_into(FarProposalConfig, data.get("far_proposals", {}), "[far_proposals]"),
             far_split=options_into(FarSplitConfig, data.get("far_split", {}), "[far_split]"),
             far_head=options_into(FarHeadConfig, data.get("far_head", {}), "[far_head]"),
+            thin=options_into(ThinConfig, data.get("thin", {}), "[thin]"),
             proposal_options=() if generator == "ground_grid" else tuple(sorted(props.items())),
             geometry=options_into(GeometryFilter, data.get("geometry", {}), "[geometry]"),
             proposal_generator=generator,
@@ -422,6 +426,8 @@ class FrontEnd:
         """Proposals of a prepared frame with their class posteriors (<= max proposals)."""
         with self._timed("proposals"):
             observations = self.generator.propose(data) if data.ground is not None else []
+            if data.baseline > 0 and self.config.thin.enabled:  # stereo: poles, bollards fattened by SGBM
+                observations = narrow_thin(observations, data, self.config.thin)
             if data.baseline == 0:  # sensor depth (RGB-D): its border band and its slivers at the range limit
                 observations = extend_into_border(observations, data, data.depth_border)
                 c = self.config.depth
