@@ -60,7 +60,9 @@ def test_a_fattened_pole_is_narrowed_to_its_columns():
     assert _iou(out, pole) >= 0.6  # 3 columns padded by one on each side
     assert out.box[0] >= obs.box[0] and out.box[2] <= obs.box[2] and out.box[2] - out.box[0] <= pole[2] - pole[0] + 2
     assert out.box[1] == obs.box[1] and out.box[3] == obs.box[3]  # its rows stay
-    np.testing.assert_array_equal(out.position, obs.position)  # depth and footpoint stay
+    np.testing.assert_allclose(out.position, np.median(out.points, axis=0), atol=1e-6)  # the pole's own points
+    assert abs(out.position[2] - 40.0) < 0.2 and abs(out.position[2] - 40.0) <= abs(obs.position[2] - 40.0)
+    assert abs(float(frame.ground.distance(out.footpoint))) < 1e-9
     u = frame.calibration.fx * out.points[:, 0] / out.points[:, 2] + frame.calibration.cx
     assert len(out.points) < len(obs.points) and (u >= out.box[0] - 0.5).all() and (u < out.box[2] - 0.5).all()
 

@@ -1,7 +1,8 @@
 """The mining front end: one call per frame from image(s) to ``FrameData`` + classified observations.
 
 depth (SGBM or sensor) -> organised cloud -> ground plane -> ego-motion -> proposals (registry)
--> observations (3D, covariance, geometric checks) -> class posterior (registry). The back end
+-> observations (3D, covariance, geometric checks) -> thin upright ones narrowed in the image (stereo,
+``thin.py``) -> class posterior (registry). The back end
 (``fleetmine.mining.pipeline``) iterates ``FrontEnd.stream``: ``process`` of each frame in order,
 the geometry part (``prepare``) of the next frames overlapped in a background thread by default.
 """
@@ -116,7 +117,8 @@ class FrontEndConfig:
             [classifier]  name = "crop_cnn"   weights = "my.pt"   top_k = 100   # + the classifier's options
             [egomotion]   source = "auto"                # + OdometryConfig fields
         """
-        known = {"depth", "ground", "proposals", "far_proposals", "far_split", "far_head", "thin", "geometry", "classifier", "egomotion", "seed", "disparity_sigma_px",
+        known = {"depth", "ground", "proposals", "far_proposals", "far_split", "far_head", "thin", "geometry", "classifier", "egomotion",
+                 "seed", "disparity_sigma_px",
                  "overlap", "overlap_observe", "prefetch_frames", "blas_threads", "opencv_threads"}
         unknown = sorted(set(data) - known)
         if unknown:

@@ -16,8 +16,8 @@ the box's upper and of its lower half: a pole stands out over its whole height, 
 only below the body. The best band is grown over the columns next to it whose colour lies within half
 its contrast of its own (median over rows: the object's anti-aliased edges, a half-maximum rule) and
 padded by ``pad_px`` columns on each side (a thin object's edges lie inside the columns beside its
-fully covered ones). It becomes the mask's columns (each mask row filled across it) and the points
-that project outside it are dropped, when
+fully covered ones). It becomes the mask's columns (each mask row filled across it), and the points
+that project outside it are dropped (the position, footpoint and covariance follow the points left), when
 
 * the box is at least ``min_band_aspect`` x as tall as the band is wide (before the padding),
 * the band is at least ``min_cut_px`` (at KITTI's focal length) narrower than the box,
@@ -29,7 +29,7 @@ that project outside it are dropped, when
   from its flanks as a whole, and one whose band is a stripe of a wider object (a pedestrian's dark
   coat) does not gain enough over it.
 
-Depth, footpoint, covariance and extent stay those of the proposal. RGB-D proposals are not
+The extent stays that of the proposal. RGB-D proposals are not
 changed (sensor depth does not fatten edges the same way). Off by default (``ThinConfig``); on in
 the packaged configuration, whose ``[frontend.thin]`` entry holds the figures.
 """
@@ -43,6 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
+from fleetmine.mining.frontend.observations import stereo_covariances
 from fleetmine.mining.types import FrameData, Mask, Observation
 
 __all__ = ["ThinConfig", "best_band", "narrow_thin"]
@@ -137,7 +138,8 @@ def best_band(image: npt.NDArray[np.uint8], box: tuple[int, int, int, int], flan
 
 
 def _narrowed(obs: Observation, a: int, b: int, frame: FrameData) -> Observation:
-    """``obs`` with its mask's rows filled across columns ``[a, b)`` only and its points outside them dropped."""
+    """``obs`` with its mask's rows filled across columns ``[a, b)`` only, its points outside them dropped and
+    its position (the median of the points left), footpoint and covariance from those (3 or more)."""
     m = obs.mask
     rows = np.flatnonzero(m.crop.any(axis=1))
     crop = np.zeros((int(rows[-1]) - int(rows[0]) + 1, b - a), bool)
@@ -147,8 +149,14 @@ def _narrowed(obs: Observation, a: int, b: int, frame: FrameData) -> Observation
     with np.errstate(invalid="ignore", divide="ignore"):
         u = cal.fx * pts[:, 0] / pts[:, 2] + cal.cx
     inside = (u >= a - 0.5) & (u < b - 0.5)
-    points = np.ascontiguousarray(pts[inside]) if np.count_nonzero(inside) >= 3 else pts
-    return replace(obs, mask=mask, points=points)
+    if np.count_nonzero(inside) < 3:
+        return replace(obs, mask=mask)
+    points = np.ascontiguousarray(pts[inside])
+    position = np.median(points, axis=0).astype(np.float64)  # the object's own points: no facade beside it
+    footpoint = frame.ground.project(position) if frame.ground is not None else obs.footpoint
+    covariance = stereo_covariances(position[None], cal, frame.baseline,
+                                    pixel_variance=max(frame.disparity_sigma_px, 1e-3))[0]
+    return replace(obs, mask=mask, points=points, position=position, footpoint=footpoint, covariance=covariance)
 
 
 def narrow_thin(observations: Sequence[Observation], frame: FrameData, config: ThinConfig) -> list[Observation]:
