@@ -20,7 +20,7 @@ fully covered ones). It becomes the mask's columns (each mask row filled across 
 that project outside it are dropped (the position, footpoint and covariance follow the points left), when
 
 * the box is at least ``min_band_aspect`` x as tall as the band is wide (before the padding),
-* the band is at least ``min_cut_px`` (at KITTI's focal length) narrower than the box,
+* the band is more than ``min_cut_px`` (at KITTI's focal length) narrower than the box,
 * its contrast is >= ``min_contrast``,
 * and >= ``min_texture_ratio`` x the texture around it (the median colour distance between
   horizontally neighbouring pixels of the box and its flanks: in fine texture or noise some narrow
@@ -44,11 +44,11 @@ import numpy.typing as npt
 
 from fleetmine.core.errors import MiningError
 from fleetmine.mining.frontend.observations import stereo_covariances
+from fleetmine.mining.frontend.proposals import F_REF  # KITTI's focal length: min_cut_px is given at it
 from fleetmine.mining.types import FrameData, Mask, Observation
 
 __all__ = ["ThinConfig", "best_band", "narrow_thin"]
 
-F_REF = 721.5  # KITTI's focal length: pixel settings are given at it and scaled by fx / F_REF
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -64,7 +64,7 @@ class ThinConfig:
     halves: bool = True           # ... the smaller of those of the box's upper and lower half
     max_width_px: int = 48        # boxes wider than this are never searched (cost)
     flank_px: int = 2             # background columns on each side of a band
-    min_cut_px: float = 2.0       # the band is at least this much narrower than the box (at KITTI's fx)
+    min_cut_px: float = 2.0       # the band is more than this much narrower than the box (at KITTI's fx)
     min_contrast: float = 15.0    # RGB distance, 0-441
     min_texture_ratio: float = 2.0  # band contrast / the texture (neighbouring columns' colour distance)
     min_gain: float = 1.5         # band contrast / whole-box contrast
@@ -180,7 +180,7 @@ def narrow_thin(observations: Sequence[Observation], frame: FrameData, config: T
         a, b, contrast, whole, texture = found
         upright = h >= config.min_band_aspect * (b - a)
         a, b = max(a - config.pad_px, x0), min(b + config.pad_px, x1)
-        if (upright and b - a <= w - cut and contrast >= config.min_contrast and contrast >= config.min_gain * whole
+        if (upright and b - a < w - cut and contrast >= config.min_contrast and contrast >= config.min_gain * whole
                 and contrast >= config.min_texture_ratio * texture):
             out.append(_narrowed(obs, a, b, frame))
         else:
