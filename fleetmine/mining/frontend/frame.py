@@ -428,8 +428,7 @@ class FrontEnd:
         """Proposals of a prepared frame with their class posteriors (<= max proposals)."""
         with self._timed("proposals"):
             observations = self.generator.propose(data) if data.ground is not None else []
-            if data.baseline > 0 and self.config.thin.enabled:  # stereo: poles, bollards fattened by SGBM
-                observations = narrow_thin(observations, data, self.config.thin)
+            observations = narrow_thin(observations, data, self.config.thin)  # stereo: poles, bollards fattened by SGBM
             if data.baseline == 0:  # sensor depth (RGB-D): its border band and its slivers at the range limit
                 observations = extend_into_border(observations, data, data.depth_border)
                 c = self.config.depth

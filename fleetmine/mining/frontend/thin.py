@@ -29,9 +29,9 @@ that project outside it are dropped (the position, footpoint and covariance foll
   from its flanks as a whole, and one whose band is a stripe of a wider object (a pedestrian's dark
   coat) does not gain enough over it.
 
-The extent stays that of the proposal. RGB-D proposals are not
-changed (sensor depth does not fatten edges the same way). Off by default (``ThinConfig``); on in
-the packaged configuration, whose ``[frontend.thin]`` entry holds the figures.
+The extent stays that of the proposal. RGB-D proposals are not changed (sensor depth does not fatten
+edges the same way). Off by default (``ThinConfig``); on in the packaged configuration, whose
+``[frontend.thin]`` entry holds the figures.
 """
 
 from __future__ import annotations
@@ -48,7 +48,6 @@ from fleetmine.mining.frontend.proposals import F_REF  # KITTI's focal length: m
 from fleetmine.mining.types import FrameData, Mask, Observation
 
 __all__ = ["ThinConfig", "best_band", "narrow_thin"]
-
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -89,11 +88,12 @@ class ThinConfig:
 def best_band(image: npt.NDArray[np.uint8], box: tuple[int, int, int, int], flank_px: int,
               row_quantile: float = 0.5, halves: bool = False) -> tuple[int, int, float, float, float] | None:
     """The band of columns ``[a, b)`` (image columns) inside ``box = (x0, y0, x1, y1)`` of highest
-    contrast (module docstring; the ``row_quantile`` of the rows' contrasts), its contrast, the whole box's and the texture (the median colour
-    distance between horizontal neighbours over the box and its flanks); None when the box has fewer
-    than two columns or rows, or no flank column (a box as wide as the image)."""
+    contrast (module docstring; the ``row_quantile`` of the rows' contrasts), its contrast, the whole
+    box's and the texture (the median colour distance between horizontal neighbours over the box and
+    its flanks); None when the box has fewer than two columns or rows, or no flank column (a box as
+    wide as the image)."""
     x0, y0, x1, y1 = box
-    height, width = image.shape[:2]
+    width = image.shape[1]
     if x1 - x0 < 2 or y1 - y0 < 2:
         return None
     c0, c1 = max(x0 - flank_px, 0), min(x1 + flank_px, width)
@@ -146,8 +146,7 @@ def _narrowed(obs: Observation, a: int, b: int, frame: FrameData) -> Observation
     crop[rows - rows[0]] = True
     mask = Mask(x0=a, y0=m.y0 + int(rows[0]), crop=crop, image_size=m.image_size)
     cal, pts = frame.calibration, obs.points
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = cal.fx * pts[:, 0] / pts[:, 2] + cal.cx
+    u = cal.project(pts)[:, 0]
     inside = (u >= a - 0.5) & (u < b - 0.5)
     if np.count_nonzero(inside) < 3:
         return replace(obs, mask=mask)
@@ -159,30 +158,32 @@ def _narrowed(obs: Observation, a: int, b: int, frame: FrameData) -> Observation
     return replace(obs, mask=mask, points=points, position=position, footpoint=footpoint, covariance=covariance)
 
 
+def _thin_band(obs: Observation, frame: FrameData, config: ThinConfig, cut: float) -> tuple[int, int] | None:
+    """The padded band ``[a, b)`` that ``obs`` is narrowed to, or None when a limit keeps it as it is
+    (module docstring); ``cut`` is ``min_cut_px`` at the frame's focal length."""
+    x0, y0, x1, y1 = (int(v) for v in obs.box)
+    w, h, z = x1 - x0, y1 - y0, float(obs.position[2])
+    if not (3 <= w <= config.max_width_px and h >= config.min_aspect * w
+            and w * z / frame.calibration.fx <= config.max_width_m and z >= config.min_depth_m):
+        return None
+    found = best_band(frame.image, (x0, y0, x1, y1), config.flank_px, config.row_quantile, config.halves)
+    if found is None:
+        return None
+    a, b, contrast, whole, texture = found
+    upright = h >= config.min_band_aspect * (b - a)
+    a, b = max(a - config.pad_px, x0), min(b + config.pad_px, x1)
+    stands_out = (contrast >= config.min_contrast and contrast >= config.min_gain * whole
+                  and contrast >= config.min_texture_ratio * texture)
+    return (a, b) if upright and b - a < w - cut and stands_out else None
+
+
 def narrow_thin(observations: Sequence[Observation], frame: FrameData, config: ThinConfig) -> list[Observation]:
     """``observations`` with the thin upright stereo ones narrowed (module docstring), in order."""
     if not config.enabled or frame.baseline <= 0:
         return list(observations)
-    fx = frame.calibration.fx
-    cut = config.min_cut_px * fx / F_REF
+    cut = config.min_cut_px * frame.calibration.fx / F_REF
     out: list[Observation] = []
     for obs in observations:
-        x0, y0, x1, y1 = (int(v) for v in obs.box)
-        w, h, z = x1 - x0, y1 - y0, float(obs.position[2])
-        if not (3 <= w <= config.max_width_px and h >= config.min_aspect * w and w * z / fx <= config.max_width_m
-                and z >= config.min_depth_m):
-            out.append(obs)
-            continue
-        found = best_band(frame.image, (x0, y0, x1, y1), config.flank_px, config.row_quantile, config.halves)
-        if found is None:
-            out.append(obs)
-            continue
-        a, b, contrast, whole, texture = found
-        upright = h >= config.min_band_aspect * (b - a)
-        a, b = max(a - config.pad_px, x0), min(b + config.pad_px, x1)
-        if (upright and b - a < w - cut and contrast >= config.min_contrast and contrast >= config.min_gain * whole
-                and contrast >= config.min_texture_ratio * texture):
-            out.append(_narrowed(obs, a, b, frame))
-        else:
-            out.append(obs)
+        band = _thin_band(obs, frame, config, cut)
+        out.append(obs if band is None else _narrowed(obs, *band, frame))
     return out
